@@ -23,6 +23,12 @@ def test_good_rig(tmp_path):
     assert np.isclose(rig.offset_rad("boom"), np.radians(10.56))
     assert rig.offset_rad("stick") == rig.machine.stick_marker_offset_rad
     assert rig.camera.fx == 1100 and rig.detector.quad_decimate == 0.0  # automatic
+    assert rig.detector.backend == "apriltag"
+
+
+def test_rig_picks_the_backend():
+    rig = rig_from_dict({**GOOD, "detector": {"backend": "pupil", "decode_sharpening": 0.5}}, "rig.yaml")
+    assert rig.detector.backend == "pupil" and rig.detector.decode_sharpening == 0.5
 
 
 @pytest.mark.parametrize(("change", "match"), [
@@ -34,6 +40,8 @@ def test_good_rig(tmp_path):
     ({"detector": {"quad_decimate": 0.5}}, "quad_decimate"),
     ({"machine": "no-such-machine"}, "no-such-machine"),
     ({"family": "tag99h1"}, "family"),
+    ({"detector": {"backend": "opencv"}}, "detector.backend"),
+    ({"detector": {"decode_sharpening": 0.5}}, "decode_sharpening"),
 ])
 def test_bad_rigs_name_the_key(change, match):
     with pytest.raises(InputError, match=match) as exc:

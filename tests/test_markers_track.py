@@ -62,6 +62,7 @@ def test_tracker_records_and_nulls(scene):
     s = tracker.summary.to_dict(tracker.rig)
     assert s["frames"] == 8 and s["frames_with_image"] == 7
     assert s["detection_rate"]["boom"] == pytest.approx(6 / 7) and s["tags_never_seen"] == {}
+    assert s["detector"]["backend"] == "apriltag" and s["detector"]["package"] == "apriltag-python"
 
 
 def test_pins_and_calibration_helpers():
@@ -119,6 +120,17 @@ def test_cli_track_video_file(folder):
     assert [r["frame"] for r in recs] == [0, 1, 2, 3]
     assert recs[1]["t_s"] == pytest.approx(1 / 30)
     assert all(abs(r["boom_deg"] - truth[r["frame"], 0]) < 0.3 for r in recs)
+    # The rig file picks the binding; the summary names it.
+    rig = yaml.safe_load((root / "rig.yaml").read_text())
+    rig["detector"] = {**rig.get("detector", {}), "backend": "pupil"}
+    (root / "rig_pupil.yaml").write_text(yaml.safe_dump(rig))
+    res = runner.invoke(app, ["markers", "track", str(root / "clip.avi"), "--rig", str(root / "rig_pupil.yaml"),
+                              "--out", str(root / "pupil.jsonl"), "--max-frames", "4"])
+    assert res.exit_code == 0, res.output
+    pupil = read_jsonl(root / "pupil.jsonl")
+    assert all(abs(a["boom_deg"] - b["boom_deg"]) < 0.1 for a, b in zip(recs, pupil, strict=True))
+    summary = json.loads((root / "pupil.summary.json").read_text())
+    assert summary["detector"]["backend"] == "pupil" and summary["detector"]["package"] == "pupil-apriltags"
 
 
 def test_cli_bad_inputs_one_line(folder, tmp_path):

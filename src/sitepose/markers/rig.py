@@ -13,7 +13,8 @@
     forward: right                # where the machine's forward points in the image: right or left
     reference: {tag: 10, tilt_deg: 0.0}   # optional upright tag on the house: gives the horizontal
     gravity_camera: [0.0, 1.0, 0.0]       # optional gravity direction in the camera frame (x right, y down, z fwd)
-    detector: {quad_decimate: 0, min_decision_margin: 20, roi_tracking: true, full_scan_every: 10}   # optional
+    detector: {backend: apriltag, quad_decimate: 0, min_decision_margin: 20, roi_tracking: true,
+               full_scan_every: 10}   # optional; backend: apriltag (apriltag-python) or pupil (pupil-apriltags)
     filter: {kind: kalman, accel_sigma_deg_s2: 30, max_gap_s: 0.5}   # optional
 
 A link angle is the inclination above the horizontal of the direction from the link's first listed tag to its
@@ -86,6 +87,7 @@ class _Reference(_Strict):
 
 
 class _Detector(_Strict):
+    backend: Literal["apriltag", "pupil"] = "apriltag"
     quad_decimate: float = Field(0.0, ge=0.0)
     quad_sigma: float = Field(0.0, ge=0.0)
     refine_edges: bool = True

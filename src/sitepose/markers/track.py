@@ -22,7 +22,7 @@ import numpy as np
 
 from sitepose.io.video import Frame
 from sitepose.markers.angles import FrameAngles, measure_links
-from sitepose.markers.detect import TagDetection, TagDetector, to_gray
+from sitepose.markers.detect import TagDetection, TagDetector, backend_info, to_gray
 from sitepose.markers.filter import AngleFilter
 from sitepose.markers.kinematics import GroundCalibration, pins_from_inclinations
 from sitepose.markers.rig import Rig
@@ -116,6 +116,7 @@ class TrackSummary:
         }
         if rig is not None:
             out["tags_never_seen"] = {int(t): name for t, name in rig.tag_ids.items() if not self.tag_frames.get(t)}
+            out["detector"] = backend_info(rig.detector.backend)
         return out
 
 
