@@ -28,7 +28,7 @@ from sitepose.lidar.workspace import process_update  # noqa: E402
 from sitepose.synthetic.lidar_scene import random_scene, simulate_update  # noqa: E402
 
 OUT = Path(__file__).parent / "results" / "lidar.json"
-STAGES = ("voxel", "ground", "cluster", "classify", "excavator", "targets_distances", "total")
+STAGES = ("ground", "voxel", "cluster", "classify", "excavator", "targets_distances", "total")
 
 
 def pin_one_core() -> str:

@@ -4,6 +4,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from typer.testing import CliRunner
 
 from sitepose.cli.main import app
@@ -236,3 +238,46 @@ def test_box_distance_and_fit_jacobian_against_direct_formulas():
     model = ex._CachedModel(pts, g, "bucket")
     np.testing.assert_allclose(model.fun(x), r0)
     assert model.jac(x) is model.j and model.jac(x + 1e-3).shape == jac.shape
+
+
+@given(st.lists(st.floats(0.0, 5.0), min_size=1, max_size=50), st.floats(0.01, 1.0))
+@settings(max_examples=30, deadline=None)
+def test_soft_l1_residuals_square_to_the_loss_and_differentiate(r, scale):
+    from sitepose.lidar.excavator import soft_l1_residuals
+
+    r = np.asarray(r)
+    rt, d = soft_l1_residuals(r, scale)
+    np.testing.assert_allclose(rt**2, 2 * scale**2 * (np.sqrt(1 + (r / scale) ** 2) - 1), rtol=1e-9, atol=1e-15)
+    h = 1e-7
+    fd = (soft_l1_residuals(r + h, scale)[0] - rt) / h
+    np.testing.assert_allclose(d, fd, rtol=1e-4, atol=1e-4)
+    assert np.all(d <= 1 + 1e-12) and np.all(d > 0)      # down-weights large distances, never up
+
+
+def test_fit_recovers_a_known_pose_and_keeps_the_joint_limits():
+    from sitepose.lidar import excavator as ex
+    from sitepose.lidar.machine_model import machine_boxes_batch
+
+    g = small_excavator()
+    truth = np.array([1.0, -2.0, 0.4, 0.9, 0.6, -1.4, -0.6])
+    # exact surface points: sample each box's faces
+    c, r, h, _ = machine_boxes_batch(g, np.array([[truth[0], truth[1], 0.0]]), truth[2],
+                                     np.array([[ex._wrap(truth[3] - truth[2]), *truth[4:]]]))
+    rng = np.random.default_rng(0)
+    pts = []
+    for cc, rr, hh in zip(c[0], r[0], h[0]):
+        u = rng.uniform(-1, 1, (80, 3))
+        axis = rng.integers(0, 3, 80)
+        u[np.arange(80), axis] = np.sign(u[np.arange(80), axis])
+        pts.append(cc + (u * hh) @ rr.T)
+    pts = np.concatenate(pts)
+    start = truth + np.array([0.15, -0.1, 0.05, 0.08, 0.06, -0.08, 0.1])
+    res = ex._fit(start, pts, g, "bucket", 60)
+    np.testing.assert_allclose(res.x, truth, atol=2e-3)
+    assert np.sqrt(np.mean(res.fun**2)) < 1e-3 and res.jac.shape == (len(pts), 7)
+    # a start outside the limits is pulled inside and the result stays within them
+    far = truth.copy()
+    far[5] = g.limits.upper_rad[2] + 1.0
+    res = ex._fit(far, pts, g, "bucket", 60)
+    lo, hi = np.asarray(g.limits.lower_rad[1:]), np.asarray(g.limits.upper_rad[1:])
+    assert np.all(res.x[4:] >= lo - 1e-9) and np.all(res.x[4:] <= hi + 1e-9)

@@ -168,3 +168,26 @@ def test_voxels_of_absurd_extents_and_tiny_clouds():
     np.testing.assert_array_equal(v.inverse, [0, 1, 1, 2, -1])
     one = voxel_downsample(np.ones((4, 3)), 0.1)
     assert len(one.points_m) == 1 and one.counts[0] == 4
+
+
+def test_ground_first_segmentation_matches_the_truth():
+    from sitepose.lidar.segment import segment_cloud
+    from sitepose.synthetic.lidar_scene import LABELS, random_scene, simulate_update
+
+    u = simulate_update(random_scene(5, n_excavators=2), rng=5, n_slices=3)
+    p = u.points_m
+    s = segment_cloud(p, seed=0)
+    ground = s.ground.inliers
+    assert np.mean(ground[u.labels == LABELS["ground"]]) > 0.95      # the rest is on slopes off the plane
+    assert np.mean(ground[u.labels == LABELS["excavator"]]) < 0.08   # track bottoms within 12 cm
+    # the voxels are exactly the voxel grid of the points above the ground, heights from the plane
+    ref = voxel_downsample(p[s.above], 0.1)
+    np.testing.assert_allclose(s.points_m, ref.points_m)
+    np.testing.assert_allclose(s.heights_m, s.points_m @ s.ground.normal - s.ground.offset_m)
+    assert np.all(s.heights_m > -0.3 - 0.1)
+    assert set(np.flatnonzero(~ground)) >= set(s.above) and len(s.ground_points_m) <= 120_000
+    assert abs(s.ground.offset_m) < 0.01 and s.ground.normal[2] > 0.9999      # the simulated ground is z = 0
+    assert set(s.timing_s) == {"ground", "voxel"}
+    # no ground: the falsy model with its reason
+    wall = np.c_[np.zeros(2000), np.random.default_rng(0).uniform(-5, 5, (2000, 2))]
+    assert not segment_cloud(wall) and "ground" in segment_cloud(wall).reason

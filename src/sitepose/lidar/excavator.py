@@ -18,6 +18,7 @@ Lundeen K.M. et al. (2016), Automation in Construction 65:51-64 (the kinematic c
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from types import SimpleNamespace
 
 import cv2
 import numpy as np
@@ -33,7 +34,7 @@ from sitepose.lidar.machine_model import (
     signed_distance_boxes,
 )
 
-__all__ = ["ExcavatorEstimate", "estimate_excavator", "ground_frame"]
+__all__ = ["ExcavatorEstimate", "estimate_excavator", "ground_frame", "soft_l1_residuals"]
 
 
 @dataclass(frozen=True)
@@ -139,12 +140,13 @@ class _CachedModel:
     def __init__(self, pts, geometry, tool):
         self.args = (pts, geometry, tool)
         self.x = None
+        self.r = None
         self.j = None
 
     def fun(self, x):
-        r, self.j = _residuals_and_jacobian(x, *self.args)
+        self.r, self.j = _residuals_and_jacobian(x, *self.args)
         self.x = x.copy()
-        return r
+        return self.r
 
     def jac(self, x):
         if self.x is not None and np.array_equal(x, self.x):
@@ -211,7 +213,7 @@ def _arm_plane_search(pts, geometry, center, theta):
 
 def estimate_excavator(points_m, geometry: MachineGeometry, ground_normal=(0, 0, 1), ground_offset_m: float = 0.0,
                        *, tool: str | None = None, scanner_xy_m=(0.0, 0.0), max_points: int = 200,
-                       max_nfev: int = 40,
+                       max_nfev: int = 20,
                        rng=None) -> ExcavatorEstimate:
     """Fit one machine's pose to its points (N, 3), scan frame; ``tool`` None tries bucket and gripper.
 
@@ -265,14 +267,20 @@ def estimate_excavator(points_m, geometry: MachineGeometry, ground_normal=(0, 0,
             x1[shift[0]] += shift[1]
             tried.append(_fit(x1, sub, geometry, "bucket", max_nfev))
         res = min(tried, key=lambda r: np.minimum(np.abs(r.fun), 0.3).mean())
+    res = _retry_tool_angle(res, sub, geometry, max_nfev)
     tl = "bucket"
     if tool != "bucket":
-        # Gripper or bucket: the gripper model at a few openings, started from the bucket fit.
-        cand = np.array([np.r_[res.x, o] for o in np.radians([15, 35, 55, 80])])
+        # Gripper or bucket: the gripper model at a few openings and tool angles (one jaw alone fits several),
+        # started from the bucket fit; the two best candidates are fitted (a tight fit can still hold a jaw on the
+        # wrong side, so the fit's rms cannot tell when the second is needed).
+        lo_k, hi_k = geometry.limits.lower_rad[3] + 1e-3, geometry.limits.upper_rad[3] - 1e-3
+        cand = np.array([np.r_[res.x[:6], np.clip(res.x[6] + dk, lo_k, hi_k), o]
+                         for dk in np.radians([0, -40, 40, -80]) for o in np.radians([15, 35, 55, 80])])
         costs = np.minimum(_residuals_batch(cand, sub, geometry, "gripper"), 0.3).mean(1)
         bucket_cost = np.minimum(np.abs(res.fun), 0.3).mean()
         if tool == "gripper" or costs.min() < bucket_cost:
-            res = _fit(cand[int(np.argmin(costs))], sub, geometry, "gripper", max_nfev)
+            fits = [_fit(cand[i], sub, geometry, "gripper", max_nfev) for i in np.argsort(costs, kind="stable")[:2]]
+            res = _retry_tool_angle(min(fits, key=_cost), sub, geometry, max_nfev, "gripper")
             tl = "gripper"
         if np.sqrt(np.mean(res.fun**2)) > 0.05:
             # A poor fit may be a gripper machine whose bucket fit went astray: the gripper from the first starts.
@@ -305,6 +313,25 @@ def estimate_excavator(points_m, geometry: MachineGeometry, ground_normal=(0, 0,
         end_effector_m=to_scan @ ee_g + o_g, gripper_opening_deg=float(np.degrees(opening)) if tl == "gripper"
         else None, tool=tl, end_effector_std_m=ee_std, rms_m=float(np.sqrt(np.mean(res.fun**2))),
         n_points=len(p), params=x)
+
+
+def _cost(r) -> float:
+    return float(np.minimum(np.abs(r.fun), 0.3).mean())
+
+
+def _retry_tool_angle(res, pts, geometry, max_nfev, tool="bucket"):
+    """The tool is the loosest part (a small, often shadowed link): if another tool angle over its range (and, for
+    the gripper, another opening), the rest held, scores better than the fit, refit from there and keep the better
+    of the two."""
+    lo, hi = geometry.limits.lower_rad[3], geometry.limits.upper_rad[3]
+    angles = np.linspace(lo, hi, 14)[1:-1]
+    openings = np.radians([15, 35, 55, 80]) if tool == "gripper" else [None]
+    cand = np.array([np.r_[res.x[:6], a, *([o] if o is not None else [])] for a in angles for o in openings])
+    costs = np.minimum(_residuals_batch(cand, pts, geometry, tool), 0.3).mean(1)
+    if costs.min() >= _cost(res):
+        return res
+    alt = _fit(cand[int(np.argmin(costs))], pts, geometry, tool, max_nfev)
+    return alt if _cost(alt) < _cost(res) else res
 
 
 def _uniform_subsample(pts, max_points, rng):
@@ -349,16 +376,56 @@ def _arm_heading(pg, center, body_top):
     return float(np.arctan2(np.sin(ang[near]).sum(), np.cos(ang[near]).sum()))
 
 
+_SOFT_L1_SCALE_M = 0.05
+
+
+def soft_l1_residuals(r: np.ndarray, scale_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Residuals ``sqrt(rho(r))`` whose squares are the soft-L1 loss ``rho = 2 s^2 (sqrt(1 + r^2 / s^2) - 1)``
+    of distances ``r >= 0``, and their derivative ``d/dr`` (-> 1 as r -> 0): least squares on them minimises the
+    robust cost exactly."""
+    z = np.sqrt(1 + (r / scale_m) ** 2)
+    return r * np.sqrt(2 / (1 + z)), np.sqrt((1 + z) / 2) / z       # z - 1 = (r/s)^2 / (z + 1): no cancellation
+
+
 def _fit(x0, pts, geometry, tool, max_nfev):
+    """Robust fit of the pose parameters ``x0`` (7, or 8 with the gripper opening) to the points.
+
+    Soft-L1 loss (scale 5 cm) and the joint limits, solved with MINPACK's Levenberg-Marquardt through
+    ``least_squares(method="lm")``: the loss enters as the residual transform ``sqrt(rho(r))`` (the same cost) and
+    the limits as ``x = lo + (hi - lo) (1 + sin u) / 2``, so the solver runs in compiled code (SciPy's bounded
+    "trf" spends twice the model's own time in Python per iteration on this 200 x 8 problem).
+    Returns ``x``, the raw residuals ``fun`` (N,) and Jacobian ``jac`` (N, P) at ``x``, and ``nfev``.
+    """
     grip = tool == "gripper"
-    lo = np.array([-np.inf, -np.inf, -np.inf, -np.inf, *geometry.limits.lower_rad[1:]] + ([0.0] if grip else []))
-    hi = np.array([np.inf, np.inf, np.inf, np.inf, *geometry.limits.upper_rad[1:]] + ([np.radians(120)] if grip
-                                                                                      else []))
-    x0 = np.clip(x0, lo + 1e-6, hi - 1e-6)
+    lo = np.array([*geometry.limits.lower_rad[1:], *([0.0] if grip else [])])
+    hi = np.array([*geometry.limits.upper_rad[1:], *([np.radians(120)] if grip else [])])
+    x0 = np.array(x0, float)
+    x0[4:] = np.clip(x0[4:], lo + 0.02 * (hi - lo), hi - 0.02 * (hi - lo))   # sin' vanishes at the limits
+    u0 = x0.copy()
+    u0[4:] = np.arcsin(2 * (x0[4:] - lo) / (hi - lo) - 1)
+    half = (hi - lo) / 2
     model = _CachedModel(pts, geometry, tool)
-    return least_squares(model.fun, x0, jac=model.jac, bounds=(lo, hi), loss="soft_l1", f_scale=0.05,
-                         max_nfev=max_nfev, xtol=1e-3, ftol=1e-3,
-                         x_scale=np.r_[0.5, 0.5, 0.3, 0.3, 0.2, 0.2, 0.3, [0.3] * grip])
+
+    def to_x(u):
+        x = u.copy()
+        x[4:] = lo + half * (1 + np.sin(u[4:]))
+        return x
+
+    def fun(u):
+        return soft_l1_residuals(model.fun(to_x(u)), _SOFT_L1_SCALE_M)[0]
+
+    def jac(u):
+        x = to_x(u)
+        r = model.fun(x) if model.x is None or not np.array_equal(x, model.x) else model.r
+        dx = np.ones(len(u))
+        dx[4:] = half * np.cos(u[4:])
+        return soft_l1_residuals(r, _SOFT_L1_SCALE_M)[1][:, None] * model.jac(x) * dx
+
+    res = least_squares(fun, u0, jac=jac, method="lm", max_nfev=max_nfev, xtol=1e-4, ftol=1e-4,
+                        x_scale=np.r_[0.5, 0.5, 0.3, 0.3, 0.2, 0.2, 0.3, [0.3] * grip])
+    x = to_x(res.x)
+    r = model.fun(x) if not np.array_equal(x, model.x) else model.r
+    return SimpleNamespace(x=x, fun=r, jac=model.jac(x), nfev=res.nfev)
 
 
 def _shift(x, i, eps, tool):

@@ -185,11 +185,13 @@ def _no_ground(n: int, method: str, reason: str) -> GroundModel:
 
 
 def ground_ransac(points_m, *, threshold_m: float = 0.12, iterations: int = 200, max_tilt_deg: float = 25.0,
-                  min_inliers: int = 50, sample_size: int = 4000, rng=None) -> GroundModel:
+                  min_inliers: int = 50, sample_size: int = 4000, refine_size: int = 20000,
+                  rng=None) -> GroundModel:
     """Dominant near-horizontal plane by RANSAC, refined by least squares on its inliers.
 
-    Hypotheses are drawn all at once and scored on a random subsample (vectorised); planes tilted more than
-    ``max_tilt_deg`` from horizontal are rejected. Normal points up.
+    Hypotheses are drawn all at once and scored on a random subsample of ``sample_size`` points (vectorised);
+    planes tilted more than ``max_tilt_deg`` from horizontal are rejected; the refinement uses the inliers among
+    ``refine_size`` random points (so a raw 324,000-point update costs about as much as its voxels). Normal up.
     """
     p = validate_points(points_m)
     n = len(p)
@@ -197,6 +199,7 @@ def ground_ransac(points_m, *, threshold_m: float = 0.12, iterations: int = 200,
         return _no_ground(n, "ransac", f"ground: need at least 3 points, got {n}")
     rng = np.random.default_rng(rng)
     sub = p[rng.choice(n, min(n, sample_size), replace=False)] if n > sample_size else p
+    ref = p[rng.choice(n, refine_size, replace=False)] if n > refine_size else p
     tri = sub[rng.integers(0, len(sub), (iterations, 3))]
     nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     norm = np.linalg.norm(nrm, axis=1)
@@ -208,14 +211,17 @@ def ground_ransac(points_m, *, threshold_m: float = 0.12, iterations: int = 200,
     nrm, off = nrm[flat], off[flat]
     if len(nrm) == 0:
         return _no_ground(n, "ransac", "ground: no near-horizontal plane among the RANSAC samples")
-    score = (np.abs(sub @ nrm.T - off) < threshold_m).sum(0)
-    best = int(np.argmax(score))
+    # Preemptive scoring: every hypothesis on the first 500 sample points, the best 20 on all of them.
+    pre = (np.abs(sub[:500] @ nrm.T - off) < threshold_m).sum(0)
+    top = np.argsort(-pre, kind="stable")[:20]
+    score = (np.abs(sub @ nrm[top].T - off[top]) < threshold_m).sum(0)
+    best = int(top[np.argmax(score)])
     normal, offset = nrm[best], off[best]
     for _ in range(2):        # least-squares refinement on the inliers (SVD of the centred inliers)
-        inl = np.abs(p @ normal - offset) < threshold_m
+        inl = np.abs(ref @ normal - offset) < threshold_m
         if inl.sum() < 3:
             break
-        normal, offset = plane_fit(p[inl])
+        normal, offset = plane_fit(ref[inl])
     h = p @ normal - offset
     inl = np.abs(h) < threshold_m
     if inl.sum() < min_inliers or normal[2] < np.cos(np.radians(max_tilt_deg)):

@@ -10,9 +10,9 @@ from importlib import resources
 
 import numpy as np
 
-from sitepose.lidar.classify import CLASSES, cluster_descriptors, train_classifier
+from sitepose.lidar.classify import CLASSES, FEATURE_NAMES, cluster_descriptors, train_classifier
 from sitepose.lidar.clusters import euclidean_clusters
-from sitepose.lidar.ground import ground_ransac, voxel_downsample
+from sitepose.lidar.segment import segment_cloud
 
 __all__ = ["TRUTH_TO_CLASS", "build_training_set", "confusion_matrix", "scan_clusters"]
 
@@ -23,17 +23,19 @@ TRUTH_TO_CLASS = np.array([CLASSES.index("other"), CLASSES.index("scanner"), CLA
 
 def scan_clusters(points_m, point_labels, voxel_m=0.1, seed=0):
     """Descriptors (K, 13) and truth classes (K,) of the clusters of one labelled scan, as the pipeline cuts them."""
-    vox = voxel_downsample(points_m, voxel_m)
-    nv = len(vox.points_m)
-    ok = vox.inverse >= 0
-    votes = np.bincount(vox.inverse[ok] * 5 + np.asarray(point_labels)[ok], minlength=nv * 5).reshape(nv, 5)
+    p = np.asarray(points_m, float)
+    ok = np.isfinite(p).all(1)
+    seg = segment_cloud(p[ok], voxel_m=voxel_m, seed=seed)
+    if not seg:
+        return np.zeros((0, len(FEATURE_NAMES))), np.zeros(0, int)
+    nv = len(seg.points_m)
+    point_class = np.asarray(point_labels)[ok][seg.above]
+    votes = np.bincount(seg.voxels.inverse * 5 + point_class, minlength=nv * 5).reshape(nv, 5)
     vlab = votes.argmax(1)
-    ground = ground_ransac(vox.points_m, rng=seed)
-    rest = np.flatnonzero(~ground.inliers & (ground.heights_m > -0.3))
-    labels = euclidean_clusters(vox.points_m[rest], 0.15, 5)
+    labels = euclidean_clusters(seg.points_m, 0.15, 5)
     k = int(labels.max()) + 1 if len(labels) else 0
-    feats = cluster_descriptors(vox.points_m[rest], ground.heights_m[rest], labels, k)
-    cls = np.array([np.bincount(TRUTH_TO_CLASS[vlab[rest[labels == c]]], minlength=len(CLASSES)).argmax()
+    feats = cluster_descriptors(seg.points_m, seg.heights_m, labels, k)
+    cls = np.array([np.bincount(TRUTH_TO_CLASS[vlab[labels == c]], minlength=len(CLASSES)).argmax()
                     for c in range(k)], int)
     return feats, cls
 

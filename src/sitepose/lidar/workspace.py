@@ -22,17 +22,10 @@ from sitepose.lidar.classify import CLASSES, cluster_descriptors, load_classifie
 from sitepose.lidar.clusters import ClusterTracker, euclidean_clusters
 from sitepose.lidar.excavator import ExcavatorEstimate, body_boxes, estimate_excavator
 from sitepose.lidar.gate import SmoothMotionGate
-from sitepose.lidar.ground import (
-    GroundModel,
-    finite_rows,
-    ground_nonflat,
-    ground_ransac,
-    plane_fit,
-    validate_points,
-    voxel_downsample,
-)
+from sitepose.lidar.ground import GroundModel, finite_rows, plane_fit, validate_points
 from sitepose.lidar.machine_model import default_machine, signed_distance_boxes
 from sitepose.lidar.objects import estimate_target, point_to_points
+from sitepose.lidar.segment import segment_cloud
 
 __all__ = ["SEGMENT_CLASSES", "WorkspaceConfig", "WorkspaceTracker", "WorkspaceUpdate", "local_plane",
            "process_update"]
@@ -122,45 +115,34 @@ def process_update(points, config: WorkspaceConfig | None = None, *, update: int
     n = len(p)
     if n == 0:
         return _empty(update, 0, dropped, "empty cloud: no finite points")
-    vox = voxel_downsample(p, cfg.voxel_m, finite=False)
-    v = vox.points_m
-    timing["voxel"] = time.perf_counter() - t0
+    seg_ = segment_cloud(p, voxel_m=cfg.voxel_m, method=cfg.ground, threshold_m=cfg.ground_threshold_m,
+                         seed=cfg.seed)
+    if not seg_:
+        return _empty(update, n, dropped, seg_.reason, {"total": time.perf_counter() - t0}, seg_)
+    timing.update(seg_.timing_s)
     t = time.perf_counter()
-    if cfg.ground == "nonflat":
-        ground = ground_nonflat(v, threshold_m=cfg.ground_threshold_m)
-    elif cfg.ground == "ransac":
-        ground = ground_ransac(v, threshold_m=cfg.ground_threshold_m, rng=cfg.seed)
-    else:
-        raise InputError(f"ground: must be 'ransac' or 'nonflat', got {cfg.ground!r}")
-    timing["ground"] = time.perf_counter() - t
-    if not ground:
-        return _empty(update, n, dropped, ground.reason, timing, ground)
-    t = time.perf_counter()
-    heights = ground.heights_m
-    rest = np.flatnonzero(~ground.inliers & (heights > -0.3))
+    ground, v, heights = seg_.ground, seg_.points_m, seg_.heights_m
     vseg = np.full(len(v), _SEG["unclustered"], np.int8)
-    vseg[ground.inliers] = _SEG["ground"]
-    labels = euclidean_clusters(v[rest], cfg.cluster_tolerance_m, cfg.min_cluster_voxels)
+    labels = euclidean_clusters(v, cfg.cluster_tolerance_m, cfg.min_cluster_voxels)
     k = int(labels.max()) + 1 if len(labels) else 0
     timing["cluster"] = time.perf_counter() - t
     t = time.perf_counter()
     cls = np.zeros(k, int)
     if k:
-        feats = cluster_descriptors(v[rest], heights[rest], labels, k, cfg.scanner_xy_m)
+        feats = cluster_descriptors(v, heights, labels, k, cfg.scanner_xy_m)
         cls = classifier.predict(feats)
         bottom = feats[:, 10]
         g = cfg.geometry
-        labels, cls = _merge_fragments(v[rest], labels, cls, bottom,
-                                       g.boom_foot_x_m + g.boom_m + g.stick_m + g.bucket_m)
+        labels, cls = _merge_fragments(v, labels, cls, bottom, g.boom_foot_x_m + g.boom_m + g.stick_m + g.bucket_m)
     for c in range(len(CLASSES)):
-        vseg[rest[np.isin(labels, np.flatnonzero(cls == c))]] = _SEG[CLASSES[c]]
+        vseg[np.isin(labels, np.flatnonzero(cls == c))] = _SEG[CLASSES[c]]
     timing["classify"] = time.perf_counter() - t
     t = time.perf_counter()
-    ground_pts = v[ground.inliers]
+    ground_pts = seg_.ground_points_m
     fallback = (ground.normal, ground.offset_m)
     excavators, bases, excavator_points, rejected = [], [], [], []
     for c in np.flatnonzero(cls == CLASSES.index("excavator")):
-        pts = v[rest[labels == c]]
+        pts = v[labels == c]
         if len(pts) < cfg.min_excavator_voxels:
             continue
         normal, offset = local_plane(ground_pts, pts[:, :2].mean(0), 6.0, fallback)
@@ -178,7 +160,7 @@ def process_update(points, config: WorkspaceConfig | None = None, *, update: int
     t = time.perf_counter()
     targets = []
     for c in np.flatnonzero(cls == CLASSES.index("target")):
-        idx = rest[labels == c]
+        idx = labels == c
         pts = v[idx]
         if len(pts) < 3 or heights[idx].min() > 0.3:
             continue
@@ -200,8 +182,11 @@ def process_update(points, config: WorkspaceConfig | None = None, *, update: int
     timing["total"] = time.perf_counter() - t0
     seg = None
     if with_segments:
+        raw = np.full(n, _SEG["unclustered"], np.int8)
+        raw[ground.inliers] = _SEG["ground"]
+        raw[seg_.above] = vseg[seg_.voxels.inverse]
         seg = np.full(len(finite), _SEG["unclustered"], np.int8)
-        seg[np.flatnonzero(finite)] = vseg[vox.inverse]
+        seg[np.flatnonzero(finite)] = raw
     reason = "" if excavators else "no excavator found"
     clusters = {"excavator_points": excavator_points, "target_points": [pts for _, pts in targets],
                 "ground_points": ground_pts, "planes": [(nr, of) for _, nr, of in excavators]}
@@ -213,54 +198,78 @@ def process_update(points, config: WorkspaceConfig | None = None, *, update: int
 def _merge_fragments(points, labels, cls, bottom, reach_m: float = 5.5):
     """Clusters above the ground within 1 m of an excavator cluster are parts of it (a tool cut off by occlusion).
 
-    Returns new (labels, classes): each fragment takes the label of the nearest excavator cluster.
+    Returns new (labels, classes): each fragment takes the label of the nearest excavator cluster; excavator pieces
+    within 0.8 m of each other form one machine (the largest piece's label); a smaller piece within arm's reach of
+    a larger one's centre is its arm or tool. Merged clusters get class -1. Works on a cluster-to-cluster map, so
+    each step costs the points involved, not the whole cloud.
     """
-    exc = np.flatnonzero(cls == CLASSES.index("excavator"))
+    exc_cls, scanner_cls = CLASSES.index("excavator"), CLASSES.index("scanner")
+    exc = np.flatnonzero(cls == exc_cls)
     if not len(exc):
         return labels, cls
-    cls, labels = cls.copy(), labels.copy()
-    member = np.flatnonzero(np.isin(labels, exc))
-    tree = cKDTree(points[member])
-    frag = np.flatnonzero((cls != CLASSES.index("excavator")) & (cls != CLASSES.index("scanner")) & (bottom > 0.25))
+    cls = cls.copy()
+    k = len(cls)
+    owner = np.arange(k)                                   # cluster -> the cluster it was merged into
+    clustered = np.flatnonzero(labels >= 0)
+    by_label = clustered[np.argsort(labels[clustered], kind="stable")]
+    bounds = np.searchsorted(labels[by_label], np.arange(k + 1))
+
+    def members(c):
+        return by_label[bounds[c]:bounds[c + 1]]
+
+    exc_members = np.concatenate([members(c) for c in exc])
+    tree = cKDTree(points[exc_members])
+    frag = np.flatnonzero((cls != exc_cls) & (cls != scanner_cls) & (bottom > 0.25))
     if len(frag):
         # All fragments' points in one query; each fragment takes the label of the excavator point nearest to
-        # any of its points (its first such point on ties), as a loop over fragments would.
-        sel = np.flatnonzero(np.isin(labels, frag))
+        # any of its points (its first such point on ties).
+        sel = np.concatenate([members(c) for c in frag])
         d, j = tree.query(points[sel], distance_upper_bound=1.0)
         ok = np.isfinite(d)
         sel, d, j = sel[ok], d[ok], j[ok]
         lab = labels[sel]
         first = np.lexsort((d, lab))                       # stable: by fragment, then distance, then index
         starts = first[np.r_[True, lab[first][1:] != lab[first][:-1]]] if len(first) else first
-        new = labels[member[j[starts]]]
-        for c, target in zip(lab[starts], new):
-            labels[labels == c] = target
-            cls[c] = -1
-    # Pieces of one machine split by occlusion shadows: excavator clusters within 0.8 m form one machine.
-    exc = list(np.flatnonzero(cls == CLASSES.index("excavator")))
-    trees = {c: cKDTree(points[labels == c]) for c in exc}
+        owner[lab[starts]] = labels[exc_members[j[starts]]]
+        cls[lab[starts]] = -1
+    # Pieces of one machine split by occlusion shadows: excavator clusters within 0.8 m of each other (a chain)
+    # form one machine, labelled by its largest piece.
+    size = np.bincount(owner[labels[clustered]], minlength=k)
+    pts = {c: points[members(c)] for c in exc}
+    lo = {c: pts[c].min(0) for c in exc}
+    hi = {c: pts[c].max(0) for c in exc}
+    group = {c: c for c in exc}
     for i, a in enumerate(exc):
         for b in exc[i + 1:]:
-            if cls[a] < 0 or cls[b] < 0:
-                continue
-            d, _ = trees[b].query(trees[a].data, distance_upper_bound=0.8)
-            if np.isfinite(d).any():
-                keep, drop = (a, b) if trees[a].n >= trees[b].n else (b, a)
-                labels[labels == drop] = keep
-                cls[drop] = -1
-                trees[keep] = cKDTree(points[labels == keep])
+            ga, gb = group[a], group[b]
+            if ga == gb or np.linalg.norm(np.maximum(np.maximum(lo[a] - hi[b], lo[b] - hi[a]), 0.0)) > 0.8:
+                continue                                   # already one machine, or bounding boxes too far apart
+            small, large = (a, b) if len(pts[a]) <= len(pts[b]) else (b, a)
+            if np.isfinite(cKDTree(pts[large]).query(pts[small], distance_upper_bound=0.8)[0]).any():
+                keep, drop = (ga, gb) if size[ga] >= size[gb] else (gb, ga)
+                for c in exc:
+                    if group[c] == drop:
+                        group[c] = keep
+                size[keep] += size[drop]
+                size[drop] = 0
+    for c in exc:
+        if group[c] != c:
+            owner[c] = group[c]
+            cls[c] = -1
+    owner = owner[owner]                                   # fragments of merged pieces follow their machine
     # A smaller excavator piece within arm's reach of a larger one's centre is its arm or tool.
-    exc = list(np.flatnonzero(cls == CLASSES.index("excavator")))
-    sizes = {c: int(np.sum(labels == c)) for c in exc}
-    cent = {c: points[labels == c, :2].mean(0) for c in exc}
-    for c in sorted(exc, key=lambda c: sizes[c]):
-        bigger = [b for b in exc if sizes[b] > sizes[c] and cls[b] >= 0
-                  and np.hypot(*(cent[b] - cent[c])) <= reach_m]
+    exc = np.flatnonzero(cls == exc_cls)
+    mapped = owner[labels[clustered]]
+    cent = {c: points[clustered[mapped == c], :2].mean(0) for c in exc}
+    for c in sorted(exc, key=lambda c: size[c]):
+        bigger = [b for b in exc if size[b] > size[c] and cls[b] >= 0 and np.hypot(*(cent[b] - cent[c])) <= reach_m]
         if bigger:
             b = min(bigger, key=lambda b: np.hypot(*(cent[b] - cent[c])))
-            labels[labels == c] = b
+            owner[owner == c] = b
             cls[c] = -1
-    return labels, cls
+    out = labels.copy()
+    out[clustered] = owner[labels[clustered]]
+    return out, cls
 
 
 @dataclass
