@@ -186,3 +186,44 @@ def test_cli_evaluate_and_train(tmp_path):
 
 def test_default_model_is_shipped_small():
     assert DEFAULT_MODEL.is_file() and DEFAULT_MODEL.stat().st_size < 8_000_000
+
+
+def _tiny_model(seed: int = 0) -> KeypointModel:
+    torch.manual_seed(seed)
+    return KeypointModel(StackedHourglass(TINY).eval())
+
+
+def test_flip_test_makes_keypoints_mirror_exactly():
+    # Averaging a crop's heatmaps with its mirror's makes the prediction equivariant to a left-right flip of the
+    # image; a single pass of an (untrained) network is not.
+    rng = np.random.default_rng(0)
+    img = cv2.GaussianBlur(rng.integers(0, 255, (96, 120, 3), dtype=np.uint8), (0, 0), 2.0)
+    box = np.array([20.0, 15.0, 60.0, 50.0])
+    mirrored_box = np.array([120 - 20.0 - 60.0, 15.0, 60.0, 50.0])
+
+    def mirror(p):
+        return np.column_stack([120 - 1 - p[:, 0], p[:, 1]])
+
+    gaps = {}
+    for flip in (True, False):
+        pred = Predictor(_tiny_model(), flip_test=flip)
+        p1, c1 = pred.keypoints(img, [box])
+        p2, c2 = pred.keypoints(np.ascontiguousarray(img[:, ::-1]), [mirrored_box])
+        gaps[flip] = np.abs(mirror(p1[0]) - p2[0]).max()
+        if flip:
+            np.testing.assert_allclose(c1, c2, atol=1e-5)
+    assert gaps[True] < 1e-3 and gaps[False] > gaps[True]
+
+
+def test_duplicate_detections_of_one_machine_are_merged():
+    from sitepose.keypoints.predict import Detection
+
+    pred = Predictor(_tiny_model(), min_confidence=0.0)
+    img = np.full((64, 64, 3), 100, np.uint8)
+    box = np.array([10.0, 10.0, 40.0, 40.0])
+    pred.detect = lambda image: [Detection(box, 0.9), Detection(box + [1, 0, 0, 0], 0.8),
+                                 Detection(np.array([30.0, 30.0, 20.0, 20.0]), 0.7)]
+    out = pred.predict(img)
+    assert [round(m.score, 1) for m in out] == [0.9, 0.7]  # the near copy of the first box is dropped
+    pred.duplicate_dist = 0.0
+    assert len(pred.predict(img)) == 3

@@ -20,7 +20,7 @@ def _threads(n: int) -> None:
 @app.command()
 def train(data: list[Path] = typer.Option(..., "--data", help="COCO keypoints folder(s) from `sitepose synth images`."),
           out: Path = typer.Option(..., "--out", help="Model file to write (.pt)."),
-          config: str = typer.Option("compact", help="Keypoint network: compact, paper or tiny."),
+          config: str = typer.Option("compact", help="Keypoint network: compact, wide, paper or tiny."),
           parts: str = typer.Option("keypoints,detector,lifting", help="What to train (comma list)."),
           steps: int = typer.Option(3000, help="Keypoint-network steps."),
           detector_steps: int = typer.Option(1500, help="Detector steps."),

@@ -56,12 +56,14 @@ class HourglassConfig:
 CONFIGS = {
     "paper": HourglassConfig("paper", n_stacks=4, channels=256, input_px=256, depth=4, sigma_px=1.0),
     "compact": HourglassConfig("compact"),
+    "wide": HourglassConfig("wide", n_stacks=2, channels=64, input_px=128, depth=3, sigma_px=1.5),
     "tiny": HourglassConfig("tiny", n_stacks=1, channels=16, input_px=64, depth=2, sigma_px=1.5),
 }
 
 
 def get_config(name: str) -> HourglassConfig:
-    """One of the named configurations: ``paper`` (the study's 4 stacks), ``compact`` (default), ``tiny`` (tests)."""
+    """One of the named configurations: ``paper`` (the study's 4 stacks), ``compact`` (2 x 32), ``wide`` (2 x 64,
+    the same input and heatmaps as compact), ``tiny`` (tests)."""
     if name not in CONFIGS:
         raise InputError(f"config: must be one of {sorted(CONFIGS)}, got {name!r}")
     return CONFIGS[name]

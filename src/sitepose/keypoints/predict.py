@@ -99,14 +99,23 @@ class Predictor:
     Parameters
     ----------
     model : a loaded :class:`KeypointModel`.
-    det_threshold : detector peak score needed to report a machine.
+    det_threshold : detector peak score needed to report a machine (0.15, chosen on the validation sets; most
+        false peaks are then removed by ``min_confidence``).
     min_confidence : mean keypoint confidence below which a detection is dropped as no excavator.
+    flip_test : also run the detector's image and each crop mirrored left-right and fuse the two outputs, flipped
+        back: keypoint heatmaps and box sizes are averaged, the centre heatmap takes the larger value (a peak
+        either view sees is kept). The four keypoints have no left/right pair, so no channels are swapped.
+    duplicate_dist : two detections whose keypoints lie within this mean distance (fraction of the larger box's
+        longer side) of each other are one machine: the lower-scored one is dropped.
     """
 
-    def __init__(self, model: KeypointModel, det_threshold: float = 0.3, min_confidence: float = 0.15) -> None:
+    def __init__(self, model: KeypointModel, det_threshold: float = 0.15, min_confidence: float = 0.15,
+                 flip_test: bool = True, duplicate_dist: float = 0.1) -> None:
         self.model = model
         self.det_threshold = det_threshold
         self.min_confidence = min_confidence
+        self.flip_test = flip_test
+        self.duplicate_dist = duplicate_dist
 
     def detect(self, image: np.ndarray) -> list[Detection]:
         """Machine boxes; without a detector in the model, the whole image is one box."""
@@ -120,7 +129,12 @@ class Predictor:
         m = letterbox_transform(w, h, s)
         x = cv2.warpAffine(image, m, (s, s), flags=cv2.INTER_AREA, borderValue=(114, 114, 114))
         with torch.no_grad():
-            out = self.model.detector(_to_tensor([x]))[0, -1].numpy()
+            if self.flip_test:
+                both = self.model.detector(_to_tensor([x, x[:, ::-1]]))[:, -1].numpy()
+                out = 0.5 * (both[0] + both[1, :, :, ::-1])
+                out[0] = np.maximum(both[0, 0], both[1, 0, :, ::-1])  # keep every peak either view sees
+            else:
+                out = self.model.detector(_to_tensor([x]))[0, -1].numpy()
         return decode_detections(out, m, s, self.det_threshold)
 
     def keypoints(self, image: np.ndarray, boxes: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
@@ -135,8 +149,12 @@ class Predictor:
             m = crop_transform(c, side, s)
             crops.append(cv2.warpAffine(image, m, (s, s), flags=cv2.INTER_LINEAR, borderValue=(114, 114, 114)))
             affines.append(m)
+        batch = crops + [c[:, ::-1] for c in crops] if self.flip_test else crops
         with torch.no_grad():
-            heat = self.model.keypoints(_to_tensor(crops))[:, -1].numpy()
+            heat = self.model.keypoints(_to_tensor(batch))[:, -1].numpy()
+        if self.flip_test:
+            # A mirrored crop's heatmap mirrored back lies on the same pixel grid (pixel-centre convention).
+            heat = 0.5 * (heat[:len(crops)] + heat[len(crops):, :, :, ::-1])
         pts, conf = decode_heatmaps(heat)
         from_hm = invert_affine(heatmap_from_input(s, hm))
         out = np.stack([transform_points(invert_affine(m), transform_points(from_hm, p))
@@ -153,9 +171,14 @@ class Predictor:
         dets = self.detect(image)
         pts, conf = self.keypoints(image, [d.bbox_px for d in dets])
         results = []
-        for d, p, c in zip(dets, pts, conf, strict=True):
+        kept: list[tuple[np.ndarray, float]] = []
+        for d, p, c in zip(dets, pts, conf, strict=True):  # detections come best score first
             if c.mean() < self.min_confidence:
                 continue
+            side = max(d.bbox_px[2], d.bbox_px[3])
+            if any(np.linalg.norm(p - q, axis=1).mean() < self.duplicate_dist * max(side, s) for q, s in kept):
+                continue
+            kept.append((p, side))
             joints = lifted = None
             info: dict = {}
             if camera is not None and world_from_camera is not None and geometry is not None:
