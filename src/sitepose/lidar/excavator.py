@@ -266,7 +266,9 @@ def estimate_excavator(points_m, geometry: MachineGeometry, ground_normal=(0, 0,
             x1 = res.x.copy()
             x1[shift[0]] += shift[1]
             tried.append(_fit(x1, sub, geometry, "bucket", max_nfev))
-        res = min(tried, key=lambda r: np.minimum(np.abs(r.fun), 0.3).mean())
+            if np.sqrt(np.mean(tried[-1].fun**2)) < 0.05:
+                break
+        res = min(tried, key=_cost)
     res = _retry_tool_angle(res, sub, geometry, max_nfev)
     tl = "bucket"
     if tool != "bucket":
