@@ -1,6 +1,7 @@
 """Marker-based arm monitoring: AprilTag pairs on the links, link inclinations, pins and tip depth.
 
-``pupil_apriltags`` is imported only by :mod:`sitepose.markers.detect`, and only when a detector is built.
+The AprilTag bindings (``apriltag``, ``pupil_apriltags``) are imported only by :mod:`sitepose.markers.detect`,
+and only when a detector is built.
 """
 
 from sitepose.markers.angles import FrameAngles, LinkAngle, measure_links

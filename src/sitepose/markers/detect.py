@@ -6,8 +6,9 @@ AprilRobotics' own binding, bundling libapriltag 3.4.5; backend ``"apriltag"``, 
 newer library because it is the one that reproduces the official test images (all 8 coordinates of all 47 tags
 within 1e-4 px, where 3.1.0 leaves two corners 0.106 and 0.139 px away: it drops only adjacent duplicate boundary
 points before fitting the quad's lines, fixed upstream by "Stop adding duplicate points to the clusters",
-AprilRobotics/apriltag PR #308) and because its edge refinement is unbiased (PR #346): on rendered tags with exact
-corners its mean corner error is about a third of 3.1.0's (``benchmarks/markers.py``), at the same speed.
+AprilRobotics/apriltag PR #308) and because its edge refinement is unbiased (PR #346): a sharp synthetic tag's
+corners land within 0.001 px (3.1.0: 0.2 px), and on rendered frames with exact corners its mean corner error is
+about two thirds of 3.1.0's (0.036 against 0.057 px at 1280x720), at the same speed (``benchmarks/markers.py``).
 
 The C library reports corners with pixel (0, 0) at the top-left corner of the top-left pixel; OpenCV (and the rest
 of sitepose) puts pixel centres on integers, so every corner is shifted by -0.5 px here, once.
