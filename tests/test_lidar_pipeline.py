@@ -281,3 +281,20 @@ def test_fit_recovers_a_known_pose_and_keeps_the_joint_limits():
     res = ex._fit(far, pts, g, "bucket", 60)
     lo, hi = np.asarray(g.limits.lower_rad[1:]), np.asarray(g.limits.upper_rad[1:])
     assert np.all(res.x[4:] >= lo - 1e-9) and np.all(res.x[4:] <= hi + 1e-9)
+
+
+def test_scan_process_keeps_what_it_wrote_when_the_stream_dies(tmp_path, monkeypatch, two_machines):
+    import json
+
+    import sitepose.lidar.io as lio
+
+    def dying(path, topic=None):
+        yield lio.CloudUpdate(0, "a", 0.0, two_machines.points_m)
+        raise RuntimeError("sensor unplugged")
+
+    monkeypatch.setattr(lio, "read_updates", dying)
+    out = tmp_path / "ws.json"
+    res = CliRunner().invoke(app, ["scan", "process", str(tmp_path), "--out", str(out)])
+    assert res.exit_code != 0
+    ups = json.loads(out.read_text())["updates"]
+    assert len(ups) == 1 and len(ups[0]["excavators"]) == 2

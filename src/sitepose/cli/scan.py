@@ -66,6 +66,7 @@ def process(
                         last_good = (cu.points_m, res)
                     if recorder is not None and res.ground is not None:
                         recorder.add(cu.t_s, cu.points_m, res)
+            write_json_atomic(out, {"updates": updates})       # after every update: a crash loses none of them
             bar.advance(task)
     if recorder is not None:
         recorder.close()

@@ -21,7 +21,7 @@ __all__ = ["BELOW_GROUND_M", "Segmentation", "segment_cloud"]
 # Points this far below the ground surface are multipath or noise: neither ground nor objects.
 BELOW_GROUND_M = -0.3
 # Ground points kept for the local planes under machines and end effectors (an even stride through the cloud).
-_GROUND_SAMPLE = 60_000
+_GROUND_SAMPLE = 30_000
 
 
 @dataclass(frozen=True)
