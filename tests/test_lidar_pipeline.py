@@ -235,9 +235,6 @@ def test_box_distance_and_fit_jacobian_against_direct_formulas():
     fd = np.stack([(ex._residuals(x + 1e-4 * e, pts, g, "bucket") - r0) / 1e-4 for e in np.eye(len(x))], 1)
     agree = np.isclose(jac, fd, atol=1e-6).all(1)
     assert agree.mean() > 0.95            # differs only where a point's nearest box switches within the step
-    model = ex._CachedModel(pts, g, "bucket")
-    np.testing.assert_allclose(model.fun(x), r0)
-    assert model.jac(x) is model.j and model.jac(x + 1e-3).shape == jac.shape
 
 
 @given(st.lists(st.floats(0.0, 5.0), min_size=1, max_size=50), st.floats(0.01, 1.0))
@@ -298,3 +295,27 @@ def test_scan_process_keeps_what_it_wrote_when_the_stream_dies(tmp_path, monkeyp
     assert res.exit_code != 0
     ups = json.loads(out.read_text())["updates"]
     assert len(ups) == 1 and len(ups[0]["excavators"]) == 2
+
+
+@pytest.mark.parametrize("tool", ["bucket", "gripper"])
+def test_batched_end_effectors_equal_the_single_pose_function(tool):
+    from sitepose.lidar import excavator as ex
+    from sitepose.lidar.machine_model import end_effector_point
+
+    g = small_excavator()
+    rng = np.random.default_rng(3)
+    xs = np.c_[rng.normal(0, 5, (6, 2)), rng.uniform(-3, 3, (6, 2)), g.limits.sample(6, rng)[:, 1:],
+               rng.uniform(0.2, 1.5, 6)]
+    if tool == "bucket":
+        xs = xs[:, :7]
+    batch = ex._end_effectors(g, xs, tool)
+    for x, ee in zip(xs, batch):
+        base, psi, q = ex._q(x)
+        np.testing.assert_allclose(ee, end_effector_point(g, base, psi, q, tool, x[7] if tool == "gripper" else 0.0),
+                                   atol=1e-12)
+    grid = ex._tool_grid(xs[0], [0.1, 0.2], [0.3, 0.4, 0.5] if tool == "gripper" else None)
+    assert grid.shape == ((6 if tool == "gripper" else 2), 8 if tool == "gripper" else 7)
+    np.testing.assert_allclose(grid[:, :6], np.broadcast_to(xs[0, :6], (len(grid), 6)))
+    if tool == "gripper":
+        np.testing.assert_allclose(grid[:, 6:], [[0.1, 0.3], [0.1, 0.4], [0.1, 0.5], [0.2, 0.3], [0.2, 0.4],
+                                                 [0.2, 0.5]])

@@ -129,31 +129,6 @@ def _residuals_and_jacobian(x, pts, geometry, tool):
     return r0, ((d[1:, near, idx] - r0) / eps).T
 
 
-def _jacobian(x, pts, geometry, tool):
-    return _residuals_and_jacobian(x, pts, geometry, tool)[1]
-
-
-class _CachedModel:
-    """``fun`` and ``jac`` for least_squares sharing one batched evaluation: the solver asks for the Jacobian at
-    the point whose residuals it has just evaluated, so ``fun`` computes both and ``jac`` reuses them."""
-
-    def __init__(self, pts, geometry, tool):
-        self.args = (pts, geometry, tool)
-        self.x = None
-        self.r = None
-        self.j = None
-
-    def fun(self, x):
-        self.r, self.j = _residuals_and_jacobian(x, *self.args)
-        self.x = x.copy()
-        return self.r
-
-    def jac(self, x):
-        if self.x is not None and np.array_equal(x, self.x):
-            return self.j
-        return _jacobian(x, *self.args)
-
-
 def _arm_plane_search(pts, geometry, center, theta):
     """Coarse grid over (boom, stick, bucket): mean distance of arm points to the three link segments, 2D."""
     b = geometry.body or {}
@@ -213,7 +188,7 @@ def _arm_plane_search(pts, geometry, center, theta):
 
 def estimate_excavator(points_m, geometry: MachineGeometry, ground_normal=(0, 0, 1), ground_offset_m: float = 0.0,
                        *, tool: str | None = None, scanner_xy_m=(0.0, 0.0), max_points: int = 200,
-                       max_nfev: int = 20,
+                       max_nfev: int = 12,
                        rng=None) -> ExcavatorEstimate:
     """Fit one machine's pose to its points (N, 3), scan frame; ``tool`` None tries bucket and gripper.
 
@@ -276,8 +251,8 @@ def estimate_excavator(points_m, geometry: MachineGeometry, ground_normal=(0, 0,
         # started from the bucket fit; the two best candidates are fitted (a tight fit can still hold a jaw on the
         # wrong side, so the fit's rms cannot tell when the second is needed).
         lo_k, hi_k = geometry.limits.lower_rad[3] + 1e-3, geometry.limits.upper_rad[3] - 1e-3
-        cand = np.array([np.r_[res.x[:6], np.clip(res.x[6] + dk, lo_k, hi_k), o]
-                         for dk in np.radians([0, -40, 40, -80]) for o in np.radians([15, 35, 55, 80])])
+        cand = _tool_grid(res.x, np.clip(res.x[6] + np.radians([0, -40, 40, -80]), lo_k, hi_k),
+                          np.radians([15, 35, 55, 80]))
         costs = np.minimum(_residuals_batch(cand, sub, geometry, "gripper"), 0.3).mean(1)
         bucket_cost = np.minimum(np.abs(res.fun), 0.3).mean()
         if tool == "gripper" or costs.min() < bucket_cost:
@@ -301,7 +276,7 @@ def estimate_excavator(points_m, geometry: MachineGeometry, ground_normal=(0, 0,
     try:
         cov = np.linalg.pinv(jac.T @ jac) * s2
         eps = 1e-5
-        je = np.stack([(end_effector_point(geometry, *_shift(x, i, eps, tl)) - ee_g) / eps for i in range(len(x))], 1)
+        je = (_end_effectors(geometry, x + eps * np.eye(len(x)), tl) - ee_g).T / eps
         ee_std = np.sqrt(np.clip(np.diag(je @ cov @ je.T), 0, None))
     except np.linalg.LinAlgError:
         ee_std = np.full(3, np.nan)
@@ -321,14 +296,25 @@ def _cost(r) -> float:
     return float(np.minimum(np.abs(r.fun), 0.3).mean())
 
 
+def _tool_grid(x, angles, openings=None):
+    """Copies of the pose ``x`` with the tool angle (index 6) at each of ``angles`` and, when given, the gripper
+    opening (index 7) at each of ``openings`` (angle-major order): (len(angles) [* len(openings)], 7 or 8)."""
+    a = np.asarray(angles, float)
+    if openings is None:
+        cand = np.repeat(np.asarray(x, float)[None, :7], len(a), 0)
+        cand[:, 6] = a
+        return cand
+    o = np.asarray(openings, float)
+    cand = np.repeat(np.asarray(x, float)[None, :6], len(a) * len(o), 0)
+    return np.concatenate([cand, np.repeat(a, len(o))[:, None], np.tile(o, len(a))[:, None]], 1)
+
+
 def _retry_tool_angle(res, pts, geometry, max_nfev, tool="bucket"):
     """The tool is the loosest part (a small, often shadowed link): if another tool angle over its range (and, for
     the gripper, another opening), the rest held, scores better than the fit, refit from there and keep the better
     of the two."""
     lo, hi = geometry.limits.lower_rad[3], geometry.limits.upper_rad[3]
-    angles = np.linspace(lo, hi, 14)[1:-1]
-    openings = np.radians([15, 35, 55, 80]) if tool == "gripper" else [None]
-    cand = np.array([np.r_[res.x[:6], a, *([o] if o is not None else [])] for a in angles for o in openings])
+    cand = _tool_grid(res.x, np.linspace(lo, hi, 14)[1:-1], np.radians([15, 35, 55, 80]) if tool == "gripper" else None)
     costs = np.minimum(_residuals_batch(cand, pts, geometry, tool), 0.3).mean(1)
     if costs.min() >= _cost(res):
         return res
@@ -379,6 +365,7 @@ def _arm_heading(pg, center, body_top):
 
 
 _SOFT_L1_SCALE_M = 0.05
+_X_SCALE = np.array([0.5, 0.5, 0.3, 0.3, 0.2, 0.2, 0.3, 0.3])      # parameter scales for the solver (m, rad)
 
 
 def soft_l1_residuals(r: np.ndarray, scale_m: float) -> tuple[np.ndarray, np.ndarray]:
@@ -406,35 +393,47 @@ def _fit(x0, pts, geometry, tool, max_nfev):
     u0 = x0.copy()
     u0[4:] = np.arcsin(2 * (x0[4:] - lo) / (hi - lo) - 1)
     half = (hi - lo) / 2
-    model = _CachedModel(pts, geometry, tool)
+    last = {}                       # the solver asks for the Jacobian where it has just evaluated: one evaluation
 
-    def to_x(u):
-        x = u.copy()
-        x[4:] = lo + half * (1 + np.sin(u[4:]))
-        return x
+    def evaluate(u):
+        if "u" not in last or not np.array_equal(u, last["u"]):
+            x = u.copy()
+            x[4:] = lo + half * (1 + np.sin(u[4:]))
+            r, j = _residuals_and_jacobian(x, pts, geometry, tool)
+            rt, d = soft_l1_residuals(r, _SOFT_L1_SCALE_M)
+            last.update(u=u.copy(), x=x, r=r, j=j, rt=rt, d=d)
+        return last
 
     def fun(u):
-        return soft_l1_residuals(model.fun(to_x(u)), _SOFT_L1_SCALE_M)[0]
+        return evaluate(u)["rt"]
 
     def jac(u):
-        x = to_x(u)
-        r = model.fun(x) if model.x is None or not np.array_equal(x, model.x) else model.r
+        e = evaluate(u)
         dx = np.ones(len(u))
         dx[4:] = half * np.cos(u[4:])
-        return soft_l1_residuals(r, _SOFT_L1_SCALE_M)[1][:, None] * model.jac(x) * dx
+        return e["d"][:, None] * e["j"] * dx
 
-    res = least_squares(fun, u0, jac=jac, method="lm", max_nfev=max_nfev, xtol=1e-4, ftol=1e-4,
-                        x_scale=np.r_[0.5, 0.5, 0.3, 0.3, 0.2, 0.2, 0.3, [0.3] * grip])
-    x = to_x(res.x)
-    r = model.fun(x) if not np.array_equal(x, model.x) else model.r
-    return SimpleNamespace(x=x, fun=r, jac=model.jac(x), nfev=res.nfev)
+    res = least_squares(fun, u0, jac=jac, method="lm", max_nfev=max_nfev, xtol=1e-3, ftol=1e-3,
+                        x_scale=_X_SCALE[: len(u0)])
+    e = evaluate(res.x)
+    return SimpleNamespace(x=e["x"], fun=e["r"], jac=e["j"], nfev=res.nfev)
 
 
-def _shift(x, i, eps, tool):
-    y = x.copy()
-    y[i] += eps
-    base, psi, q = _q(y)
-    return base, psi, q, tool, (y[7] if tool == "gripper" else 0.0)
+def _end_effectors(geometry, xs, tool):
+    """End effectors (K, 3), ground frame, of K parameter vectors (K, 7 or 8) at once (as ``end_effector_point``)."""
+    from sitepose.core.kinematics import forward_kinematics
+
+    xs = np.atleast_2d(xs)
+    psi = xs[:, 2]
+    q = np.stack([_wrap(xs[:, 3] - psi), xs[:, 4], xs[:, 5], xs[:, 6]], 1)
+    kp = forward_kinematics(geometry, q)                                  # (K, 4, 3), machine frame
+    c, s = np.cos(psi), np.sin(psi)
+    world = np.stack([kp[..., 0] * c[:, None] - kp[..., 1] * s[:, None],
+                      kp[..., 0] * s[:, None] + kp[..., 1] * c[:, None], kp[..., 2]], -1)
+    world[..., :2] += xs[:, None, :2]
+    if tool == "gripper":
+        return world[:, 2] + np.cos(xs[:, 7] / 2)[:, None] * (world[:, 3] - world[:, 2])
+    return world[:, 3]
 
 
 def body_boxes(estimate: ExcavatorEstimate, geometry: MachineGeometry, ground_normal=(0, 0, 1),
