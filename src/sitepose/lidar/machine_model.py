@@ -168,10 +168,9 @@ def signed_distance_boxes(points_m: np.ndarray, boxes: BoxSet) -> np.ndarray:
     b = len(r)
     axes = r.transpose(0, 2, 1).reshape(b * 3, 3)                     # row (b, i): box b's axis i
     local = axes @ p.T                                                 # (3B, N)
-    local -= (axes * np.repeat(np.asarray(boxes.centers_m, float), 3, axis=0)).sum(1)[:, None]
+    local -= np.einsum("bij,bi->bj", r, np.asarray(boxes.centers_m, float)).reshape(-1)[:, None]
     np.abs(local, out=local)
     local -= np.asarray(boxes.half_m, float).reshape(-1)[:, None]
     d = local.reshape(b, 3, -1)
-    d0, d1, d2 = d[:, 0], d[:, 1], d[:, 2]
-    m0, m1, m2 = np.maximum(d0, 0.0), np.maximum(d1, 0.0), np.maximum(d2, 0.0)
-    return np.sqrt(m0 * m0 + m1 * m1 + m2 * m2) + np.minimum(np.maximum(np.maximum(d0, d1), d2), 0.0)
+    m = np.maximum(d, 0.0)
+    return np.sqrt(np.einsum("bin,bin->bn", m, m)) + np.minimum(d.max(1), 0.0)
