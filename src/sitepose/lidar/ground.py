@@ -198,8 +198,9 @@ def ground_ransac(points_m, *, threshold_m: float = 0.12, iterations: int = 200,
     if n < 3:
         return _no_ground(n, "ransac", f"ground: need at least 3 points, got {n}")
     rng = np.random.default_rng(rng)
-    sub = p[rng.choice(n, min(n, sample_size), replace=False)] if n > sample_size else p
-    ref = p[rng.choice(n, refine_size, replace=False)] if n > refine_size else p
+    # Random subsamples (with replacement: as good for scoring and refitting, and cheaper to draw).
+    sub = np.take(p, rng.integers(0, n, sample_size), axis=0) if n > sample_size else p
+    ref = np.take(p, rng.integers(0, n, refine_size), axis=0) if n > refine_size else p
     tri = sub[rng.integers(0, len(sub), (iterations, 3))]
     nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     norm = np.linalg.norm(nrm, axis=1)

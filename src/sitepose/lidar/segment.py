@@ -62,9 +62,9 @@ def segment_cloud(points_m: np.ndarray, *, voxel_m: float = 0.1, method: str = "
         return ground
     t1 = time.perf_counter()
     above = np.flatnonzero(~ground.inliers & (ground.heights_m > BELOW_GROUND_M))
-    vox = voxel_downsample(points_m[above], voxel_m, finite=False)
+    vox = voxel_downsample(np.take(points_m, above, axis=0), voxel_m, finite=False)
     g = np.flatnonzero(ground.inliers)
     g = g[:: max(1, len(g) // _GROUND_SAMPLE)]
     heights = ground.height_of(vox.points_m)
-    return Segmentation(ground, vox, above, heights, points_m[g],
+    return Segmentation(ground, vox, above, heights, np.take(points_m, g, axis=0),
                         {"ground": t1 - t0, "voxel": time.perf_counter() - t1})
