@@ -195,3 +195,25 @@ def test_only_detect_imports_the_bindings():
     pattern = re.compile(r"^\s*(import (pupil_apriltags|apriltag)\b|from (pupil_apriltags|apriltag)\b)", re.M)
     users = sorted(str(p.relative_to(root)) for p in root.rglob("*.py") if pattern.search(p.read_text()))
     assert users == ["markers/detect.py"]
+
+
+def test_both_backends_work_in_one_process_whichever_comes_first():
+    # Both bindings bundle a libapriltag with the same SONAME: pupil first must not break apriltag-python, and
+    # pupil must keep its own library (its corners differ from 3.4.5's on this image).
+    import subprocess
+    import sys
+
+    code = f"""
+import numpy as np
+from sitepose.markers.detect import DetectorConfig, TagDetector, read_luma_apriltag
+gray = read_luma_apriltag({str(IMAGES[0])!r}, backend="pupil")
+out = {{}}
+for be in ("pupil", "apriltag"):
+    det = TagDetector(DetectorConfig(backend=be, quad_decimate=1.0, refine_edges=False, min_decision_margin=0.0))
+    out[be] = np.array(sorted([t.corners_px.ravel() for t in det.detect(gray)], key=lambda a: tuple(a.round(1))))
+print(len(out["pupil"]), len(out["apriltag"]), np.abs(out["pupil"] - out["apriltag"]).max())
+"""
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr[-2000:]
+    n_pupil, n_apriltag, diff = res.stdout.strip().splitlines()[-1].split()     # pjpeg warns on stdout
+    assert n_pupil == n_apriltag == "12" and float(diff) > 0.05

@@ -25,6 +25,7 @@ Krogius M., Haggenmiller A., Olson E. (2019), Flexible layouts for fiducial tags
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import importlib.metadata
 from dataclasses import dataclass
@@ -137,6 +138,11 @@ def _import(backend: str):
             if not callable(getattr(module, "apriltag", None)):
                 raise ImportError(f"the module 'apriltag' at {module.__file__} is not apriltag-python")
         else:
+            # Both packages bundle a libapriltag whose SONAME is libapriltag.so.3. Loaded first, pupil's 3.1.0
+            # copy would also serve apriltag-python's extension (by that SONAME), which then misses 3.4 symbols;
+            # loaded first, apriltag-python's copy leaves pupil's (opened by path) alone. So it goes first.
+            with contextlib.suppress(ImportError):
+                import apriltag  # noqa: F401
             import pupil_apriltags as module
     except ImportError as exc:
         raise InputError(f"backend {backend!r}: needs the {_PACKAGES[backend]} package ({exc})") from None
