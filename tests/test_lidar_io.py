@@ -129,3 +129,27 @@ def test_pointcloud2_bag(tmp_path):
     np.testing.assert_array_equal(ups[0].points_m[:, :3], p)
     with pytest.raises(InputError, match="no PointCloud2"):
         list(read_updates(tmp_path / "bag", topic="/other"))
+
+
+def test_scan_process_assembles_a_sideways_sweep_from_packets(tmp_path):
+    import json
+
+    from typer.testing import CliRunner
+
+    from sitepose.cli.main import app
+
+    pk, st = _bag_packets()
+    pcap = write_pcap(tmp_path / "vlp16.pcap", pk, st)
+    span = st.max() - st.min()
+    runner = CliRunner()
+    for src in (pcap, BAG):
+        out = tmp_path / f"{src.name}.json"
+        res = runner.invoke(app, ["scan", "process", str(src), "--out", str(out), "--stepper-update-s",
+                                  f"{span / 2.5:.6f}"])
+        assert res.exit_code == 0, res.output
+        ups = json.loads(out.read_text())["updates"]
+        assert len(ups) == 3 and all(u["n_points"] > 1000 for u in ups)      # 2.5 updates of data: 3, one partial
+    np.save(tmp_path / "c.npy", np.zeros((10, 3)))
+    res = runner.invoke(app, ["scan", "process", str(tmp_path / "c.npy"), "--out", str(tmp_path / "x.json"),
+                              "--stepper-update-s", "2.4"])
+    assert res.exit_code == 2 and "raw VLP-16 packets" in res.output

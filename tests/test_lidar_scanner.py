@@ -76,3 +76,55 @@ def test_scene_truth_labels_and_noise():
     # same seed, same update
     v = simulate_update(scene, rng=3, n_slices=2)
     np.testing.assert_array_equal(u.points_m, v.points_m)
+
+
+def test_mount_transform_agrees_with_the_ray_model_and_inverts():
+    from sitepose.lidar.scanner import VLP16_VERTICAL_OFFSET_M
+
+    m = Vlp16Mount(update_s=1.2, height_m=0.8, stepper_start_rad=0.3)
+    t0 = 2.5
+    rays = m.rays(t0_s=t0)
+    sel = np.arange(0, len(rays), 997)
+    r = np.random.default_rng(0).uniform(0.5, 60, len(sel))
+    scan = rays.origins_m[sel] + r[:, None] * rays.directions[sel]
+    # the same returns as the sensor reports them: along its beam, from its laser's vertical offset
+    az = 2 * np.pi * m.spin_hz * rays.t_s[sel]
+    sensor = beam_directions_sensor(az, rays.laser[sel]) * r[:, None]
+    sensor[:, 2] += VLP16_VERTICAL_OFFSET_M[rays.laser[sel]]
+    np.testing.assert_allclose(m.sensor_to_scan(sensor, t0 + rays.t_s[sel]), scan, atol=1e-9)
+    np.testing.assert_allclose(m.scan_to_sensor(scan, t0 + rays.t_s[sel]), sensor, atol=1e-9)
+
+
+def test_sideways_packets_assemble_into_the_simulated_updates():
+    from sitepose.lidar.io import assemble_sideways
+    from sitepose.lidar.velodyne import DecodedPoints
+    from sitepose.lidar.workspace import process_update
+
+    m = Vlp16Mount(update_s=2.4)
+    scene = random_scene(5, n_excavators=2)
+    ups = [simulate_update(scene, m, rng=5, t0_s=k * m.update_s, n_slices=2) for k in range(2)]
+
+    def chunks():
+        # what the sensor sends: its own frame, absolute firing times, in 0.1 s messages (10 Hz VelodyneScan)
+        for k, u in enumerate(ups):
+            t = k * m.update_s + u.t_s
+            xyz = m.scan_to_sensor(u.points_m, t)
+            for lo in np.arange(0, m.update_s, 0.1):
+                s = (u.t_s >= lo) & (u.t_s < lo + 0.1)
+                n = int(s.sum())
+                z = np.zeros(n)
+                yield f"msg {k}/{lo:.1f}", DecodedPoints(xyz[s], z + 7, z, z, z, z.astype(int), z.astype(int),
+                                                         z.astype(int), t[s]), ""
+            if k == 0:
+                yield "corrupt", None, "corrupt: bad packet"
+
+    out = list(assemble_sideways(chunks(), m, t0_s=0.0))
+    # the bad message is passed on at once; an update is complete when the first return of the next arrives
+    assert [u.points_m is None for u in out] == [True, False, False] and out[0].error == "corrupt: bad packet"
+    assert [u.index for u in out] == [0, 1, 2]
+    assert "partial" in out[2].name and out[2].t_s == pytest.approx(m.update_s)
+    for u, ref in zip(out[1:], ups):
+        np.testing.assert_allclose(u.points_m[:, :3], ref.points_m, atol=1e-9)
+        assert np.all(u.points_m[:, 3] == 7)
+    r = process_update(out[1].points_m)
+    assert len(r.excavators) == 2

@@ -23,6 +23,12 @@ def process(
     ply_dir: Path = typer.Option(None, "--ply-dir", help="Write a coloured segmented PLY per update here."),
     snapshot: Path = typer.Option(None, "--snapshot", help="Write a PNG top view of the last good update."),
     record: Path = typer.Option(None, "--record", help="Write an MCAP recording (Foxglove schemas) here."),
+    stepper_update_s: float = typer.Option(None, "--stepper-update-s",
+                                           help="Raw packets (VelodyneScan bag, pcap) of a sideways VLP-16 turned "
+                                                "by a stepper: seconds per half revolution (one update); assembles "
+                                                "the sweep in the scan frame."),
+    mount_height_m: float = typer.Option(1.0, "--mount-height-m",
+                                         help="With --stepper-update-s: the sensor's height above the scan frame."),
 ) -> None:
     """Segment each update, find excavators and targets, and write poses and distances d1, d2, d3."""
     import numpy as np
@@ -40,6 +46,11 @@ def process(
         from sitepose.core.machines import load_machine
 
         cfg = replace(cfg, geometry=load_machine(machine))
+    sideways = None
+    if stepper_update_s is not None:
+        from sitepose.lidar.scanner import Vlp16Mount
+
+        sideways = Vlp16Mount(update_s=stepper_update_s, height_m=mount_height_m)
     tracker = WorkspaceTracker(cfg)
     updates, last_good = [], None
     recorder = None
@@ -49,7 +60,7 @@ def process(
         recorder = McapRecorder(record, geometry=cfg.geometry)
     with progress(transient=True) as bar:
         task = bar.add_task("updates", total=None)
-        for cu in read_updates(input, topic):
+        for cu in read_updates(input, topic, sideways):
             if cu.points_m is None:
                 updates.append({"update": cu.index, "name": cu.name, "reason": cu.error})
             else:

@@ -16,8 +16,8 @@ import numpy as np
 from sitepose.errors import InputError
 from sitepose.lidar.velodyne import decode_vlp16, read_pcap_packets
 
-__all__ = ["CLOUD_SUFFIXES", "CloudUpdate", "read_pcd", "read_points", "read_updates", "velodyne_typestore",
-           "write_segmented_ply"]
+__all__ = ["CLOUD_SUFFIXES", "CloudUpdate", "assemble_sideways", "read_pcd", "read_points", "read_updates",
+           "velodyne_typestore", "write_segmented_ply"]
 
 CLOUD_SUFFIXES = (".ply", ".pcd", ".las", ".laz", ".npy")
 _PCD_TYPES = {("F", 4): "<f4", ("F", 8): "<f8", ("U", 1): "u1", ("U", 2): "<u2", ("U", 4): "<u4", ("U", 8): "<u8",
@@ -159,7 +159,8 @@ def pointcloud2_to_points(msg) -> np.ndarray:
     return np.stack([data[k].astype(float) for k in names], 1)
 
 
-def _read_bag(path: Path, topic: str | None) -> Iterator[CloudUpdate]:
+def _bag_messages(path: Path, topic: str | None, types: tuple) -> Iterator[tuple]:
+    """(connection, time ns, deserialised message or None, error) for every message of the wanted types."""
     from rosbags.rosbag2 import Reader
 
     ts = velodyne_typestore()
@@ -169,35 +170,115 @@ def _read_bag(path: Path, topic: str | None) -> Iterator[CloudUpdate]:
     except Exception as exc:
         raise InputError(f"{path}: cannot open as a ROS 2 bag ({type(exc).__name__}: {exc})") from None
     try:
-        wanted = [c for c in reader.connections
-                  if c.msgtype in ("sensor_msgs/msg/PointCloud2", "velodyne_msgs/msg/VelodyneScan")
-                  and (topic is None or c.topic == topic)]
+        wanted = [c for c in reader.connections if c.msgtype in types and (topic is None or c.topic == topic)]
         if not wanted:
-            raise InputError(f"{path}: no PointCloud2 or VelodyneScan topic"
-                             f"{' named ' + topic if topic else ''}")
-        for i, (conn, t_ns, raw) in enumerate(reader.messages(connections=wanted)):
-            name = f"{conn.topic}@{t_ns}"
+            names = " or ".join(t.split("/")[-1] for t in types)
+            raise InputError(f"{path}: no {names} topic{' named ' + topic if topic else ''}")
+        for conn, t_ns, raw in reader.messages(connections=wanted):
             try:
-                msg = ts.deserialize_cdr(raw, conn.msgtype)
-                if conn.msgtype.endswith("PointCloud2"):
-                    pts = pointcloud2_to_points(msg)
-                else:
-                    pk = np.stack([np.asarray(p.data, np.uint8) for p in msg.packets])
-                    st = np.array([p.stamp.sec + p.stamp.nanosec * 1e-9 for p in msg.packets])
-                    d = decode_vlp16(pk, st)
-                    pts = np.concatenate([d.xyz_m, d.intensity[:, None].astype(float)], 1)
-                yield CloudUpdate(i, name, t_ns * 1e-9, pts)
+                yield conn, t_ns, ts.deserialize_cdr(raw, conn.msgtype), ""
             except Exception as exc:  # one bad message must not end the stream
-                yield CloudUpdate(i, name, t_ns * 1e-9, None, f"{name}: {type(exc).__name__}: {exc}")
+                yield conn, t_ns, None, f"{conn.topic}@{t_ns}: {type(exc).__name__}: {exc}"
     finally:
         reader.close()
 
 
-def read_updates(path, topic: str | None = None) -> Iterator[CloudUpdate]:
-    """Every update in ``path``: a cloud file, a folder of cloud files (sorted by name), a bag, or a pcap."""
+def _decode_scan(msg):
+    pk = np.stack([np.asarray(p.data, np.uint8) for p in msg.packets])
+    st = np.array([p.stamp.sec + p.stamp.nanosec * 1e-9 for p in msg.packets])
+    return decode_vlp16(pk, st)
+
+
+def _read_bag(path: Path, topic: str | None) -> Iterator[CloudUpdate]:
+    types = ("sensor_msgs/msg/PointCloud2", "velodyne_msgs/msg/VelodyneScan")
+    for i, (conn, t_ns, msg, err) in enumerate(_bag_messages(path, topic, types)):
+        name = f"{conn.topic}@{t_ns}"
+        if err:
+            yield CloudUpdate(i, name, t_ns * 1e-9, None, err)
+            continue
+        try:
+            if conn.msgtype.endswith("PointCloud2"):
+                pts = pointcloud2_to_points(msg)
+            else:
+                d = _decode_scan(msg)
+                pts = np.concatenate([d.xyz_m, d.intensity[:, None].astype(float)], 1)
+            yield CloudUpdate(i, name, t_ns * 1e-9, pts)
+        except Exception as exc:  # one bad message must not end the stream
+            yield CloudUpdate(i, name, t_ns * 1e-9, None, f"{name}: {type(exc).__name__}: {exc}")
+
+
+def _packet_chunks(path: Path, topic: str | None) -> Iterator[tuple]:
+    """(name, decoded returns or None, error) per VelodyneScan message of a bag, or once for a whole pcap."""
+    if path.is_dir():
+        for conn, t_ns, msg, err in _bag_messages(path, topic, ("velodyne_msgs/msg/VelodyneScan",)):
+            name = f"{conn.topic}@{t_ns}"
+            if err:
+                yield name, None, err
+                continue
+            try:
+                yield name, _decode_scan(msg), ""
+            except Exception as exc:  # one bad message must not end the stream
+                yield name, None, f"{name}: {type(exc).__name__}: {exc}"
+        return
+    pk, st = read_pcap_packets(path)
+    yield path.name, decode_vlp16(pk, st), ""
+
+
+def assemble_sideways(chunks, mount, t0_s: float | None = None) -> Iterator[CloudUpdate]:
+    """Updates of a sideways VLP-16 turned by a stepper at a constant rate, from its raw returns.
+
+    ``chunks`` yields ``(name, DecodedPoints or None, error)`` in time order (sensor frame, per-return times).
+    Every return is turned into the scan frame by the stepper angle at its firing time (``mount.sensor_to_scan``;
+    the stepper at ``mount.stepper_start_rad`` at ``t0_s``, default the first return's time) and the returns are
+    cut into updates of half a stepper revolution (``mount.update_s``), as points (N, 4) with intensity. A bad
+    chunk is passed on as an update with its error and the stream goes on; the last update, cut short by the end
+    of the data, is named partial.
+    """
+    t_first, current, parts, index = t0_s, 0, [], 0
+
+    def flush(name):
+        return CloudUpdate(index, name, t_first + current * mount.update_s, np.concatenate(parts))
+
+    for name, dec, err in chunks:
+        if err or dec is None:
+            yield CloudUpdate(index, name, float("nan") if t_first is None else t_first, None, err or "no returns")
+            index += 1
+            continue
+        if not len(dec):
+            continue
+        if t_first is None:
+            t_first = float(dec.t_s.min())
+        rel = dec.t_s - t_first
+        k = np.floor(rel / mount.update_s).astype(np.int64)
+        pts = np.concatenate([mount.sensor_to_scan(dec.xyz_m, rel), dec.intensity[:, None].astype(float)], 1)
+        for kk in np.unique(k):
+            if kk > current:
+                if parts:
+                    yield flush(f"update {current} (to {name})")
+                    index += 1
+                current, parts = int(kk), []
+            parts.append(pts[k == kk])
+    if parts:
+        yield flush(f"update {current} (partial)")
+
+
+def read_updates(path, topic: str | None = None, sideways=None) -> Iterator[CloudUpdate]:
+    """Every update in ``path``: a cloud file, a folder of cloud files (sorted by name), a bag, or a pcap.
+
+    ``sideways`` (a :class:`sitepose.lidar.scanner.Vlp16Mount`) assembles the raw returns of a VelodyneScan bag or a
+    pcap from a sideways, stepper-turned VLP-16 into scan-frame updates (:func:`assemble_sideways`).
+    """
     path = Path(path)
     if not path.exists():
         raise InputError(f"{path}: no such file or folder")
+    if sideways is not None:
+        is_bag = path.is_dir() and ((path / "metadata.yaml").exists() or any(path.glob("*.db3"))
+                                    or any(path.glob("*.mcap")))
+        if not (is_bag or path.suffix.lower() == ".pcap"):
+            raise InputError(f"{path}: assembling a sideways sweep needs raw VLP-16 packets (a VelodyneScan bag "
+                             "or a .pcap)")
+        yield from assemble_sideways(_packet_chunks(path, topic), sideways)
+        return
     if path.is_dir() and ((path / "metadata.yaml").exists() or any(path.glob("*.db3")) or any(path.glob("*.mcap"))):
         yield from _read_bag(path, topic)
         return

@@ -111,6 +111,25 @@ class Vlp16Mount:
         """Rotation (3, 3) of the sideways mount: sensor z (spin axis) -> stepper x, sensor x -> down."""
         return np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
 
+    def stepper_rad(self, t_s) -> np.ndarray:
+        """Stepper angle at times ``t_s`` (s from the first update's start): half a revolution per update."""
+        return self.stepper_start_rad + np.pi * np.asarray(t_s, float) / self.update_s
+
+    def sensor_to_scan(self, points_sensor, t_s) -> np.ndarray:
+        """Returns (N, 3) in the sensor's own frame, fired at times ``t_s`` (N,), to the scan frame (N, 3)."""
+        p = np.asarray(points_sensor, float)[:, :3] @ self.sensor_to_stepper().T
+        a = self.stepper_rad(t_s)
+        c, s = np.cos(a), np.sin(a)
+        return np.stack([c * p[:, 0] - s * p[:, 1], s * p[:, 0] + c * p[:, 1], p[:, 2] + self.height_m], -1)
+
+    def scan_to_sensor(self, points_m, t_s) -> np.ndarray:
+        """The inverse of :meth:`sensor_to_scan`."""
+        p = np.asarray(points_m, float)[:, :3]
+        a = self.stepper_rad(t_s)
+        c, s = np.cos(a), np.sin(a)
+        q = np.stack([c * p[:, 0] + s * p[:, 1], -s * p[:, 0] + c * p[:, 1], p[:, 2] - self.height_m], -1)
+        return q @ self.sensor_to_stepper()
+
     def rays(self, t0_s: float = 0.0, azimuth0_rad: float = 0.0) -> SweepRays:
         """All firings of one update starting at time ``t0_s`` (exact VLP-16 firing timing)."""
         n_seq = int(self.update_s / SEQUENCE_S)
