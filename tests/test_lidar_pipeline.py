@@ -285,7 +285,7 @@ def test_scan_process_keeps_what_it_wrote_when_the_stream_dies(tmp_path, monkeyp
 
     import sitepose.lidar.io as lio
 
-    def dying(path, topic=None):
+    def dying(path, topic=None, sideways=None):
         yield lio.CloudUpdate(0, "a", 0.0, two_machines.points_m)
         raise RuntimeError("sensor unplugged")
 
