@@ -39,14 +39,22 @@ def speed(model) -> dict:
     import onnxruntime as ort
 
     from sitepose.keypoints.export import export_onnx
+    from sitepose.keypoints.modelfile import KeypointModel
 
     out = {}
-    nets = {"compact (shipped)": model.keypoints, "paper (untrained)": StackedHourglass(get_config("paper")).eval()}
+    default = f"{model.keypoints.config.name} (default)"
+    nets = {default: model.keypoints}
+    if model.keypoints.config.name != "compact":
+        nets["compact"] = load_model("compact").keypoints
+    nets["paper (untrained)"] = StackedHourglass(get_config("paper")).eval()
     with tempfile.TemporaryDirectory() as tmp:
-        onnx_path = export_onnx(model, tmp)["keypoints"]
         opts = ort.SessionOptions()
         opts.intra_op_num_threads = THREADS
-        sess = ort.InferenceSession(str(onnx_path), opts, providers=["CPUExecutionProvider"])
+        sessions = {}
+        for name, net in nets.items():
+            if "paper" not in name:
+                path = export_onnx(KeypointModel(net), Path(tmp) / name.split()[0])["keypoints"]
+                sessions[name] = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
         for batch in (1, 16):
             for name, net in nets.items():
                 s = net.config.input_px
@@ -55,14 +63,16 @@ def speed(model) -> dict:
                     r = _rate(lambda net=net, x=x: net(x), batch, max_reps=3 if "paper" in name and batch == 16
                               else 20)
                 out[f"{name} torch batch {batch} (images/s)"] = r
-            s = model.keypoints.config.input_px
-            xn = np.random.default_rng(0).random((batch, 3, s, s), dtype=np.float32)
-            out[f"compact (shipped) onnxruntime batch {batch} (images/s)"] = _rate(
-                lambda xn=xn: sess.run(None, {"input": xn}), batch)
-    out["compact / paper speed ratio, batch 1"] = (out["compact (shipped) torch batch 1 (images/s)"]
-                                                   / out["paper (untrained) torch batch 1 (images/s)"])
-    out["onnxruntime / torch ratio, batch 1"] = (out["compact (shipped) onnxruntime batch 1 (images/s)"]
-                                                 / out["compact (shipped) torch batch 1 (images/s)"])
+                if name in sessions:
+                    xn = np.random.default_rng(0).random((batch, 3, s, s), dtype=np.float32)
+                    out[f"{name} onnxruntime batch {batch} (images/s)"] = _rate(
+                        lambda xn=xn, sess=sessions[name]: sess.run(None, {"input": xn}), batch)
+    for name in nets:
+        if "paper" not in name:
+            out[f"{name} / paper speed ratio, batch 1"] = (out[f"{name} torch batch 1 (images/s)"]
+                                                          / out["paper (untrained) torch batch 1 (images/s)"])
+    out["onnxruntime / torch ratio, batch 1 (default)"] = (out[f"{default} onnxruntime batch 1 (images/s)"]
+                                                           / out[f"{default} torch batch 1 (images/s)"])
     return out
 
 
@@ -114,15 +124,18 @@ def main() -> int:
     results["speed"] = speed(model)
     with tempfile.TemporaryDirectory() as tmp:
         results["accuracy"] = accuracy(model, Path(tmp))
-        results["pipeline"] = pipeline_rate(model, Path(tmp))
+        results["pipeline"] = {f"{model.keypoints.config.name} (default)": pipeline_rate(model, Path(tmp))}
+        if model.keypoints.config.name != "compact":
+            results["pipeline"]["compact"] = pipeline_rate(load_model("compact"), Path(tmp))
     for k, v in results["speed"].items():
         print(f"{k}: {v:.2f}")
     for name, res in results["accuracy"].items():
         s = res["summary"]
         print(f"{name}: err {s['mean_err_px']} px ({s['mean_err_pct_diag']} % diag), PCK@0.1 {s['pck@0.1']:.3f}, "
               f"found {s['found_rate']:.2f}, 3D fit {s['mean_err3d_fit_mm']} mm, lifting {s['mean_err3d_lift_mm']} mm")
-    for k, v in results["pipeline"].items():
-        print(f"{k}: {v:.2f}")
+    for name, rates in results["pipeline"].items():
+        for k, v in rates.items():
+            print(f"{name} pipeline {k}: {v:.2f}")
     path = Path(__file__).parent / "results" / "keypoints.json"
     write_json_atomic(path, results)
     print(f"wrote {path}")

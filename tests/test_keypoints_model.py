@@ -88,8 +88,8 @@ def test_shipped_model_finds_machines_and_places_keypoints():
     pck_site, found_site = _match_rate(model, DATA / "site")
     pck_lab, found_lab = _match_rate(model, DATA / "lab")
     pck_multi, found_multi = _match_rate(model, DATA / "multi")
-    assert pck_site >= 0.8 and pck_lab >= 0.8 and found_site == 1 and found_lab == 1
-    # Two-machine images are the weak spot of the shipped compact model (see docs/readme/keypoints.md).
+    assert pck_site >= 0.9 and pck_lab >= 0.9 and found_site == 1 and found_lab == 1  # measured: 1.0 and 1.0
+    # Two-machine images are the weak spot of the shipped models (README, keypoints section): measured 0.375, 0.5.
     assert pck_multi >= 0.2 and found_multi >= 0.5
 
 
@@ -108,7 +108,7 @@ def test_shipped_model_3d_by_fit_and_lifting():
     d = out[0].to_dict()
     assert set(d["keypoints_px"]) == {"boom_foot", "boom_stick", "stick_bucket", "bucket_tip"}
     fit_err = np.linalg.norm(out[0].joints_m - a.keypoints_cam_m, axis=1).mean()
-    assert fit_err < 2.5  # metres, camera 10 m away: the compact model's 2D errors bound this
+    assert fit_err < 1.0  # metres, camera 10 m away: the 2D errors bound this (measured 0.19 m, wide model)
     reproj = cam.project(out[0].joints_m)
     assert np.median(np.linalg.norm(reproj - out[0].keypoints_px, axis=1)) < 0.05 * max(a.bbox_px[2:])
     assert out[0].joints_lifted_m.shape == (4, 3)
@@ -186,6 +186,17 @@ def test_cli_evaluate_and_train(tmp_path):
 
 def test_default_model_is_shipped_small():
     assert DEFAULT_MODEL.is_file() and DEFAULT_MODEL.stat().st_size < 8_000_000
+
+
+def test_shipped_models_load_by_name():
+    from sitepose.keypoints.modelfile import shipped_models
+
+    assert {"compact", "wide"} <= set(shipped_models())
+    compact, default = load_model("compact"), load_model()
+    assert compact.keypoints.config.name == "compact" and default.keypoints.config.name == "wide"
+    assert compact.detector is not None and compact.lifting is not None
+    with pytest.raises(ModelWeightsError, match="no such model"):
+        load_model("no-such-shipped-model")
 
 
 def _tiny_model(seed: int = 0) -> KeypointModel:

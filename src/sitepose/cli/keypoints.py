@@ -9,6 +9,7 @@ import typer
 from sitepose.cli._common import err_console, fail, new_app, progress
 
 app = new_app("sitepose keypoints")
+MODEL_HELP = "Model file, or a shipped model's name (wide, compact); default: the shipped wide model."
 
 
 def _threads(n: int) -> None:
@@ -115,7 +116,7 @@ def _load_camera_file(path: Path | None):
 @app.command()
 def predict(images: str = typer.Argument(..., help="Image, folder of images, video file, camera index or URL."),
             out: Path = typer.Option(..., "--out", help="JSONL output, one line per image."),
-            model: Path = typer.Option(None, help="Model file (default: the shipped compact model)."),
+            model: Path = typer.Option(None, help=MODEL_HELP),
             overlay: Path = typer.Option(None, help="Folder for overlay PNGs, or a .mp4 file."),
             camera: Path = typer.Option(None, help="YAML/JSON with 'camera' intrinsics and 'world_from_camera' "
                                                    "(4x4): enables 3D joints_m by the kinematic fit."),
@@ -169,7 +170,7 @@ def predict(images: str = typer.Argument(..., help="Image, folder of images, vid
 
 @app.command()
 def evaluate(data: Path = typer.Option(..., "--data", help="COCO keypoints folder with truth."),
-             model: Path = typer.Option(None, help="Model file (default: the shipped compact model)."),
+             model: Path = typer.Option(None, help=MODEL_HELP),
              out: Path = typer.Option(None, help="JSON file for the tables."),
              limit: int = typer.Option(0, help="Evaluate only the first N images (0: all)."),
              three_d: bool = typer.Option(True, "--3d/--no-3d", help="Kinematic fit and lifting in 3D."),
@@ -212,7 +213,7 @@ def evaluate(data: Path = typer.Option(..., "--data", help="COCO keypoints folde
 
 @app.command()
 def export(out: Path = typer.Option(..., "--out", help="Folder for keypoints.onnx, detector.onnx, lifting.onnx."),
-           model: Path = typer.Option(None, help="Model file (default: the shipped compact model).")) -> None:
+           model: Path = typer.Option(None, help=MODEL_HELP)) -> None:
     """Export the networks to ONNX and check them against PyTorch (onnxruntime)."""
     from sitepose.keypoints.export import export_onnx, onnx_parity
     from sitepose.keypoints.modelfile import load_model

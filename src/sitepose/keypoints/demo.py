@@ -78,7 +78,7 @@ def demo_section(out_dir: Path, rng: np.random.Generator) -> Section:
     save_figure(comp.figure(), out_dir / "keypoints_trajectory.png")
     comp.write_csv(out_dir / "keypoints_trajectory.csv")
     summ = comp.summary()
-    body = ("<p>The shipped compact stacked-hourglass model on images rendered now (not seen in training): a "
+    body = ("<p>The shipped default stacked-hourglass model on images rendered now (not seen in training): a "
             "centre-heatmap detector finds each machine, the hourglass places its four keypoints, and a robust "
             "kinematic fit (camera pose and link lengths known) turns them into 3D; the lifting network (the "
             "study's method) is shown beside it.</p><img src='keypoints_skeletons.png'>" + table_html(rows)

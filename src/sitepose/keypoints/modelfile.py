@@ -15,10 +15,16 @@ import torch
 from sitepose.errors import ModelWeightsError
 from sitepose.keypoints.hourglass import HourglassConfig, StackedHourglass
 
-__all__ = ["DEFAULT_MODEL", "FORMAT", "KeypointModel", "load_model", "save_model"]
+__all__ = ["DEFAULT_MODEL", "FORMAT", "KeypointModel", "load_model", "save_model", "shipped_models"]
 
 FORMAT = "sitepose-keypoints-v1"
-DEFAULT_MODEL = Path(__file__).parent / "weights" / "compact.pt"
+WEIGHTS_DIR = Path(__file__).parent / "weights"
+DEFAULT_MODEL = WEIGHTS_DIR / "wide.pt"
+
+
+def shipped_models() -> list[str]:
+    """Names of the model files shipped in the package (``load_model(name)`` loads one)."""
+    return sorted(p.stem for p in WEIGHTS_DIR.glob("*.pt"))
 
 
 @dataclass
@@ -69,10 +75,13 @@ def _build(cls, cfg_cls, cfg: dict | None, state: dict | None, what: str, path: 
 
 
 def load_model(path: str | Path | None = None) -> KeypointModel:
-    """Load a model file (None: the shipped default), raising ModelWeightsError on a missing or wrong file."""
+    """Load a model file (None: the shipped default; a shipped model's name, e.g. ``"compact"``, loads that one),
+    raising ModelWeightsError on a missing or wrong file."""
     from sitepose.keypoints.lifting import LiftingConfig, LiftingNet
 
     path = Path(path) if path is not None else DEFAULT_MODEL
+    if not path.is_file() and path.parent == Path(".") and path.suffix == "" and str(path) in shipped_models():
+        path = WEIGHTS_DIR / f"{path}.pt"
     if not path.is_file():
         raise ModelWeightsError(f"{path}: no such model file")
     try:
