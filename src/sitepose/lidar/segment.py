@@ -2,8 +2,8 @@
 
 The ground is found on the raw points (RANSAC scores and refines on random subsamples, so its cost hardly grows
 with the cloud), and only the points above it are voxelised. In a VLP-16 update about 90 % of the points are
-ground, so this order does a tenth of the voxel grid's work of the study's order (voxel grid, then ground) and
-keeps every ground return for the local planes under the machines.
+ground, so this order does a tenth of the voxel grid's work of the study's order (voxel grid, then ground); the
+local planes under the machines use an even sample of the raw ground returns.
 """
 
 from __future__ import annotations
