@@ -134,7 +134,6 @@ def process_update(points, config: WorkspaceConfig | None = None, *, update: int
         bottom = feats[:, 10]
         g = cfg.geometry
         labels, cls = _merge_fragments(v, labels, cls, bottom, g.boom_foot_x_m + g.boom_m + g.stick_m + g.bucket_m)
-    if k:
         seg_of = np.array([_SEG[CLASSES[c]] if c >= 0 else _SEG["unclustered"] for c in cls] + [_SEG["unclustered"]],
                           np.int8)
         vseg = seg_of[labels]                               # label -1 picks the last entry: unclustered
