@@ -234,7 +234,7 @@ def estimate_excavator(points_m, geometry: MachineGeometry, ground_normal=(0, 0,
             break
     if not tried:
         return failed_estimate("excavator: no arm points beyond the body", len(p))
-    res = min(tried, key=lambda r: np.minimum(np.abs(r.fun), 0.3).mean())
+    res = min(tried, key=_cost)
     if np.sqrt(np.mean(res.fun**2)) > 0.05:
         # Still poor: the tracks a quarter turn off (the box's long side was hidden), or the heading off.
         for shift in ((2, np.pi / 2), (3, 0.3), (3, -0.3)):
@@ -254,7 +254,7 @@ def estimate_excavator(points_m, geometry: MachineGeometry, ground_normal=(0, 0,
         cand = _tool_grid(res.x, np.clip(res.x[6] + np.radians([0, -40, 40, -80]), lo_k, hi_k),
                           np.radians([15, 35, 55, 80]))
         costs = np.minimum(_residuals_batch(cand, sub, geometry, "gripper"), 0.3).mean(1)
-        bucket_cost = np.minimum(np.abs(res.fun), 0.3).mean()
+        bucket_cost = _cost(res)
         if tool == "gripper" or costs.min() < bucket_cost:
             fits = [_fit(cand[i], sub, geometry, "gripper", max_nfev) for i in np.argsort(costs, kind="stable")[:2]]
             res = _retry_tool_angle(min(fits, key=_cost), sub, geometry, max_nfev, "gripper")
@@ -262,8 +262,8 @@ def estimate_excavator(points_m, geometry: MachineGeometry, ground_normal=(0, 0,
         if np.sqrt(np.mean(res.fun**2)) > 0.05:
             # A poor fit may be a gripper machine whose bucket fit went astray: the gripper from the first starts.
             grip = [_fit(np.r_[x0, 0.6], sub, geometry, "gripper", max_nfev) for x0 in starts]
-            best = min(grip, key=lambda r: np.minimum(np.abs(r.fun), 0.3).mean())
-            if np.minimum(np.abs(best.fun), 0.3).mean() < np.minimum(np.abs(res.fun), 0.3).mean():
+            best = min(grip, key=_cost)
+            if _cost(best) < _cost(res):
                 res, tl = best, "gripper"
     x = res.x
     base_g, psi, q = _q(x)
@@ -293,6 +293,7 @@ def estimate_excavator(points_m, geometry: MachineGeometry, ground_normal=(0, 0,
 
 
 def _cost(r) -> float:
+    """A fit's robust cost: mean point distance, each capped at 0.3 m (what compares fits and starts)."""
     return float(np.minimum(np.abs(r.fun), 0.3).mean())
 
 
