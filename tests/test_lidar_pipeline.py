@@ -319,3 +319,25 @@ def test_batched_end_effectors_equal_the_single_pose_function(tool):
     if tool == "gripper":
         np.testing.assert_allclose(grid[:, 6:], [[0.1, 0.3], [0.1, 0.4], [0.1, 0.5], [0.2, 0.3], [0.2, 0.4],
                                                  [0.2, 0.5]])
+
+
+@pytest.mark.parametrize("tool", ["bucket", "gripper"])
+def test_compiled_kernels_equal_the_numpy_distances(tool):
+    from sitepose.lidar.kernels import box_distances, nearest_box_residuals_and_differences, residuals_to_nearest_box
+    from sitepose.lidar.machine_model import BoxSet, machine_boxes_batch, signed_distance_boxes
+
+    g = small_excavator()
+    rng = np.random.default_rng(4)
+    k = 6
+    c, r, h, _ = machine_boxes_batch(g, rng.normal(0, 2, (k, 3)), rng.uniform(-3, 3, k), g.limits.sample(k, rng),
+                                     tool, rng.uniform(0.2, 1.5, k))
+    h = np.ascontiguousarray(h)
+    pts = rng.normal(0, 3, (300, 3))
+    ref = np.abs(signed_distance_boxes(pts, BoxSet(c.reshape(-1, 3), r.reshape(-1, 3, 3), h.reshape(-1, 3), ())))
+    ref = ref.reshape(k, c.shape[1], -1)
+    np.testing.assert_allclose(box_distances(pts, c, r, h), ref, atol=1e-12)
+    np.testing.assert_allclose(residuals_to_nearest_box(pts, c, r, h), ref.min(1), atol=1e-12)
+    r0, diff = nearest_box_residuals_and_differences(pts, c, r, h, 0.5)
+    near = ref[0].argmin(0)
+    np.testing.assert_allclose(r0, ref[0].min(0), atol=1e-12)
+    np.testing.assert_allclose(diff, ((ref[1:, near, np.arange(300)] - r0) / 0.5).T, atol=1e-12)

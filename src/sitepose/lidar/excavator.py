@@ -25,13 +25,13 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from sitepose.core.kinematics import MachineGeometry
+from sitepose.lidar.kernels import nearest_box_residuals_and_differences, residuals_to_nearest_box
 from sitepose.lidar.machine_model import (
     SUPERSTRUCTURE,
     BoxSet,
     end_effector_point,
     machine_boxes,
     machine_boxes_batch,
-    signed_distance_boxes,
 )
 
 __all__ = ["ExcavatorEstimate", "estimate_excavator", "ground_frame", "soft_l1_residuals"]
@@ -100,17 +100,10 @@ def _boxes_of(xs, geometry, tool):
     return machine_boxes_batch(geometry, base, xs[:, 2], q, tool, opening)
 
 
-def _residuals_all_boxes(xs, pts, geometry, tool):
-    """Signed distance (K, B, N) of the points to every box of K parameter vectors (K, P)."""
-    c, r, h, _ = _boxes_of(xs, geometry, tool)
-    k, nb = c.shape[:2]
-    boxes = BoxSet(c.reshape(k * nb, 3), r.reshape(k * nb, 3, 3), h.reshape(k * nb, 3), ())
-    return signed_distance_boxes(pts, boxes).reshape(k, nb, -1)
-
-
 def _residuals_batch(xs, pts, geometry, tool):
     """Point-to-model distance (K, N) for K parameter vectors (K, P)."""
-    return np.abs(_residuals_all_boxes(xs, pts, geometry, tool)).min(1)
+    c, r, h, _ = _boxes_of(xs, geometry, tool)
+    return residuals_to_nearest_box(pts, c, r, np.ascontiguousarray(h))
 
 
 def _residuals(x, pts, geometry, tool):
@@ -122,11 +115,8 @@ def _residuals_and_jacobian(x, pts, geometry, tool):
     its P perturbations; each point keeps the box it is nearest to at ``x`` (the derivative of the minimum away
     from its switching points)."""
     eps = 1e-4
-    d = np.abs(_residuals_all_boxes(np.vstack([x, x + eps * np.eye(len(x))]), pts, geometry, tool))   # (K, B, N)
-    near = d[0].argmin(0)
-    idx = np.arange(len(pts))
-    r0 = d[0, near, idx]
-    return r0, ((d[1:, near, idx] - r0) / eps).T
+    c, r, h, _ = _boxes_of(np.vstack([x, x + eps * np.eye(len(x))]), geometry, tool)
+    return nearest_box_residuals_and_differences(pts, c, r, np.ascontiguousarray(h), eps)
 
 
 def _arm_plane_search(pts, geometry, center, theta):

@@ -14,6 +14,7 @@ from importlib import resources
 import numpy as np
 
 from sitepose.core.kinematics import MachineGeometry, forward_kinematics
+from sitepose.lidar.kernels import pose_boxes
 
 __all__ = ["BODY_PARTS", "SUPERSTRUCTURE", "BoxSet", "default_machine", "end_effector_point", "machine_boxes",
            "machine_boxes_batch", "signed_distance_boxes"]
@@ -88,45 +89,9 @@ def machine_boxes_batch(geometry: MachineGeometry, base_m, track_yaw_rad, q, too
               [cab_l / 2, cab_w / 2, ch / 2], [l1 / 2, lw / 2, 0.65 * lw], [l2 / 2, lw / 2, lw / 2]]
     halves += ([[l3 / 2, 0.3 * b["bucket_width_m"], 0.06]] * 2 if grip
                else [[l3 / 2, b["bucket_width_m"] / 2, 0.225 * geometry.bucket_m]])
-    centers = np.empty((k, nb, 3))
-    rots = np.zeros((k, nb, 3, 3))
-    heading = psi + q[:, 0]
-    c, s = np.cos(heading), np.sin(heading)
-    bx, by, bz = base[:, 0], base[:, 1], base[:, 2]
-    centers[:, 0, 0], centers[:, 0, 1], centers[:, 0, 2] = bx, by, bz + th / 2
-    _set_yaw(rots[:, 0], np.cos(psi), np.sin(psi))
-    for j, (ax, ay, az) in ((1, (-0.15 * hl, 0.0, th + hh / 2)),
-                            (2, (0.5 * hl - cab_l / 2, hw / 2 - cab_w / 2, th + hh + ch / 2))):
-        centers[:, j, 0] = bx + ax * c - ay * s
-        centers[:, j, 1] = by + ax * s + ay * c
-        centers[:, j, 2] = bz + az
-        _set_yaw(rots[:, j], c, s)
-    # Links in the arm plane: boom, stick, then the bucket or the two fingers (the bucket's direction turned by
-    # +-opening/2 in the arm plane), each from its start joint along its absolute inclination.
-    a = np.cumsum(q[:, 1:], axis=1)
-    ca, sa = np.cos(a), np.sin(a)
-    rad0 = geometry.boom_foot_x_m + np.concatenate([np.zeros((k, 1)), np.cumsum(ca[:, :2] * [l1, l2], 1)], 1)
-    z0 = geometry.boom_foot_z_m + np.concatenate([np.zeros((k, 1)), np.cumsum(sa[:, :2] * [l1, l2], 1)], 1)
-    lengths = np.array([l1, l2, l3])
-    if grip:
-        a = np.concatenate([a[:, :2], a[:, 2:] + opening[:, None] / 2, a[:, 2:] - opening[:, None] / 2], 1)
-        ca, sa = np.cos(a), np.sin(a)
-        rad0, z0 = rad0[:, [0, 1, 2, 2]], z0[:, [0, 1, 2, 2]]
-        lengths = np.array([l1, l2, l3, l3])
-    mid_r = rad0 + 0.5 * lengths * ca
-    cc, ss = c[:, None], s[:, None]
-    links = slice(3, nb)
-    centers[:, links, 0] = bx[:, None] + mid_r * cc
-    centers[:, links, 1] = by[:, None] + mid_r * ss
-    centers[:, links, 2] = bz[:, None] + z0 + 0.5 * lengths * sa
-    rots[:, links, 0, 0] = ca * cc
-    rots[:, links, 1, 0] = ca * ss
-    rots[:, links, 2, 0] = sa
-    rots[:, links, 0, 1] = -ss
-    rots[:, links, 1, 1] = cc
-    rots[:, links, 0, 2] = -sa * cc
-    rots[:, links, 1, 2] = -sa * ss
-    rots[:, links, 2, 2] = ca
+    dims = np.array([th, hh, ch, hl, hw, cab_l, cab_w, geometry.boom_foot_x_m, geometry.boom_foot_z_m, l1, l2, l3])
+    centers, rots = pose_boxes(np.ascontiguousarray(base), np.ascontiguousarray(psi, dtype=float),
+                               np.ascontiguousarray(q), np.ascontiguousarray(opening, dtype=float), grip, dims)
     return centers, rots, np.broadcast_to(np.array(halves), (k, nb, 3)), names
 
 
