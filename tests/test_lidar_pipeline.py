@@ -333,8 +333,12 @@ def test_compiled_kernels_equal_the_numpy_distances(tool):
                                      tool, rng.uniform(0.2, 1.5, k))
     h = np.ascontiguousarray(h)
     pts = rng.normal(0, 3, (300, 3))
-    ref = np.abs(signed_distance_boxes(pts, BoxSet(c.reshape(-1, 3), r.reshape(-1, 3, 3), h.reshape(-1, 3), ())))
-    ref = ref.reshape(k, c.shape[1], -1)
+    sd = signed_distance_boxes(pts, BoxSet(c.reshape(-1, 3), r.reshape(-1, 3, 3), h.reshape(-1, 3), ()))
+    # the direct formula: |R^T (p - c)| - h, its positive part's length plus its largest part where negative
+    local = np.einsum("bnj,bji->bni", pts[None] - c.reshape(-1, 3)[:, None], r.reshape(-1, 3, 3))
+    q = np.abs(local) - h.reshape(-1, 3)[:, None]
+    np.testing.assert_allclose(sd, np.linalg.norm(np.maximum(q, 0), axis=-1) + np.minimum(q.max(-1), 0), atol=1e-12)
+    ref = np.abs(sd).reshape(k, c.shape[1], -1)
     np.testing.assert_allclose(box_distances(pts, c, r, h), ref, atol=1e-12)
     np.testing.assert_allclose(residuals_to_nearest_box(pts, c, r, h), ref.min(1), atol=1e-12)
     r0, diff = nearest_box_residuals_and_differences(pts, c, r, h, 0.5)

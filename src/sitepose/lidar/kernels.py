@@ -1,8 +1,7 @@
-"""Compiled inner loops of the machine fit: point-to-box distances for many poses at once (numba).
+"""Compiled inner loops of the machine fit: box poses and point-to-box distances for many poses at once (numba).
 
 Written by hand because the fit evaluates these a few dozen times per update on small arrays (about 200 points
-x 8 boxes x 9 poses), where NumPy's per-call overhead, not arithmetic, dominates; the loops equal
-:func:`sitepose.lidar.machine_model.signed_distance_boxes` (tested).
+x 8 boxes x 9 poses), where NumPy's per-call overhead, not arithmetic, dominates (tested against direct formulas).
 """
 
 from __future__ import annotations
@@ -10,12 +9,13 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["box_distances", "nearest_box_residuals_and_differences", "residuals_to_nearest_box"]
+__all__ = ["box_distances", "nearest_box_residuals_and_differences", "pose_boxes", "residuals_to_nearest_box"]
 
 
 @numba.njit(cache=True)
-def box_distances(points_m, centers_m, rotations, half_m):
-    """Unsigned distance (K, B, N) of points (N, 3) to the surfaces of B boxes in each of K poses.
+def box_distances(points_m, centers_m, rotations, half_m, signed=False):
+    """Distance (K, B, N) of points (N, 3) to the surfaces of B boxes in each of K poses, unsigned, or signed
+    (negative inside) with ``signed``.
 
     ``centers_m`` (K, B, 3), ``rotations`` (K, B, 3, 3) with the box axes as columns, ``half_m`` (K, B, 3).
     """
@@ -33,7 +33,8 @@ def box_distances(points_m, centers_m, rotations, half_m):
                     inner = max(inner, q)
                     if q > 0.0:
                         outside += q * q
-                out[a, b, i] = abs(np.sqrt(outside) + min(inner, 0.0))
+                d = np.sqrt(outside) + min(inner, 0.0)
+                out[a, b, i] = d if signed else abs(d)
     return out
 
 

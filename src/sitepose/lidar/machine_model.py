@@ -14,7 +14,7 @@ from importlib import resources
 import numpy as np
 
 from sitepose.core.kinematics import MachineGeometry, forward_kinematics
-from sitepose.lidar.kernels import pose_boxes
+from sitepose.lidar.kernels import box_distances, pose_boxes
 
 __all__ = ["BODY_PARTS", "SUPERSTRUCTURE", "BoxSet", "default_machine", "end_effector_point", "machine_boxes",
            "machine_boxes_batch", "signed_distance_boxes"]
@@ -123,19 +123,9 @@ def end_effector_point(geometry: MachineGeometry, base_m, track_yaw_rad: float, 
 
 
 def signed_distance_boxes(points_m: np.ndarray, boxes: BoxSet) -> np.ndarray:
-    """Signed distance (B, N) from each point to each box surface (negative inside), m.
-
-    The points' coordinates along every box axis come from one matrix product (3B, 3) x (3, N), laid out with the
-    points innermost (broadcasting over a trailing axis of 3 is slow in NumPy; this is the machine fit's inner loop).
-    """
-    p = np.asarray(points_m, float).reshape(-1, 3)
-    r = np.asarray(boxes.rotations, float)
-    b = len(r)
-    axes = r.transpose(0, 2, 1).reshape(b * 3, 3)                     # row (b, i): box b's axis i
-    local = axes @ p.T                                                 # (3B, N)
-    local -= np.einsum("bij,bi->bj", r, np.asarray(boxes.centers_m, float)).reshape(-1)[:, None]
-    np.abs(local, out=local)
-    local -= np.asarray(boxes.half_m, float).reshape(-1)[:, None]
-    d = local.reshape(b, 3, -1)
-    m = np.maximum(d, 0.0)
-    return np.sqrt(np.einsum("bin,bin->bn", m, m)) + np.minimum(d.max(1), 0.0)
+    """Signed distance (B, N) from each point to each box surface (negative inside), m."""
+    p = np.ascontiguousarray(np.asarray(points_m, float).reshape(-1, 3))
+    c = np.ascontiguousarray(np.asarray(boxes.centers_m, float).reshape(1, -1, 3))
+    r = np.ascontiguousarray(np.asarray(boxes.rotations, float).reshape(1, -1, 3, 3))
+    h = np.ascontiguousarray(np.asarray(boxes.half_m, float).reshape(1, -1, 3))
+    return box_distances(p, c, r, h, True)[0]
