@@ -1,6 +1,7 @@
 """Benchmark of the marker-less keypoint stage: speed (compact vs paper config, torch vs onnxruntime, batch 1 and
-16), the full 2D+3D pipeline rate, and accuracy on freshly rendered held-out images (small sets, for time; the
-full 500-image evaluations are in benchmarks/results/keypoints_eval_*.json, made by `sitepose keypoints evaluate`).
+16), the full 2D+3D pipeline rate, accuracy on freshly rendered held-out images (small sets, for time; the
+full 500-image evaluations are in benchmarks/results/keypoints_eval_*.json, made by `sitepose keypoints evaluate`),
+and the kinematic fit's noise floor (true keypoints plus Gaussian noise).
 
 Run: OMP_NUM_THREADS=2 .venv/bin/python benchmarks/keypoints.py   (writes benchmarks/results/keypoints.json)
 """
@@ -90,6 +91,41 @@ def accuracy(model, tmp: Path) -> dict:
     return out
 
 
+def fit_noise_floor(tmp: Path, sigmas_px=(0.5, 1.0, 2.0)) -> dict:
+    """3D error of the kinematic fit on the true keypoints (all four, also the hidden ones) plus Gaussian noise of
+    ``sigma`` px per axis: what a keypoint detector of that precision could reach at this image size."""
+    import json
+
+    from sitepose.core.camera import PinholeCamera
+    from sitepose.core.machines import load_machine
+    from sitepose.core.transforms import RigidTransform
+    from sitepose.keypoints.kinematic_fit import fit_excavator
+
+    out = {}
+    for name in ("lab", "site_10m"):
+        data = json.loads((tmp / name / "annotations.json").read_text())
+        images = {im["id"]: im for im in data["images"]}
+        res = {}
+        for sigma in sigmas_px:
+            rng = np.random.default_rng(0)
+            errs = []
+            for a in data["annotations"]:
+                if any(p is None for p in a["keypoints_px_all"]):
+                    continue  # a keypoint behind the camera
+                im = images[a["image_id"]]
+                cam = PinholeCamera.from_dict(im["camera"])
+                wfc = RigidTransform.from_matrix(np.asarray(im["world_from_camera"]), "world", "camera")
+                uv = np.asarray(a["keypoints_px_all"]) + rng.normal(0, sigma, (4, 2))
+                f = fit_excavator(uv, cam, wfc, load_machine(a["machine"]))
+                if f.success:
+                    errs.append(np.linalg.norm(f.keypoints_cam_m - np.asarray(a["keypoints_cam_m"]), axis=1).mean())
+            e = np.array(errs) * 1000
+            res[f"sigma {sigma} px"] = {"mean_mm": float(e.mean()), "median_mm": float(np.median(e)),
+                                        "machines": len(e)}
+        out[name] = res
+    return out
+
+
 def pipeline_rate(model, tmp: Path) -> dict:
     import cv2
 
@@ -124,6 +160,7 @@ def main() -> int:
     results["speed"] = speed(model)
     with tempfile.TemporaryDirectory() as tmp:
         results["accuracy"] = accuracy(model, Path(tmp))
+        results["fit_noise_floor"] = fit_noise_floor(Path(tmp))
         results["pipeline"] = {f"{model.keypoints.config.name} (default)": pipeline_rate(model, Path(tmp))}
         if model.keypoints.config.name != "compact":
             results["pipeline"]["compact"] = pipeline_rate(load_model("compact"), Path(tmp))
@@ -133,6 +170,10 @@ def main() -> int:
         s = res["summary"]
         print(f"{name}: err {s['mean_err_px']} px ({s['mean_err_pct_diag']} % diag), PCK@0.1 {s['pck@0.1']:.3f}, "
               f"found {s['found_rate']:.2f}, 3D fit {s['mean_err3d_fit_mm']} mm, lifting {s['mean_err3d_lift_mm']} mm")
+    for name, res in results["fit_noise_floor"].items():
+        for k, v in res.items():
+            print(f"fit on true keypoints + noise, {name}, {k}: mean {v['mean_mm']:.0f} mm, "
+                  f"median {v['median_mm']:.0f} mm")
     for name, rates in results["pipeline"].items():
         for k, v in rates.items():
             print(f"{name} pipeline {k}: {v:.2f}")

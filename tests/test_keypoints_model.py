@@ -57,8 +57,37 @@ def test_training_lowers_loss_and_is_deterministic(tmp_path):
     assert rep4.steps == 6 and len(rep4.losses) == 6
 
 
+def test_detector_loss_supervises_every_stack():
+    from sitepose.keypoints.train import detector_loss
+
+    target = torch.rand(2, 3, 8, 8)
+    mask = (torch.rand(2, 8, 8) > 0.5).float()
+    perfect = target[:, None].repeat(1, 2, 1, 1, 1)
+    assert float(detector_loss(perfect, target, mask)) == 0.0
+    off_first = perfect.clone()
+    off_first[:, 0] += 0.5  # only the intermediate stack is wrong: the loss must see it
+    assert float(detector_loss(off_first, target, mask)) > 1.0
+    # One stack: the heatmap L2 (x 100) plus the masked L1 of the two log sizes, summed per pixel.
+    p1 = perfect[:, :1] + 0.1
+    want = 0.01 * 100.0 + 2 * 0.1
+    assert float(detector_loss(p1, target, mask)) == pytest.approx(want, rel=1e-5)
+
+
+def test_finetuning_starts_from_the_given_weights():
+    recs = load_coco(DATA / "site")
+    base, _ = train_network(recs, TINY, steps=3, batch=2, seed=1)
+    tuned, _ = train_network(recs, TINY, steps=1, batch=2, lr=1e-9, seed=2, init=base)
+    fresh, _ = train_network(recs, TINY, steps=1, batch=2, lr=1e-9, seed=2)
+    w = "heads.0.weight"
+    torch.testing.assert_close(tuned.state_dict()[w], base.state_dict()[w], atol=1e-6, rtol=0)
+    assert not torch.allclose(fresh.state_dict()[w], base.state_dict()[w])
+    other = HourglassConfig("other", n_stacks=1, channels=8, input_px=64, depth=2)
+    with pytest.raises(ValueError, match="differs"):
+        train_network(recs, other, steps=1, batch=2, init=base)
+
+
 def test_detector_training_runs():
-    cfg = HourglassConfig("d", n_stacks=1, channels=16, input_px=64, n_keypoints=3, depth=2)
+    cfg = HourglassConfig("d", n_stacks=2, channels=16, input_px=64, n_keypoints=3, depth=2)
     _net, rep = train_network(load_coco(DATA / "multi"), cfg, kind="detector", steps=3, batch=2)
     assert rep.steps == 3 and np.isfinite(rep.losses).all()
 

@@ -25,6 +25,7 @@ def train(data: list[Path] = typer.Option(..., "--data", help="COCO keypoints fo
           parts: str = typer.Option("keypoints,detector,lifting", help="What to train (comma list)."),
           steps: int = typer.Option(3000, help="Keypoint-network steps."),
           detector_steps: int = typer.Option(1500, help="Detector steps."),
+          detector_config: str = typer.Option("wide", help="Machine detector: wide (2 x 48) or small (1 x 32)."),
           batch: int = typer.Option(16, help="Batch size."),
           lr: float = typer.Option(1e-3, help="Learning rate (Adam, cosine decay)."),
           seed: int = typer.Option(0, help="Seed: the same seed and data give the same model."),
@@ -32,6 +33,8 @@ def train(data: list[Path] = typer.Option(..., "--data", help="COCO keypoints fo
           time_budget_s: float = typer.Option(0.0, help="Stop each network after this many seconds (0: no limit)."),
           lifting_samples: int = typer.Option(100000, help="Synthetic 2D-3D pairs for the lifting network."),
           init: Path = typer.Option(None, help="Start from this model file's networks for the parts not trained."),
+          finetune: bool = typer.Option(False, help="Also start the trained parts from --init's weights (same "
+                                                    "configs) instead of from scratch."),
           threads: int = typer.Option(2, help="Torch threads.")) -> None:
     """Train the keypoint network, the machine detector and the lifting network; write one model file."""
     import time
@@ -41,7 +44,7 @@ def train(data: list[Path] = typer.Option(..., "--data", help="COCO keypoints fo
     from sitepose.keypoints.hourglass import get_config
     from sitepose.keypoints.lifting import LiftingConfig, train_lifting
     from sitepose.keypoints.modelfile import KeypointModel, load_model, save_model
-    from sitepose.keypoints.train import DETECTOR_CONFIG, train_network
+    from sitepose.keypoints.train import DETECTOR_CONFIGS, train_network
 
     _threads(threads)
     wanted = {p.strip() for p in parts.split(",") if p.strip()}
@@ -49,7 +52,11 @@ def train(data: list[Path] = typer.Option(..., "--data", help="COCO keypoints fo
         raise fail(f"--parts: choose from keypoints, detector, lifting; got {parts!r}")
     if "keypoints" not in wanted and init is None:
         raise fail("--parts: without 'keypoints', give --init MODEL to take the keypoint network from")
+    if finetune and init is None:
+        raise fail("--finetune: give --init MODEL to start from")
     cfg = get_config(config)
+    if detector_config not in DETECTOR_CONFIGS:
+        raise fail(f"--detector-config: choose from {', '.join(DETECTOR_CONFIGS)}; got {detector_config!r}")
     records = [r for d in data for r in load_coco(d)]
     base = load_model(init) if init else None
     meta = dict(base.meta) if base else {}
@@ -60,7 +67,8 @@ def train(data: list[Path] = typer.Option(..., "--data", help="COCO keypoints fo
     det_net = base.detector if base else None
     lift_net = base.lifting if base else None
     t_all = time.perf_counter()
-    for part, cfg_p, n_steps in (("keypoints", cfg, steps), ("detector", DETECTOR_CONFIG, detector_steps)):
+    parts_todo = (("keypoints", cfg, steps), ("detector", DETECTOR_CONFIGS[detector_config], detector_steps))
+    for part, cfg_p, n_steps in parts_todo:
         if part not in wanted:
             continue
         with progress() as bar:
@@ -68,6 +76,7 @@ def train(data: list[Path] = typer.Option(..., "--data", help="COCO keypoints fo
             net, rep = train_network(records, cfg_p, kind=part, steps=n_steps, batch=batch, lr=lr, seed=seed,
                                      checkpoint=out.with_suffix(f".{part}.ckpt"), resume=resume,
                                      time_budget_s=budget,
+                                     init=(kp_net if part == "keypoints" else det_net) if finetune else None,
                                      on_step=lambda s, loss, t=task, p=part: bar.update(t, completed=s,
                                                                                 description=f"{p} loss {loss:.3f}"))
         meta["train"][part] = {"config": cfg_p.to_dict(), "steps": rep.steps, "seconds": rep.seconds,

@@ -176,7 +176,8 @@ class CropSampler:
         centre, side = crop_box(ann.bbox_px)
         rot, flip = 0.0, False
         if self.augment:
-            side *= rng.uniform(0.85, 1.2)
+            # Log-uniform 0.78-1.3: the detector's box sizes err by up to about 30 %.
+            side *= float(np.exp(rng.uniform(np.log(0.78), np.log(1.3))))
             centre = centre + rng.normal(0, 0.05, 2) * side
             rot = float(np.clip(rng.normal(0, 12), -30, 30))
             flip = bool(rng.random() < 0.5)  # the four keypoints have no left/right pair: names stay

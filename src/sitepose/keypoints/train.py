@@ -26,10 +26,15 @@ from sitepose.errors import InputError
 from sitepose.keypoints.dataset import CropSampler, DetectorSampler, ImageRecord
 from sitepose.keypoints.hourglass import HourglassConfig, StackedHourglass
 
-__all__ = ["DETECTOR_CONFIG", "TrainReport", "detector_loss", "keypoint_loss", "train_network"]
+__all__ = ["DETECTOR_CONFIG", "DETECTOR_CONFIGS", "TrainReport", "detector_loss", "keypoint_loss", "train_network"]
 
-DETECTOR_CONFIG = HourglassConfig("detector", n_stacks=1, channels=32, input_px=128, n_keypoints=3, depth=3,
-                                  sigma_px=1.5)
+DETECTOR_CONFIGS = {
+    "small": HourglassConfig("detector", n_stacks=1, channels=32, input_px=128, n_keypoints=3, depth=3,
+                             sigma_px=1.5),
+    "wide": HourglassConfig("detector-wide", n_stacks=2, channels=48, input_px=128, n_keypoints=3, depth=3,
+                            sigma_px=1.5),
+}
+DETECTOR_CONFIG = DETECTOR_CONFIGS["wide"]
 
 
 @dataclass(frozen=True)
@@ -61,11 +66,12 @@ def keypoint_loss(pred: torch.Tensor, target: torch.Tensor, weight: torch.Tensor
 
 
 def detector_loss(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """Centre-heatmap L2 plus L1 of the log box size where ``mask`` (B, H, W) is set; pred (B, 1, 3, H, W)."""
-    p = pred[:, -1]
-    heat = ((p[:, 0] - target[:, 0]) ** 2).mean() * 100.0
-    size = (torch.abs(p[:, 1:] - target[:, 1:]) * mask[:, None]).sum() / mask.sum().clamp(min=1.0)
-    return heat + size
+    """Centre-heatmap L2 plus L1 of the log box size where ``mask`` (B, H, W) is set, summed over every stack
+    (intermediate supervision); pred (B, S, 3, H, W)."""
+    heat = ((pred[:, :, 0] - target[:, None, 0]) ** 2).mean(dim=(0, 2, 3)).sum() * 100.0
+    m = mask[:, None, None]
+    size = (torch.abs(pred[:, :, 1:] - target[:, None, 1:]) * m).sum() / (m.sum() * pred.shape[1]).clamp(min=1.0)
+    return heat + size * pred.shape[1]
 
 
 def _batches(n: int, batch: int, rng: np.random.Generator):
@@ -78,12 +84,14 @@ def train_network(records: list[ImageRecord], config: HourglassConfig, *, kind: 
                   steps: int = 1000, batch: int = 16, lr: float = 1e-3, seed: int = 0,
                   checkpoint: str | Path | None = None, resume: bool = False, checkpoint_every: int = 200,
                   time_budget_s: float | None = None, augment: bool = True,
+                  init: StackedHourglass | None = None,
                   on_step: Callable[[int, float], None] | None = None) -> tuple[StackedHourglass, TrainReport]:
     """Train a keypoint network (``kind="keypoints"``) or the detector (``kind="detector"``).
 
     The same seed and data give the same weights (single-threaded data, seeded torch). With ``resume`` and an
     existing ``checkpoint`` training continues from its step; a checkpoint is written every
     ``checkpoint_every`` steps and at the end. ``time_budget_s`` stops early (a checkpoint is written).
+    ``init`` (a network of the same config) fine-tunes from its weights instead of a fresh start.
     """
     if kind not in ("keypoints", "detector"):
         raise InputError(f"kind: must be 'keypoints' or 'detector', got {kind!r}")
@@ -95,6 +103,10 @@ def train_network(records: list[ImageRecord], config: HourglassConfig, *, kind: 
                DetectorSampler(records, config.input_px, config.sigma_px, augment=augment, seed=seed))
     batch = min(batch, len(sampler))
     net = StackedHourglass(config)
+    if init is not None:
+        if init.config != config:
+            raise InputError(f"init: its config {init.config.name!r} differs from the one trained, {config.name!r}")
+        net.load_state_dict(init.state_dict())
     opt = torch.optim.Adam(net.parameters(), lr=lr)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: float(0.5 * (1 + np.cos(np.pi * min(s, steps) / steps))))
     step, losses = 0, []
