@@ -267,3 +267,15 @@ def test_duplicate_detections_of_one_machine_are_merged():
     assert [round(m.score, 1) for m in out] == [0.9, 0.7]  # the near copy of the first box is dropped
     pred.duplicate_dist = 0.0
     assert len(pred.predict(img)) == 3
+
+
+def test_evaluate_reports_medians_beside_means():
+    from sitepose.keypoints.evaluate import evaluate
+
+    res = evaluate(load_coco(DATA / "site"), Predictor(load_model()), lift=False)
+    rows = res.records
+    err = np.concatenate([r["err_px"][r["vis"] > 0] for r in rows])
+    assert res.summary["median_err_px"] == pytest.approx(np.median(err))
+    assert res.summary["mean_err_px"] == pytest.approx(err.mean())
+    fit = [r["err3d_fit_mm"].mean() for r in rows if "err3d_fit_mm" in r]
+    assert fit and res.summary["median_err3d_fit_mm"] == pytest.approx(np.median(fit))

@@ -4,7 +4,8 @@ Per keypoint: mean Euclidean error in px, in % of the image diagonal and in mm a
 depth over focal length, the study's conversion); component (link) length error % in the image and in 3D; PCK at
 0.05 and 0.1 of the box's longer side; COCO OKS AP through pycocotools, for all, visible and occluded keypoints;
 3D error per keypoint (camera frame, mm) of the kinematic fit and of the lifting network, by camera distance;
-machines found in multi-machine images; time per image.
+machines found in multi-machine images; time per image. Medians stand beside the means (the errors are
+heavy-tailed): of all labelled keypoints in px, and in 3D of each machine's mean over its four joints.
 """
 
 from __future__ import annotations
@@ -245,6 +246,9 @@ def _summarise(records, rows, preds, n_gt, n_found, t2d, t3d, distance_bins) -> 
         if len(len3d) else {},
         "mean_err3d_fit_mm": _mean(f3.ravel()) if len(f3) else None,
         "mean_err3d_lift_mm": _mean(l3.ravel()) if len(l3) else None,
+        "median_err_px": float(np.median(err[lab])) if len(err) and lab.any() else None,
+        "median_err3d_fit_mm": float(np.median(f3.mean(1))) if len(f3) else None,
+        "median_err3d_lift_mm": float(np.median(l3.mean(1))) if len(l3) else None,
         "seconds_per_image_2d": _mean(t2d), "seconds_per_fit": _mean(t3d),
     }
     if per_joint[0]["err_px"] and per_joint[3]["err_px"]:
