@@ -58,3 +58,28 @@ def test_short_training_beats_untrained():
         before = float(((untrained(torch.from_numpy(feats)) - y) ** 2).mean())
         after = float(((net(torch.from_numpy(feats)) - y) ** 2).mean())
     assert after < 0.5 * before and rep["loss_per_epoch"][-1] < rep["loss_per_epoch"][0]
+
+
+def test_noise_model_is_recovered_from_its_own_errors():
+    rng = np.random.default_rng(3)
+    pts = rng.uniform(0, 100, (4000, 4, 2))
+    truth = NoiseModel(sigma_frac=(0.008, 0.01, 0.012, 0.02), outlier_rate=0.1)
+    err = np.linalg.norm(truth.apply(pts, rng) - pts, axis=-1)
+    extent = np.linalg.norm(pts.max(1) - pts.min(1), axis=-1)
+    fit = NoiseModel.from_errors(err, extent, np.ones((4000, 4), bool))
+    np.testing.assert_allclose(fit.sigma_frac, truth.sigma_frac, rtol=0.12)
+    # outliers jump 5-20 % of the extent; the few that land back under 5 % are counted as inliers
+    assert 0.08 < fit.outlier_rate < 0.12
+
+
+def test_noise_model_ignores_unlabelled_and_refuses_none():
+    err = np.array([[1.0, 1.0, 1.0, 50.0]] * 10)
+    lab = np.array([[True, True, True, False]] * 10)
+    fit = NoiseModel.from_errors(err, np.full(10, 100.0), lab)
+    assert fit.outlier_rate == 0.0
+    import pytest
+
+    from sitepose.errors import InputError
+
+    with pytest.raises(InputError, match="no labelled"):
+        NoiseModel.from_errors(err, np.full(10, 100.0), np.zeros((10, 4), bool))

@@ -279,3 +279,25 @@ def test_evaluate_reports_medians_beside_means():
     assert res.summary["mean_err_px"] == pytest.approx(err.mean())
     fit = [r["err3d_fit_mm"].mean() for r in rows if "err3d_fit_mm" in r]
     assert fit and res.summary["median_err3d_fit_mm"] == pytest.approx(np.median(fit))
+
+
+def test_evaluate_splits_machines_found_by_machines_in_view():
+    from types import SimpleNamespace
+
+    from sitepose.keypoints.evaluate import evaluate
+    from sitepose.keypoints.predict import MachinePrediction
+
+    records = load_coco(DATA / "multi")
+    queue = iter(records)
+
+    def first_machine_only(image, fit=False):  # an oracle that reports the truth of the first machine alone
+        a = next(queue).annotations[0]
+        return [MachinePrediction(np.asarray(a.bbox_px), 1.0, a.keypoints[:, :2].copy(), np.ones(4))]
+
+    oracle = SimpleNamespace(predict=first_machine_only, model=SimpleNamespace(lifting=None))
+    res = evaluate(records, oracle, three_d=False)
+    rows = {d["machines_in_image"]: d for d in res.summary["by_machines_in_image"]}
+    assert set(rows) == {2} and rows[2]["images"] == 2
+    assert rows[2]["found_rate"] == 0.5 and rows[2]["found_with_pck0.1_rate"] == 0.5
+    assert res.summary["found_rate"] == 0.5 and res.summary["mean_err_px"] == 0.0
+    assert res.summary["noise_model"]["outlier_rate"] == 0.0

@@ -32,6 +32,9 @@ def train(data: list[Path] = typer.Option(..., "--data", help="COCO keypoints fo
           resume: bool = typer.Option(False, help="Continue from OUT.<part>.ckpt when present."),
           time_budget_s: float = typer.Option(0.0, help="Stop each network after this many seconds (0: no limit)."),
           lifting_samples: int = typer.Option(100000, help="Synthetic 2D-3D pairs for the lifting network."),
+          noise_from: list[Path] = typer.Option(None, "--noise-from", help="Annotated folder(s) on which to "
+                                                "measure the keypoint and detector networks' 2D errors; the "
+                                                "lifting network trains with that noise (default: a fixed model)."),
           init: Path = typer.Option(None, help="Start from this model file's networks for the parts not trained."),
           finetune: bool = typer.Option(False, help="Also start the trained parts from --init's weights (same "
                                                     "configs) instead of from scratch."),
@@ -88,18 +91,40 @@ def train(data: list[Path] = typer.Option(..., "--data", help="COCO keypoints fo
         else:
             det_net = net
     if "lifting" in wanted:
-        geoms = [load_machine(m) for m in (machines or ["midsize-20t", "kuka-kr120"])]
+        known = sorted(set(machines) | set(meta.get("machines", [])))   # --init's machines too
+        geoms = [load_machine(m) for m in (known or ["midsize-20t", "kuka-kr120"])]
+        noise = None
+        if noise_from:
+            noise = _measure_noise(KeypointModel(kp_net, det_net, None, meta), noise_from)
+            meta["noise_model"] = noise.to_dict()
+            meta.pop("noise_measured_on", None)   # --init's record; train.lifting.noise_from says it now
+            err_console.print(f"measured 2D error model: {noise.to_dict()}")
         t0 = time.perf_counter()
         with progress() as bar:
             task = bar.add_task("train lifting", total=8)
             lift_net, rep = train_lifting(geoms, n_train=lifting_samples, epochs=8, config=LiftingConfig(dropout=0.1),
-                                          seed=seed, progress=lambda: bar.advance(task))
+                                          noise=noise, seed=seed, progress=lambda: bar.advance(task))
         meta["train"]["lifting"] = {**rep, "seconds": round(time.perf_counter() - t0, 1),
-                                    "machines": [g.name for g in geoms]}
+                                    "machines": [g.name for g in geoms],
+                                    "noise_from": [str(d) for d in noise_from or []]}
     meta["machines"] = sorted(set(meta.get("machines", [])) | set(machines))
     save_model(out, KeypointModel(kp_net, det_net, lift_net, meta))
     err_console.print(f"trained in {time.perf_counter() - t_all:.0f} s")
     typer.echo(f"model: {out}")
+
+
+def _measure_noise(model, folders: list[Path]):
+    """The 2D error model of ``model``'s keypoint and detector networks on annotated folders."""
+    from sitepose.keypoints.dataset import load_coco
+    from sitepose.keypoints.evaluate import evaluate as run_eval
+    from sitepose.keypoints.evaluate import measured_noise_model
+    from sitepose.keypoints.predict import Predictor
+
+    records = [r for d in folders for r in load_coco(d)]
+    with progress() as bar:
+        task = bar.add_task("measure 2D errors", total=len(records))
+        res = run_eval(records, Predictor(model), three_d=False, on_image=lambda: bar.advance(task))
+    return measured_noise_model(res)
 
 
 def _load_camera_file(path: Path | None):

@@ -24,10 +24,12 @@ from sitepose.core.camera import PinholeCamera
 from sitepose.core.kinematics import KEYPOINT_NAMES
 from sitepose.core.machines import load_machine
 from sitepose.core.transforms import RigidTransform
+from sitepose.errors import InputError
 from sitepose.keypoints.dataset import ImageRecord
+from sitepose.keypoints.lifting import NoiseModel
 from sitepose.keypoints.predict import Predictor
 
-__all__ = ["OKS_SIGMAS", "EvalResult", "coco_oks_ap", "evaluate", "match_machines"]
+__all__ = ["OKS_SIGMAS", "EvalResult", "coco_oks_ap", "evaluate", "match_machines", "measured_noise_model"]
 
 OKS_SIGMAS = np.array([0.079, 0.079, 0.079, 0.079])  # COCO's value for wrists/ankles-like point joints
 LINKS = (("boom", 0, 1), ("stick", 1, 2), ("bucket", 2, 3))
@@ -138,8 +140,9 @@ def evaluate(records: list[ImageRecord], predictor: Predictor, *, three_d: bool 
             err = np.linalg.norm(p.keypoints_px - a.keypoints[:, :2], axis=1)
             vis = a.keypoints[:, 2]
             row = {"image_id": r.image_id, "machine": a.machine, "err_px": err, "vis": vis, "diag_px": diag,
-                   "size_px": max(a.bbox_px[2], a.bbox_px[3]), "distance_m": r.extra.get("camera_distance_m"),
-                   "style": r.extra.get("style", ""), "n_machines": len(r.annotations)}
+                   "size_px": max(a.bbox_px[2], a.bbox_px[3]), "extent_px": _extent(a.keypoints),
+                   "distance_m": r.extra.get("camera_distance_m"),
+                   "style": r.extra.get("style", ""), "n_machines": len(gts)}
             if a.keypoints_cam_m is not None and cam is not None:
                 row["err_mm"] = err * a.keypoints_cam_m[:, 2] / cam.fx * 1000
                 true_len = np.array([np.linalg.norm(a.keypoints[k, :2] - a.keypoints[m, :2]) for _, k, m in LINKS])
@@ -172,6 +175,37 @@ def evaluate(records: list[ImageRecord], predictor: Predictor, *, three_d: bool 
         if on_image is not None:
             on_image()
     return _summarise(records, rows, preds, n_gt, n_found, t2d, t3d, distance_bins)
+
+
+def _extent(kp: np.ndarray) -> float:
+    """Diagonal of the labelled true keypoints' box, px (the lifting noise model's unit)."""
+    p = kp[kp[:, 2] > 0, :2]
+    return float(np.linalg.norm(p.max(0) - p.min(0))) if len(p) else 0.0
+
+
+def measured_noise_model(result: EvalResult) -> NoiseModel:
+    """The 2D error model (per-keypoint sigma, outlier rate) of the machines an evaluation found."""
+    rows = [r for r in result.records if r["extent_px"] > 0]
+    if not rows:
+        raise InputError("no machine was found, so there are no 2D errors to model")
+    return NoiseModel.from_errors(_stack(rows, "err_px"), np.array([r["extent_px"] for r in rows]),
+                                  _stack(rows, "vis") > 0)
+
+
+def _labelled(r: ImageRecord) -> int:
+    return sum(1 for a in r.annotations if (a.keypoints[:, 2] > 0).any())
+
+
+def _by_machines_in_image(records, rows) -> list[dict]:
+    """Machines found, and found with every labelled keypoint within PCK 0.1, by machines in view per image."""
+    out = []
+    for n in sorted({_labelled(r) for r in records} - {0}):
+        n_img = sum(1 for r in records if _labelled(r) == n)
+        sel = [r for r in rows if r["n_machines"] == n]
+        ok = sum(bool((r["err_px"][r["vis"] > 0] <= 0.1 * r["size_px"]).all()) for r in sel)
+        out.append({"machines_in_image": n, "images": n_img, "machines": n * n_img,
+                    "found_rate": len(sel) / (n * n_img), "found_with_pck0.1_rate": ok / (n * n_img)})
+    return out
 
 
 def _stack(rows, key):
@@ -251,6 +285,9 @@ def _summarise(records, rows, preds, n_gt, n_found, t2d, t3d, distance_bins) -> 
         "median_err3d_lift_mm": float(np.median(l3.mean(1))) if len(l3) else None,
         "seconds_per_image_2d": _mean(t2d), "seconds_per_fit": _mean(t3d),
     }
+    summary["by_machines_in_image"] = _by_machines_in_image(records, rows)
+    if any(r["extent_px"] > 0 for r in rows):
+        summary["noise_model"] = measured_noise_model(EvalResult({}, [], [], rows)).to_dict()
     if per_joint[0]["err_px"] and per_joint[3]["err_px"]:
         summary["tip_over_foot"] = per_joint[3]["err_px"] / per_joint[0]["err_px"]
     for vis_name in ("all", "visible", "occluded"):

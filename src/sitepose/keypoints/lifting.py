@@ -77,6 +77,23 @@ class NoiseModel:
     def to_dict(self) -> dict:
         return asdict(self)
 
+    @classmethod
+    def from_errors(cls, err_px: np.ndarray, extent_px: np.ndarray, labelled: np.ndarray,
+                    outlier_frac: float = 0.05) -> NoiseModel:
+        """Fit to measured errors: ``err_px`` (N, 4) Euclidean keypoint errors, ``extent_px`` (N,) the diagonal
+        of the true keypoints' box, ``labelled`` (N, 4) which to use. Errors above ``outlier_frac`` of the extent
+        are outliers; the rest give sigma per keypoint from their median (Rayleigh: median = 1.1774 sigma)."""
+        err = check_shape("err_px", err_px, (-1, 4))
+        r = err / np.maximum(np.asarray(extent_px, float), 1e-9)[:, None]
+        lab = np.asarray(labelled, bool) & np.isfinite(r)
+        if not lab.any():
+            raise InputError("NoiseModel.from_errors: no labelled keypoint errors to fit")
+        out = lab & (r > outlier_frac)
+        inl = lab & ~out
+        sig = [float(np.median(r[inl[:, k], k]) / np.sqrt(2 * np.log(2))) if inl[:, k].any() else outlier_frac / 3
+               for k in range(4)]
+        return cls(sigma_frac=tuple(round(s, 5) for s in sig), outlier_rate=round(float(out.sum() / lab.sum()), 4))
+
     def apply(self, points_px: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """Noisy copy of points (N, 4, 2) px."""
         p = np.asarray(points_px, float)
