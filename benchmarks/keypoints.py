@@ -126,7 +126,7 @@ def fit_noise_floor(tmp: Path, sigmas_px=(0.5, 1.0, 2.0)) -> dict:
     return out
 
 
-def pipeline_rate(model, tmp: Path) -> dict:
+def pipeline_rate(model, tmp: Path, det_threshold: float | None = None) -> dict:
     import cv2
 
     from sitepose.core.camera import PinholeCamera
@@ -135,20 +135,24 @@ def pipeline_rate(model, tmp: Path) -> dict:
     from sitepose.keypoints.dataset import load_coco
 
     recs = load_coco(tmp / "site_10m")[:10]
-    pred = Predictor(model)
+    pred = Predictor(model, det_threshold=det_threshold)
     items = []
     for r in recs:
         items.append((cv2.imread(str(r.path)), PinholeCamera.from_dict(r.camera),
                       RigidTransform.from_matrix(r.world_from_camera, "world", "camera"),
                       load_machine(r.annotations[0].machine)))
+    pred.predict(*items[0], fit=True)  # warm-up: the first call pays for allocation
+    reps = 3
     t0 = time.perf_counter()
-    for img, cam, wfc, g in items:
-        pred.predict(img, cam, wfc, g, fit=True)
-    full = len(items) / (time.perf_counter() - t0)
+    for _ in range(reps):
+        for img, cam, wfc, g in items:
+            pred.predict(img, cam, wfc, g, fit=True)
+    full = reps * len(items) / (time.perf_counter() - t0)
     t0 = time.perf_counter()
-    for img, *_ in items:
-        pred.predict(img)
-    two_d = len(items) / (time.perf_counter() - t0)
+    for _ in range(reps):
+        for img, *_ in items:
+            pred.predict(img)
+    two_d = reps * len(items) / (time.perf_counter() - t0)
     return {"2D (detector + keypoints) Hz": two_d, "2D + 3D kinematic fit Hz": full}
 
 
@@ -161,7 +165,9 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         results["accuracy"] = accuracy(model, Path(tmp))
         results["fit_noise_floor"] = fit_noise_floor(Path(tmp))
-        results["pipeline"] = {f"{model.keypoints.config.name} (default)": pipeline_rate(model, Path(tmp))}
+        results["pipeline"] = {f"{model.keypoints.config.name} (default)": pipeline_rate(model, Path(tmp)),
+                               f"{model.keypoints.config.name}, --det-threshold 0.3": pipeline_rate(model, Path(tmp),
+                                                                                                   0.3)}
         if model.keypoints.config.name != "compact":
             results["pipeline"]["compact"] = pipeline_rate(load_model("compact"), Path(tmp))
     for k, v in results["speed"].items():

@@ -301,3 +301,19 @@ def test_evaluate_splits_machines_found_by_machines_in_view():
     assert rows[2]["found_rate"] == 0.5 and rows[2]["found_with_pck0.1_rate"] == 0.5
     assert res.summary["found_rate"] == 0.5 and res.summary["mean_err_px"] == 0.0
     assert res.summary["noise_model"]["outlier_rate"] == 0.0
+
+
+def test_predictor_settings_come_from_the_model_file_unless_given():
+    from dataclasses import replace
+
+    from sitepose.keypoints.predict import Predictor as P
+
+    m = load_model()
+    assert P(m).det_threshold == m.meta["predictor"]["det_threshold"]
+    tuned = replace(m, meta={**m.meta, "predictor": {"det_threshold": 0.42, "flip_test": False}})
+    p = P(tuned)
+    assert (p.det_threshold, p.flip_test, p.duplicate_dist) == (0.42, False, P.DEFAULTS["duplicate_dist"])
+    assert P(tuned, det_threshold=0.2, flip_test=True).det_threshold == 0.2
+    assert P(replace(m, meta={})).det_threshold == P.DEFAULTS["det_threshold"]
+    img = np.full((128, 128, 3), 120, np.uint8)
+    assert P(m, det_threshold=1.01).predict(img) == []  # no detector score reaches it

@@ -261,3 +261,39 @@ def test_sequences_fixed_camera_and_site_arm_follows_a_dig_cycle(tmp_path):
     assert ims[0]["world_from_camera"] != ims[12]["world_from_camera"]  # a new sequence, a new camera
     with pytest.raises(InputError, match="sequence_frames"):
         SynthOptions(sequence_frames=1)
+
+
+def test_other_machines_are_placed_in_view_beside_the_main_one():
+    from sitepose.synthetic.excavator_scene import machine_keypoints_world
+    from sitepose.synthetic.images import sample_scene
+
+    opts = SynthOptions(machines=(2, 2), hard=())
+    both, n = 0, 60
+    for seed in range(n):
+        scene = sample_scene(opts, seed)
+        assert len(scene.machines) in (1, 2)
+        cam_from_world = np.linalg.inv(scene.world_from_camera)
+        in_view = 0
+        for m in scene.machines:
+            pw = machine_keypoints_world(m)
+            pc = pw @ cam_from_world[:3, :3].T + cam_from_world[:3, 3]
+            uv = scene.camera.project(pc)
+            inside = (pc[:, 2] > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < 256) & (uv[:, 1] >= 0) & (uv[:, 1] < 256)
+            in_view += bool(inside.any())
+        both += in_view == 2
+    assert both >= 0.85 * n  # without the placement rule: 14 of these 60
+
+
+def test_around_placement_is_the_earlier_rule_and_bad_placement_is_refused():
+    from sitepose.synthetic.images import sample_scene
+
+    around = SynthOptions(machines=(2, 2), hard=(), placement="around")
+    beside = SynthOptions(machines=(2, 2), hard=())
+    far = [np.linalg.norm(sample_scene(o, 5).machines[-1].world_from_machine[:2, 3]) for o in (around, beside)]
+    assert far[0] != far[1]  # a different rule, a different place
+    one = SynthOptions(machines=(1, 1), hard=())
+    np.testing.assert_array_equal(sample_scene(one, 3).world_from_camera,
+                                  sample_scene(SynthOptions(machines=(1, 1), hard=(), placement="around"),
+                                               3).world_from_camera)  # single machines: untouched
+    with pytest.raises(InputError, match="placement"):
+        SynthOptions(placement="anywhere")

@@ -10,6 +10,7 @@ from sitepose.cli._common import err_console, fail, new_app, progress
 
 app = new_app("sitepose keypoints")
 MODEL_HELP = "Model file, or a shipped model's name (wide, compact); default: the shipped wide model."
+DET_HELP = "Detector score needed to report a machine (default: the model file's, chosen on validation sets)."
 
 
 def _threads(n: int) -> None:
@@ -151,6 +152,7 @@ def _load_camera_file(path: Path | None):
 def predict(images: str = typer.Argument(..., help="Image, folder of images, video file, camera index or URL."),
             out: Path = typer.Option(..., "--out", help="JSONL output, one line per image."),
             model: Path = typer.Option(None, help=MODEL_HELP),
+            det_threshold: float = typer.Option(None, "--det-threshold", help=DET_HELP),
             overlay: Path = typer.Option(None, help="Folder for overlay PNGs, or a .mp4 file."),
             camera: Path = typer.Option(None, help="YAML/JSON with 'camera' intrinsics and 'world_from_camera' "
                                                    "(4x4): enables 3D joints_m by the kinematic fit."),
@@ -168,7 +170,7 @@ def predict(images: str = typer.Argument(..., help="Image, folder of images, vid
     from sitepose.keypoints.predict import Predictor
 
     _threads(threads)
-    predictor = Predictor(load_model(model))
+    predictor = Predictor(load_model(model), det_threshold=det_threshold)
     cam, wfc = _load_camera_file(camera)
     geom = load_machine(machine) if cam is not None else None
     source = open_source(images)
@@ -205,6 +207,7 @@ def predict(images: str = typer.Argument(..., help="Image, folder of images, vid
 @app.command()
 def evaluate(data: Path = typer.Option(..., "--data", help="COCO keypoints folder with truth."),
              model: Path = typer.Option(None, help=MODEL_HELP),
+             det_threshold: float = typer.Option(None, "--det-threshold", help=DET_HELP),
              out: Path = typer.Option(None, help="JSON file for the tables."),
              limit: int = typer.Option(0, help="Evaluate only the first N images (0: all)."),
              three_d: bool = typer.Option(True, "--3d/--no-3d", help="Kinematic fit and lifting in 3D."),
@@ -223,7 +226,7 @@ def evaluate(data: Path = typer.Option(..., "--data", help="COCO keypoints folde
     records = load_coco(data)
     if limit:
         records = records[:limit]
-    predictor = Predictor(load_model(model))
+    predictor = Predictor(load_model(model), det_threshold=det_threshold)
     with progress() as bar:
         task = bar.add_task("evaluate", total=len(records))
         res = run_eval(records, predictor, three_d=three_d, on_image=lambda: bar.advance(task))

@@ -33,6 +33,8 @@ def images(
     sequence: int = typer.Option(0, "--sequence", help="Frames per dig cycle: image i is frame i mod L of "
                                  "sequence i // L, fixed camera and site (0: independent still images)."),
     image_format: str = typer.Option("png", "--format", help="png or jpg."),
+    placement: str = typer.Option("beside", "--placement", help="Other machines: beside the main one in view, or "
+                                  "around it anywhere (the earlier rule; most fall outside the image)."),
     jobs: int = typer.Option(0, "--jobs", help="Worker processes (0: one per CPU core)."),
 ) -> None:
     """Render excavator images with exact 2D/3D keypoints and write COCO keypoint annotations."""
@@ -48,7 +50,7 @@ def images(
         presets=tuple(preset) or None, hard=hard_cases, hard_prob=hard_prob,
         fixed_hfov_deg=hfov or None, workers_max=workers_max, gripper_prob=gripper, shadow_prob=shadows,
         sequence_frames=sequence,
-        image_format=image_format,
+        image_format=image_format, placement=placement,
     )
     if n < 1:
         from sitepose.errors import InputError

@@ -4,6 +4,7 @@ optionally lift them to 3D (kinematic fit and/or the lifting network)."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import cv2
 import numpy as np
@@ -99,8 +100,8 @@ class Predictor:
     Parameters
     ----------
     model : a loaded :class:`KeypointModel`.
-    det_threshold : detector peak score needed to report a machine (0.15, chosen on the validation sets; most
-        false peaks are then removed by ``min_confidence``).
+    det_threshold : detector peak score needed to report a machine. Each of these settings left as None takes the
+        model file's ``meta["predictor"]`` value (chosen on the validation sets for that model), else ``DEFAULTS``.
     min_confidence : mean keypoint confidence below which a detection is dropped as no excavator.
     flip_test : also run the detector's image and each crop mirrored left-right and fuse the two outputs, flipped
         back: keypoint heatmaps and box sizes are averaged, the centre heatmap takes the larger value (a peak
@@ -109,13 +110,17 @@ class Predictor:
         longer side) of each other are one machine: the lower-scored one is dropped.
     """
 
-    def __init__(self, model: KeypointModel, det_threshold: float = 0.15, min_confidence: float = 0.15,
-                 flip_test: bool = True, duplicate_dist: float = 0.1) -> None:
+    DEFAULTS: ClassVar[dict] = {"det_threshold": 0.15, "min_confidence": 0.15, "flip_test": True,
+                                "duplicate_dist": 0.1}
+
+    def __init__(self, model: KeypointModel, det_threshold: float | None = None, min_confidence: float | None = None,
+                 flip_test: bool | None = None, duplicate_dist: float | None = None) -> None:
         self.model = model
-        self.det_threshold = det_threshold
-        self.min_confidence = min_confidence
-        self.flip_test = flip_test
-        self.duplicate_dist = duplicate_dist
+        given = {"det_threshold": det_threshold, "min_confidence": min_confidence, "flip_test": flip_test,
+                 "duplicate_dist": duplicate_dist}
+        shipped = model.meta.get("predictor", {}) if isinstance(model.meta, dict) else {}
+        for key, default in self.DEFAULTS.items():
+            setattr(self, key, given[key] if given[key] is not None else shipped.get(key, default))
 
     def detect(self, image: np.ndarray) -> list[Detection]:
         """Machine boxes; without a detector in the model, the whole image is one box."""

@@ -108,6 +108,9 @@ def parse_size(text: str) -> tuple[int, int]:
 class SynthOptions:
     """What to render. ``None`` ranges take the style's defaults (see ``STYLE_DEFAULTS``).
 
+    ``placement`` of the other machines: ``beside`` the main one within the camera's view, or ``around`` it anywhere
+    (the earlier rule; most then fall outside the image). A machine placed as an occluder stands in front either way.
+
     ``hard`` lists the hard cases that may be applied; each is applied to an image with probability ``hard_prob``.
     ``fill`` is the fraction of the image's short side the main machine spans (the focal length follows from it,
     within ``hfov_deg``, the range of real site-camera lenses and zooms) unless ``fixed_hfov_deg`` is set.
@@ -130,6 +133,7 @@ class SynthOptions:
     shadow_prob: float = 0.0
     sequence_frames: int = 0
     image_format: str = "png"
+    placement: str = "beside"
 
     def __post_init__(self) -> None:
         if self.style not in STYLE_DEFAULTS:
@@ -144,6 +148,8 @@ class SynthOptions:
                 raise InputError(f"{key}: must be within 0 to 1, got {getattr(self, key)}")
         if self.sequence_frames < 0 or self.sequence_frames == 1:
             raise InputError(f"sequence_frames: must be 0 (still images) or >= 2, got {self.sequence_frames}")
+        if self.placement not in ("beside", "around"):
+            raise InputError(f"placement: must be beside or around, got {self.placement!r}")
         if self.image_format not in ("png", "jpg"):
             raise InputError(f"image_format: must be png or jpg, got {self.image_format!r}")
         d = self.distance_range
@@ -350,6 +356,11 @@ def sample_scene(opts: SynthOptions, rng, frame: int = 0) -> SceneSpec:
     occluder = str(rng.choice(["machine", "pile", "worker"])) if occlusion else ""
     if occluder == "machine" and n_machines < 2:
         n_machines = 2
+    # Other machines stand where the camera, aimed at the main machine, will see them beside it: 0.3 to 0.8 of the
+    # half field of view that the middle fill fraction gives off the line of sight (the focal length is drawn below).
+    look = centre[:2] - eye[:2]
+    half_fov = np.radians(opts.fixed_hfov_deg) / 2 if opts.fixed_hfov_deg else \
+        np.arctan(radius / (np.mean(opts.fill) * float(np.linalg.norm(centre - eye))))
     for k in range(2, n_machines + 1):
         preset = names[rng.choice(len(names), p=weights)]
         g = _geometry(preset)
@@ -364,6 +375,10 @@ def sample_scene(opts: SynthOptions, rng, frame: int = 0) -> SceneSpec:
             ok = all(np.linalg.norm(xy - m.world_from_machine[:2, 3]) > _footprint_m(m.geometry) + _footprint_m(g) + 1.5
                      for m in machines)
             ok &= np.linalg.norm(xy - eye[:2]) > _reach_m(g) + 1.0
+            to = xy - eye[:2]
+            off = np.arccos(np.clip(np.dot(to, look) / (np.linalg.norm(to) * np.linalg.norm(look)), -1, 1))
+            if opts.placement == "beside" and not (k == 2 and occluder == "machine"):
+                ok &= 0.3 * half_fov < off < 0.8 * half_fov   # beside the main machine in view, not behind it
             if ok:
                 machines.append(_make_machine(preset, k, xy, rng.uniform(-np.pi, np.pi), opts, rng))
                 reach.append(_reach_m(g))
