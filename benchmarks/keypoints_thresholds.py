@@ -25,7 +25,7 @@ from sitepose.io.results import write_json_atomic
 from sitepose.keypoints.dataset import load_coco
 from sitepose.keypoints.evaluate import match_machines
 from sitepose.keypoints.modelfile import load_model
-from sitepose.keypoints.predict import Predictor
+from sitepose.keypoints.predict import Predictor, select_detections
 
 DET = (0.05, 0.1, 0.15, 0.2, 0.3, 0.4)
 CONF = (0.0, 0.15, 0.3)
@@ -33,13 +33,14 @@ DUP = (0.1, 0.2, 0.3, 0.4)
 
 
 def collect(records, predictor) -> list[dict]:
-    """Per image: candidate (score, mean confidence, keypoints) and the truth."""
+    """Per image: candidates (score, keypoint confidences, box side, keypoints) and the truth."""
     out = []
     for r in records:
         img = cv2.imread(str(r.path), cv2.IMREAD_COLOR)
         preds = predictor.predict(img, fit=False)
         gts = [a for a in r.annotations if (a.keypoints[:, 2] > 0).any()]
-        out.append({"score": np.array([p.score for p in preds]), "conf": np.array([p.confidence.mean() for p in preds]),
+        out.append({"score": np.array([p.score for p in preds]),
+                    "conf": np.stack([p.confidence for p in preds]) if preds else np.zeros((0, 4)),
                     "side": np.array([max(p.bbox_px[2], p.bbox_px[3]) for p in preds]),
                     "pts": np.stack([p.keypoints_px for p in preds]) if preds else np.zeros((0, 4, 2)),
                     "gt": np.stack([a.keypoints for a in gts]) if gts else np.zeros((0, 4, 3)),
@@ -48,14 +49,10 @@ def collect(records, predictor) -> list[dict]:
 
 
 def kept(im: dict, det: float, conf: float, dup: float) -> np.ndarray:
-    """Indices of the candidates the predictor would report with these settings (its own loop, replayed)."""
-    out: list[int] = []
-    for i in np.flatnonzero((im["score"] >= det) & (im["conf"] >= conf)):
-        side = im["side"][i]
-        if not any(np.linalg.norm(im["pts"][i] - im["pts"][j], axis=1).mean() < dup * max(side, im["side"][j])
-                   for j in out):
-            out.append(int(i))
-    return np.array(out, int)
+    """Indices of the candidates the predictor would report with these settings (its own selection, replayed)."""
+    above = np.flatnonzero(im["score"] >= det)
+    chosen = select_detections(im["pts"][above], im["conf"][above], im["side"][above], conf, dup)
+    return above[np.array(chosen, int)]
 
 
 def score(images: list[dict], det: float, conf: float, dup: float) -> dict:

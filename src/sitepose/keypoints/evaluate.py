@@ -183,28 +183,37 @@ def _extent(kp: np.ndarray) -> float:
     return float(np.linalg.norm(p.max(0) - p.min(0))) if len(p) else 0.0
 
 
-def measured_noise_model(result: EvalResult) -> NoiseModel:
-    """The 2D error model (per-keypoint sigma, outlier rate) of the machines an evaluation found."""
-    rows = [r for r in result.records if r["extent_px"] > 0]
+def _noise_model(rows) -> NoiseModel | None:
+    rows = [r for r in rows if r["extent_px"] > 0]
     if not rows:
-        raise InputError("no machine was found, so there are no 2D errors to model")
+        return None
     return NoiseModel.from_errors(_stack(rows, "err_px"), np.array([r["extent_px"] for r in rows]),
                                   _stack(rows, "vis") > 0)
 
 
-def _labelled(r: ImageRecord) -> int:
-    return sum(1 for a in r.annotations if (a.keypoints[:, 2] > 0).any())
+def measured_noise_model(result: EvalResult) -> NoiseModel:
+    """The 2D error model (per-keypoint sigma, outlier rate) of the machines an evaluation found."""
+    model = _noise_model(result.records)
+    if model is None:
+        raise InputError("no machine was found, so there are no 2D errors to model")
+    return model
+
+
+def _all_within(row: dict, alpha: float = 0.1) -> bool:
+    """Every labelled keypoint of a found machine within ``alpha`` of its box's longer side."""
+    return bool((row["err_px"][row["vis"] > 0] <= alpha * row["size_px"]).all())
 
 
 def _by_machines_in_image(records, rows) -> list[dict]:
     """Machines found, and found with every labelled keypoint within PCK 0.1, by machines in view per image."""
+    in_view = [sum(1 for a in r.annotations if (a.keypoints[:, 2] > 0).any()) for r in records]
     out = []
-    for n in sorted({_labelled(r) for r in records} - {0}):
-        n_img = sum(1 for r in records if _labelled(r) == n)
+    for n in sorted(set(in_view) - {0}):
+        n_img = in_view.count(n)
         sel = [r for r in rows if r["n_machines"] == n]
-        ok = sum(bool((r["err_px"][r["vis"] > 0] <= 0.1 * r["size_px"]).all()) for r in sel)
         out.append({"machines_in_image": n, "images": n_img, "machines": n * n_img,
-                    "found_rate": len(sel) / (n * n_img), "found_with_pck0.1_rate": ok / (n * n_img)})
+                    "found_rate": len(sel) / (n * n_img),
+                    "found_with_pck0.1_rate": sum(map(_all_within, sel)) / (n * n_img)})
     return out
 
 
@@ -257,7 +266,7 @@ def _summarise(records, rows, preds, n_gt, n_found, t2d, t3d, distance_bins) -> 
         ho, to = _pck(rows, alpha, lambda v: v == 1)
         pck[f"pck@{alpha}_visible_matched"] = hv / tv if tv else None
         pck[f"pck@{alpha}_occluded_matched"] = ho / to if to else None
-    all_ok = [bool((r["err_px"][r["vis"] > 0] <= 0.1 * r["size_px"]).all()) for r in rows]
+    all_ok = [_all_within(r) for r in rows]
     len2d = _stack(rows, "len2d_pct")
     len3d = _stack(rows, "len3d_lift_pct")
     len3f = _stack(rows, "len3d_fit_pct")
@@ -286,8 +295,9 @@ def _summarise(records, rows, preds, n_gt, n_found, t2d, t3d, distance_bins) -> 
         "seconds_per_image_2d": _mean(t2d), "seconds_per_fit": _mean(t3d),
     }
     summary["by_machines_in_image"] = _by_machines_in_image(records, rows)
-    if any(r["extent_px"] > 0 for r in rows):
-        summary["noise_model"] = measured_noise_model(EvalResult({}, [], [], rows)).to_dict()
+    noise = _noise_model(rows)
+    if noise is not None:
+        summary["noise_model"] = noise.to_dict()
     if per_joint[0]["err_px"] and per_joint[3]["err_px"]:
         summary["tip_over_foot"] = per_joint[3]["err_px"] / per_joint[0]["err_px"]
     for vis_name in ("all", "visible", "occluded"):

@@ -25,7 +25,7 @@ from sitepose.keypoints.heatmaps import (
 )
 from sitepose.keypoints.modelfile import KeypointModel
 
-__all__ = ["Detection", "MachinePrediction", "Predictor", "decode_detections"]
+__all__ = ["Detection", "MachinePrediction", "Predictor", "decode_detections", "select_detections"]
 
 
 @dataclass(frozen=True)
@@ -94,6 +94,23 @@ def decode_detections(output: np.ndarray, affine: np.ndarray, input_px: int, thr
     return out
 
 
+def select_detections(points_px: np.ndarray, confidence: np.ndarray, sides_px, min_confidence: float,
+                      duplicate_dist: float) -> list[int]:
+    """Indices of the detections (best score first) to report: mean keypoint confidence at least
+    ``min_confidence``, and no kept detection whose keypoints lie within ``duplicate_dist`` of the larger box side
+    (mean distance)."""
+    kept: list[int] = []
+    for i in range(len(points_px)):
+        if confidence[i].mean() < min_confidence:
+            continue
+        if any(np.linalg.norm(points_px[i] - points_px[j], axis=1).mean() < duplicate_dist * max(sides_px[i],
+                                                                                                 sides_px[j])
+               for j in kept):
+            continue
+        kept.append(i)
+    return kept
+
+
 class Predictor:
     """Keypoints (and 3D) of every excavator in an image.
 
@@ -118,9 +135,9 @@ class Predictor:
         self.model = model
         given = {"det_threshold": det_threshold, "min_confidence": min_confidence, "flip_test": flip_test,
                  "duplicate_dist": duplicate_dist}
-        shipped = model.meta.get("predictor", {}) if isinstance(model.meta, dict) else {}
-        for key, default in self.DEFAULTS.items():
-            setattr(self, key, given[key] if given[key] is not None else shipped.get(key, default))
+        shipped = {**self.DEFAULTS, **model.meta.get("predictor", {})}
+        for key in self.DEFAULTS:
+            setattr(self, key, shipped[key] if given[key] is None else given[key])
 
     def detect(self, image: np.ndarray) -> list[Detection]:
         """Machine boxes; without a detector in the model, the whole image is one box."""
@@ -176,14 +193,9 @@ class Predictor:
         dets = self.detect(image)
         pts, conf = self.keypoints(image, [d.bbox_px for d in dets])
         results = []
-        kept: list[tuple[np.ndarray, float]] = []
-        for d, p, c in zip(dets, pts, conf, strict=True):  # detections come best score first
-            if c.mean() < self.min_confidence:
-                continue
-            side = max(d.bbox_px[2], d.bbox_px[3])
-            if any(np.linalg.norm(p - q, axis=1).mean() < self.duplicate_dist * max(side, s) for q, s in kept):
-                continue
-            kept.append((p, side))
+        sides = [max(d.bbox_px[2], d.bbox_px[3]) for d in dets]
+        for i in select_detections(pts, conf, sides, self.min_confidence, self.duplicate_dist):
+            d, p, c = dets[i], pts[i], conf[i]
             joints = lifted = None
             info: dict = {}
             if camera is not None and world_from_camera is not None and geometry is not None:

@@ -364,6 +364,7 @@ def sample_scene(opts: SynthOptions, rng, frame: int = 0) -> SceneSpec:
     for k in range(2, n_machines + 1):
         preset = names[rng.choice(len(names), p=weights)]
         g = _geometry(preset)
+        beside = opts.placement == "beside" and not (k == 2 and occluder == "machine")
         for _ in range(50):
             if k == 2 and occluder == "machine":
                 f = rng.uniform(0.35, 0.7)
@@ -375,10 +376,10 @@ def sample_scene(opts: SynthOptions, rng, frame: int = 0) -> SceneSpec:
             ok = all(np.linalg.norm(xy - m.world_from_machine[:2, 3]) > _footprint_m(m.geometry) + _footprint_m(g) + 1.5
                      for m in machines)
             ok &= np.linalg.norm(xy - eye[:2]) > _reach_m(g) + 1.0
-            to = xy - eye[:2]
-            off = np.arccos(np.clip(np.dot(to, look) / (np.linalg.norm(to) * np.linalg.norm(look)), -1, 1))
-            if opts.placement == "beside" and not (k == 2 and occluder == "machine"):
-                ok &= 0.3 * half_fov < off < 0.8 * half_fov   # beside the main machine in view, not behind it
+            if beside:   # in view beside the main machine, not hidden behind it
+                to = xy - eye[:2]
+                off = np.arccos(np.clip(np.dot(to, look) / (np.linalg.norm(to) * np.linalg.norm(look)), -1, 1))
+                ok &= 0.3 * half_fov < off < 0.8 * half_fov
             if ok:
                 machines.append(_make_machine(preset, k, xy, rng.uniform(-np.pi, np.pi), opts, rng))
                 reach.append(_reach_m(g))
