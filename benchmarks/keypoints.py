@@ -1,5 +1,6 @@
 """Benchmark of the marker-less keypoint stage: speed (compact vs paper config, torch vs onnxruntime, batch 1 and
-16), the full 2D+3D pipeline rate, accuracy on freshly rendered held-out images (small sets, for time; the
+16), the full 2D+3D pipeline rate (torch and onnxruntime), the kinematic fit's time (analytic Jacobian against
+SciPy's finite differences), accuracy on freshly rendered held-out images (small sets, for time; the
 full 500-image evaluations are in benchmarks/results/keypoints_eval_*.json, made by `sitepose keypoints evaluate`),
 and the kinematic fit's noise floor (true keypoints plus Gaussian noise).
 
@@ -126,7 +127,43 @@ def fit_noise_floor(tmp: Path, sigmas_px=(0.5, 1.0, 2.0)) -> dict:
     return out
 
 
-def pipeline_rate(model, tmp: Path, det_threshold: float | None = None) -> dict:
+def fit_speed(tmp: Path, sigma_px: float = 1.0) -> dict:
+    """Time per kinematic fit with the analytic Jacobian against SciPy's finite differences (the library
+    baseline), on the same noisy true keypoints, and the largest difference between their 3D joints."""
+    import json
+
+    from sitepose.core.camera import PinholeCamera
+    from sitepose.core.machines import load_machine
+    from sitepose.core.transforms import RigidTransform
+    from sitepose.keypoints.kinematic_fit import fit_excavator
+
+    cases = []
+    rng = np.random.default_rng(1)
+    for name in ("lab", "site_10m"):
+        data = json.loads((tmp / name / "annotations.json").read_text())
+        images = {im["id"]: im for im in data["images"]}
+        for a in data["annotations"]:
+            if any(p is None for p in a["keypoints_px_all"]):
+                continue
+            im = images[a["image_id"]]
+            cases.append((np.asarray(a["keypoints_px_all"]) + rng.normal(0, sigma_px, (4, 2)),
+                          PinholeCamera.from_dict(im["camera"]),
+                          RigidTransform.from_matrix(np.asarray(im["world_from_camera"]), "world", "camera"),
+                          load_machine(a["machine"])))
+    out, joints = {}, {}
+    for jac in ("analytic", "2-point"):
+        t0 = time.perf_counter()
+        joints[jac] = [fit_excavator(uv, cam, wfc, g, jac=jac).keypoints_world_m for uv, cam, wfc, g in cases]
+        out[f"{jac} Jacobian ms per fit"] = (time.perf_counter() - t0) / len(cases) * 1000
+    out["speed ratio analytic / finite differences"] = out["2-point Jacobian ms per fit"] / out[
+        "analytic Jacobian ms per fit"]
+    diff = [np.abs(a - b).max() for a, b in zip(joints["analytic"], joints["2-point"], strict=True)]
+    out["median / max 3D difference mm"] = [float(np.median(diff) * 1000), float(np.max(diff) * 1000)]
+    out["fits"] = len(cases)
+    return out
+
+
+def pipeline_rate(model, tmp: Path, det_threshold: float | None = None, backend: str = "torch") -> dict:
     import cv2
 
     from sitepose.core.camera import PinholeCamera
@@ -135,7 +172,7 @@ def pipeline_rate(model, tmp: Path, det_threshold: float | None = None) -> dict:
     from sitepose.keypoints.dataset import load_coco
 
     recs = load_coco(tmp / "site_10m")[:10]
-    pred = Predictor(model, det_threshold=det_threshold)
+    pred = Predictor(model, det_threshold=det_threshold, backend=backend)
     items = []
     for r in recs:
         items.append((cv2.imread(str(r.path)), PinholeCamera.from_dict(r.camera),
@@ -165,11 +202,17 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         results["accuracy"] = accuracy(model, Path(tmp))
         results["fit_noise_floor"] = fit_noise_floor(Path(tmp))
-        results["pipeline"] = {f"{model.keypoints.config.name} (default)": pipeline_rate(model, Path(tmp)),
-                               f"{model.keypoints.config.name}, --det-threshold 0.3": pipeline_rate(model, Path(tmp),
-                                                                                                   0.3)}
-        if model.keypoints.config.name != "compact":
-            results["pipeline"]["compact"] = pipeline_rate(load_model("compact"), Path(tmp))
+        results["fit_speed"] = fit_speed(Path(tmp))
+        name = model.keypoints.config.name
+        results["pipeline"] = {
+            f"{name} (default), torch": pipeline_rate(model, Path(tmp)),
+            f"{name} (default), onnxruntime": pipeline_rate(model, Path(tmp), backend="onnxruntime"),
+            f"{name}, torch, --det-threshold 0.3": pipeline_rate(model, Path(tmp), 0.3),
+            f"{name}, onnxruntime, --det-threshold 0.3": pipeline_rate(model, Path(tmp), 0.3, "onnxruntime")}
+        if name != "compact":
+            compact = load_model("compact")
+            results["pipeline"]["compact, torch"] = pipeline_rate(compact, Path(tmp))
+            results["pipeline"]["compact, onnxruntime"] = pipeline_rate(compact, Path(tmp), backend="onnxruntime")
     for k, v in results["speed"].items():
         print(f"{k}: {v:.2f}")
     for name, res in results["accuracy"].items():
@@ -180,6 +223,8 @@ def main() -> int:
         for k, v in res.items():
             print(f"fit on true keypoints + noise, {name}, {k}: mean {v['mean_mm']:.0f} mm, "
                   f"median {v['median_mm']:.0f} mm")
+    for k, v in results["fit_speed"].items():
+        print(f"kinematic fit, {k}: {v}")
     for name, rates in results["pipeline"].items():
         for k, v in rates.items():
             print(f"{name} pipeline {k}: {v:.2f}")

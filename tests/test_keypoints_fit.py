@@ -59,3 +59,33 @@ def test_too_few_keypoints_is_a_result_with_reason():
     assert f.to_dict()["boom_deg"] is None
     with pytest.raises(InputError):
         fit_excavator(np.zeros((3, 2)), cam, wfc, g)
+
+
+@pytest.mark.parametrize("fit_height", [False, True])
+def test_reprojection_jacobian_matches_finite_differences(fit_height):
+    from sitepose.keypoints.kinematic_fit import _Reprojection
+
+    g = load_machine("midsize-20t")
+    rng = np.random.default_rng(5)
+    for _ in range(5):
+        _, heading, q, wfc, cam, uv = _scene(rng, g)
+        use = np.array([True, True, False, True])
+        prob = _Reprojection(uv, use, np.sqrt(rng.uniform(0.2, 1, 3)), cam, wfc.inverse(), g, 0.0, fit_height)
+        x = np.concatenate([[heading + 0.1], q[1:] + 0.05, rng.uniform(-1, 1, 2)] + ([[0.3]] if fit_height else []))
+        h = 1e-6
+        num = np.stack([(prob.residual(x + h * e) - prob.residual(x - h * e)) / (2 * h) for e in np.eye(len(x))], 1)
+        np.testing.assert_allclose(prob.jacobian(x), num, rtol=1e-5, atol=1e-4)
+
+
+def test_analytic_and_finite_difference_jacobians_reach_the_same_pose():
+    g = load_machine("midsize-20t")
+    rng = np.random.default_rng(6)
+    for _ in range(4):
+        _, _, _, wfc, cam, uv = _scene(rng, g)
+        uv = uv + rng.normal(0, 1.5, uv.shape)
+        conf = rng.uniform(0.3, 1.0, 4)
+        a = fit_excavator(uv, cam, wfc, g, conf)
+        b = fit_excavator(uv, cam, wfc, g, conf, jac="3-point")
+        np.testing.assert_allclose(a.keypoints_world_m, b.keypoints_world_m, atol=1e-3)
+    with pytest.raises(InputError, match="jac"):
+        fit_excavator(uv, cam, wfc, g, jac="exact")

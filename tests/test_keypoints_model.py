@@ -9,7 +9,7 @@ import torch
 from typer.testing import CliRunner
 
 from sitepose.cli.main import app
-from sitepose.errors import ModelWeightsError
+from sitepose.errors import InputError, ModelWeightsError
 from sitepose.keypoints.dataset import CropSampler, load_coco
 from sitepose.keypoints.hourglass import HourglassConfig, StackedHourglass, get_config
 from sitepose.keypoints.modelfile import DEFAULT_MODEL, KeypointModel, load_model, save_model
@@ -317,3 +317,21 @@ def test_predictor_settings_come_from_the_model_file_unless_given():
     assert P(replace(m, meta={})).det_threshold == P.DEFAULTS["det_threshold"]
     img = np.full((128, 128, 3), 120, np.uint8)
     assert P(m, det_threshold=1.01).predict(img) == []  # no detector score reaches it
+
+
+def test_onnxruntime_backend_gives_the_torch_outputs():
+    model = load_model()
+    a, b = Predictor(model), Predictor(model, backend="onnxruntime")
+    n = 0
+    for folder in ("site", "multi", "lab"):
+        for r in load_coco(DATA / folder):
+            img = cv2.imread(str(r.path))
+            pa, pb = a.predict(img), b.predict(img)
+            assert len(pa) == len(pb)
+            for x, y in zip(pa, pb, strict=True):
+                np.testing.assert_allclose(y.keypoints_px, x.keypoints_px, atol=1e-2)
+                np.testing.assert_allclose(y.confidence, x.confidence, atol=1e-4)
+                n += 1
+    assert n >= 6
+    with pytest.raises(InputError, match="backend"):
+        Predictor(model, backend="tensorrt")

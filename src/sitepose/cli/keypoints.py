@@ -10,6 +10,7 @@ from sitepose.cli._common import err_console, fail, new_app, progress
 
 app = new_app("sitepose keypoints")
 MODEL_HELP = "Model file, or a shipped model's name (wide, compact); default: the shipped wide model."
+BACKEND_HELP = "Network runtime: torch, or onnxruntime (the same outputs, about 3 x faster on a CPU)."
 DET_HELP = "Detector score needed to report a machine (default: the model file's, chosen on validation sets)."
 
 
@@ -153,12 +154,13 @@ def predict(images: str = typer.Argument(..., help="Image, folder of images, vid
             out: Path = typer.Option(..., "--out", help="JSONL output, one line per image."),
             model: Path = typer.Option(None, help=MODEL_HELP),
             det_threshold: float = typer.Option(None, "--det-threshold", help=DET_HELP),
+            backend: str = typer.Option("onnxruntime", help=BACKEND_HELP),
             overlay: Path = typer.Option(None, help="Folder for overlay PNGs, or a .mp4 file."),
             camera: Path = typer.Option(None, help="YAML/JSON with 'camera' intrinsics and 'world_from_camera' "
                                                    "(4x4): enables 3D joints_m by the kinematic fit."),
             machine: str = typer.Option("midsize-20t", help="Machine preset or YAML for 3D."),
             lift: bool = typer.Option(False, help="Also give the lifting network's 3D (joints_lifted_m)."),
-            threads: int = typer.Option(2, help="Torch threads.")) -> None:
+            threads: int = typer.Option(2, help="CPU threads (torch and onnxruntime).")) -> None:
     """Keypoints of every excavator in each image: JSONL with bbox_px, keypoints_px and joints_m (with --camera)."""
     import cv2
 
@@ -170,7 +172,7 @@ def predict(images: str = typer.Argument(..., help="Image, folder of images, vid
     from sitepose.keypoints.predict import Predictor
 
     _threads(threads)
-    predictor = Predictor(load_model(model), det_threshold=det_threshold)
+    predictor = Predictor(load_model(model), det_threshold=det_threshold, backend=backend)
     cam, wfc = _load_camera_file(camera)
     geom = load_machine(machine) if cam is not None else None
     source = open_source(images)
@@ -208,10 +210,11 @@ def predict(images: str = typer.Argument(..., help="Image, folder of images, vid
 def evaluate(data: Path = typer.Option(..., "--data", help="COCO keypoints folder with truth."),
              model: Path = typer.Option(None, help=MODEL_HELP),
              det_threshold: float = typer.Option(None, "--det-threshold", help=DET_HELP),
+             backend: str = typer.Option("torch", help=BACKEND_HELP),
              out: Path = typer.Option(None, help="JSON file for the tables."),
              limit: int = typer.Option(0, help="Evaluate only the first N images (0: all)."),
              three_d: bool = typer.Option(True, "--3d/--no-3d", help="Kinematic fit and lifting in 3D."),
-             threads: int = typer.Option(2, help="Torch threads.")) -> None:
+             threads: int = typer.Option(2, help="CPU threads (torch and onnxruntime).")) -> None:
     """Score a model on annotated images: per-joint px / mm, length error, PCK, COCO OKS AP, 3D, speed."""
     from rich.table import Table
 
@@ -226,7 +229,7 @@ def evaluate(data: Path = typer.Option(..., "--data", help="COCO keypoints folde
     records = load_coco(data)
     if limit:
         records = records[:limit]
-    predictor = Predictor(load_model(model), det_threshold=det_threshold)
+    predictor = Predictor(load_model(model), det_threshold=det_threshold, backend=backend)
     with progress() as bar:
         task = bar.add_task("evaluate", total=len(records))
         res = run_eval(records, predictor, three_d=three_d, on_image=lambda: bar.advance(task))

@@ -31,6 +31,7 @@ __all__ = [
     "forward_kinematics",
     "inverse_kinematics",
     "jacobian",
+    "jacobian_all",
     "pin_inclination_rad",
     "relative_from_absolute",
     "tip_error",
@@ -172,20 +173,22 @@ def forward_kinematics(geometry: MachineGeometry, q) -> np.ndarray:
 
 def jacobian(geometry: MachineGeometry, q, point: str = "bucket_tip") -> np.ndarray:
     """d(point)/dq, shape (..., 3, 4), in m/rad, for ``q`` (..., 4) relative joint angles."""
+    return jacobian_all(geometry, q)[..., _POINT_INDEX[point], :, :]
+
+
+def jacobian_all(geometry: MachineGeometry, q) -> np.ndarray:
+    """d(keypoints)/dq for all four keypoints, shape (..., 4, 3, 4), in m/rad."""
     q = _as_q(q)
-    k = _POINT_INDEX[point]
     rz = _planar(geometry, q)
-    r, z = rz[..., k, 0], rz[..., k, 1]
-    c, s = np.cos(q[..., 0]), np.sin(q[..., 0])
-    jac = np.zeros(q.shape[:-1] + (3, 4))
+    r, z = rz[..., 0], rz[..., 1]                                          # (..., 4)
+    c, s = np.cos(q[..., 0])[..., None], np.sin(q[..., 0])[..., None]
+    jac = np.zeros(q.shape[:-1] + (4, 3, 4))
     jac[..., 0, 0], jac[..., 1, 0] = -r * s, r * c
     # Joint j (boom=1, stick=2, bucket=3) rotates every point beyond pin j-1 about that pin, in the arm plane.
     for j in range(1, 4):
-        if k < j:
-            continue
-        dr = -(z - rz[..., j - 1, 1])
-        dz = r - rz[..., j - 1, 0]
-        jac[..., 0, j], jac[..., 1, j], jac[..., 2, j] = dr * c, dr * s, dz
+        dr = -(z[..., j:] - z[..., j - 1, None])
+        dz = r[..., j:] - r[..., j - 1, None]
+        jac[..., j:, 0, j], jac[..., j:, 1, j], jac[..., j:, 2, j] = dr * c, dr * s, dz
     return jac
 
 

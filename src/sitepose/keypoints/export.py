@@ -10,7 +10,7 @@ import torch
 from sitepose.errors import ModelWeightsError
 from sitepose.keypoints.modelfile import KeypointModel
 
-__all__ = ["export_onnx", "onnx_parity"]
+__all__ = ["export_onnx", "onnx_parity", "onnx_session"]
 
 
 def _example(net) -> torch.Tensor:
@@ -30,15 +30,32 @@ def export_onnx(model: KeypointModel, out_dir: str | Path, opset: int = 17) -> d
     for name, net in (("keypoints", model.keypoints), ("detector", model.detector), ("lifting", model.lifting)):
         if net is None:
             continue
-        net.eval()
         path = out_dir / f"{name}.onnx"
         tmp = path.with_suffix(".onnx.tmp")
-        torch.onnx.export(net, (_example(net),), str(tmp), input_names=["input"], output_names=["output"],
-                          dynamic_axes={"input": {0: "batch"}, "output": {0: "batch"}}, opset_version=opset,
-                          dynamo=False)
+        _export(net, str(tmp), opset)
         tmp.replace(path)
         written[name] = path
     return written
+
+
+def onnx_session(net, threads: int | None = None, opset: int = 17):
+    """An onnxruntime CPU session of ``net``, exported in memory (about 0.5 s), on ``threads`` (torch's count)."""
+    import io
+
+    import onnxruntime as ort
+
+    buf = io.BytesIO()
+    _export(net, buf, opset)
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = threads or torch.get_num_threads()
+    return ort.InferenceSession(buf.getvalue(), opts, providers=["CPUExecutionProvider"])
+
+
+def _export(net, f, opset: int) -> None:
+    net.eval()
+    torch.onnx.export(net, (_example(net),), f, input_names=["input"], output_names=["output"],
+                      dynamic_axes={"input": {0: "batch"}, "output": {0: "batch"}}, opset_version=opset,
+                      dynamo=False)
 
 
 def onnx_parity(model: KeypointModel, paths: dict[str, Path]) -> dict[str, float]:

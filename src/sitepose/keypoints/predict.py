@@ -25,7 +25,9 @@ from sitepose.keypoints.heatmaps import (
 )
 from sitepose.keypoints.modelfile import KeypointModel
 
-__all__ = ["Detection", "MachinePrediction", "Predictor", "decode_detections", "select_detections"]
+__all__ = ["BACKENDS", "Detection", "MachinePrediction", "Predictor", "decode_detections", "select_detections"]
+
+BACKENDS = ("torch", "onnxruntime")
 
 
 @dataclass(frozen=True)
@@ -125,19 +127,38 @@ class Predictor:
         either view sees is kept). The four keypoints have no left/right pair, so no channels are swapped.
     duplicate_dist : two detections whose keypoints lie within this mean distance (fraction of the larger box's
         longer side) of each other are one machine: the lower-scored one is dropped.
+    backend : "torch", or "onnxruntime" (the networks exported to ONNX in memory when the predictor is made, about
+        0.5 s; the same outputs to 1e-5, several times faster on a CPU: see benchmarks/keypoints.py).
     """
 
     DEFAULTS: ClassVar[dict] = {"det_threshold": 0.15, "min_confidence": 0.15, "flip_test": True,
                                 "duplicate_dist": 0.1}
 
     def __init__(self, model: KeypointModel, det_threshold: float | None = None, min_confidence: float | None = None,
-                 flip_test: bool | None = None, duplicate_dist: float | None = None) -> None:
+                 flip_test: bool | None = None, duplicate_dist: float | None = None, backend: str = "torch") -> None:
+        if backend not in BACKENDS:
+            raise InputError(f"backend: expected one of {', '.join(BACKENDS)}, got {backend!r}")
         self.model = model
+        self.backend = backend
+        self._sessions = {}
+        if backend == "onnxruntime":
+            from sitepose.keypoints.export import onnx_session
+
+            self._sessions = {name: onnx_session(getattr(model, name)) for name in ("detector", "keypoints")
+                              if getattr(model, name) is not None}
         given = {"det_threshold": det_threshold, "min_confidence": min_confidence, "flip_test": flip_test,
                  "duplicate_dist": duplicate_dist}
         shipped = {**self.DEFAULTS, **model.meta.get("predictor", {})}
         for key in self.DEFAULTS:
             setattr(self, key, shipped[key] if given[key] is None else given[key])
+
+    def _forward(self, name: str, images: list[np.ndarray]) -> np.ndarray:
+        """The last stack's output of network ``name`` (detector or keypoints) on a batch of BGR images."""
+        x = _to_tensor(images)
+        if name in self._sessions:
+            return self._sessions[name].run(None, {"input": x.numpy()})[0][:, -1]
+        with torch.no_grad():
+            return getattr(self.model, name)(x)[:, -1].numpy()
 
     def detect(self, image: np.ndarray) -> list[Detection]:
         """Machine boxes; without a detector in the model, the whole image is one box."""
@@ -150,13 +171,12 @@ class Predictor:
         s = self.model.detector.config.input_px
         m = letterbox_transform(w, h, s)
         x = cv2.warpAffine(image, m, (s, s), flags=cv2.INTER_AREA, borderValue=(114, 114, 114))
-        with torch.no_grad():
-            if self.flip_test:
-                both = self.model.detector(_to_tensor([x, x[:, ::-1]]))[:, -1].numpy()
-                out = 0.5 * (both[0] + both[1, :, :, ::-1])
-                out[0] = np.maximum(both[0, 0], both[1, 0, :, ::-1])  # keep every peak either view sees
-            else:
-                out = self.model.detector(_to_tensor([x]))[0, -1].numpy()
+        if self.flip_test:
+            both = self._forward("detector", [x, x[:, ::-1]])
+            out = 0.5 * (both[0] + both[1, :, :, ::-1])
+            out[0] = np.maximum(both[0, 0], both[1, 0, :, ::-1])  # keep every peak either view sees
+        else:
+            out = self._forward("detector", [x])[0]
         return decode_detections(out, m, s, self.det_threshold)
 
     def keypoints(self, image: np.ndarray, boxes: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
@@ -172,8 +192,7 @@ class Predictor:
             crops.append(cv2.warpAffine(image, m, (s, s), flags=cv2.INTER_LINEAR, borderValue=(114, 114, 114)))
             affines.append(m)
         batch = crops + [c[:, ::-1] for c in crops] if self.flip_test else crops
-        with torch.no_grad():
-            heat = self.model.keypoints(_to_tensor(batch))[:, -1].numpy()
+        heat = self._forward("keypoints", batch)
         if self.flip_test:
             # A mirrored crop's heatmap mirrored back lies on the same pixel grid (pixel-centre convention).
             heat = 0.5 * (heat[:len(crops)] + heat[len(crops):, :, :, ::-1])
