@@ -163,7 +163,8 @@ def fit_speed(tmp: Path, sigma_px: float = 1.0) -> dict:
     return out
 
 
-def pipeline_rate(model, tmp: Path, det_threshold: float | None = None, backend: str = "torch") -> dict:
+def pipeline_rate(model, tmp: Path, det_threshold: float | None = None, backend: str = "onnxruntime",
+                  rotations_deg: tuple[float, ...] | None = None) -> dict:
     import cv2
 
     from sitepose.core.camera import PinholeCamera
@@ -172,7 +173,7 @@ def pipeline_rate(model, tmp: Path, det_threshold: float | None = None, backend:
     from sitepose.keypoints.dataset import load_coco
 
     recs = load_coco(tmp / "site_10m")[:10]
-    pred = Predictor(model, det_threshold=det_threshold, backend=backend)
+    pred = Predictor(model, det_threshold=det_threshold, backend=backend, rotations_deg=rotations_deg)
     items = []
     for r in recs:
         items.append((cv2.imread(str(r.path)), PinholeCamera.from_dict(r.camera),
@@ -204,15 +205,18 @@ def main() -> int:
         results["fit_noise_floor"] = fit_noise_floor(Path(tmp))
         results["fit_speed"] = fit_speed(Path(tmp))
         name = model.keypoints.config.name
+        t = Path(tmp)
         results["pipeline"] = {
-            f"{name} (default), torch": pipeline_rate(model, Path(tmp)),
-            f"{name} (default), onnxruntime": pipeline_rate(model, Path(tmp), backend="onnxruntime"),
-            f"{name}, torch, --det-threshold 0.3": pipeline_rate(model, Path(tmp), 0.3),
-            f"{name}, onnxruntime, --det-threshold 0.3": pipeline_rate(model, Path(tmp), 0.3, "onnxruntime")}
+            f"{name} (default: onnxruntime)": pipeline_rate(model, t),
+            f"{name}, torch": pipeline_rate(model, t, backend="torch"),
+            f"{name}, onnxruntime, --det-threshold 0.3": pipeline_rate(model, t, 0.3),
+            f"{name}, onnxruntime, --rotations=-12,12": pipeline_rate(model, t, rotations_deg=(-12.0, 12.0)),
+            f"{name}, torch, --rotations=-12,12": pipeline_rate(model, t, backend="torch",
+                                                               rotations_deg=(-12.0, 12.0))}
         if name != "compact":
             compact = load_model("compact")
-            results["pipeline"]["compact, torch"] = pipeline_rate(compact, Path(tmp))
-            results["pipeline"]["compact, onnxruntime"] = pipeline_rate(compact, Path(tmp), backend="onnxruntime")
+            results["pipeline"]["compact, onnxruntime"] = pipeline_rate(compact, t)
+            results["pipeline"]["compact, torch"] = pipeline_rate(compact, t, backend="torch")
     for k, v in results["speed"].items():
         print(f"{k}: {v:.2f}")
     for name, res in results["accuracy"].items():

@@ -321,7 +321,7 @@ def test_predictor_settings_come_from_the_model_file_unless_given():
 
 def test_onnxruntime_backend_gives_the_torch_outputs():
     model = load_model()
-    a, b = Predictor(model), Predictor(model, backend="onnxruntime")
+    a, b = Predictor(model, backend="torch"), Predictor(model, backend="onnxruntime")
     n = 0
     for folder in ("site", "multi", "lab"):
         for r in load_coco(DATA / folder):
@@ -335,3 +335,35 @@ def test_onnxruntime_backend_gives_the_torch_outputs():
     assert n >= 6
     with pytest.raises(InputError, match="backend"):
         Predictor(model, backend="tensorrt")
+
+
+class _ColourDots(torch.nn.Module):
+    """A stand-in keypoint network that is exactly equivariant: heatmap k is the crop's red, green, blue and white
+    content (pooled to the heatmap size), so each keypoint is the centre of a dot of that colour."""
+
+    def __init__(self):
+        super().__init__()
+        self.config = HourglassConfig("dots", n_stacks=1, channels=8, input_px=64, depth=2)
+
+    def forward(self, x):
+        white = x.min(1).values
+        maps = torch.stack([x[:, 0] - white, x[:, 1] - white, x[:, 2] - white, white], 1)
+        return torch.nn.functional.avg_pool2d(maps, 4)[:, None]
+
+
+def test_rotated_views_are_warped_back_onto_the_upright_crop():
+    truth = np.array([[100.0, 150.0], [170.0, 110.0], [140.0, 175.0], [95.0, 95.0]])
+    yy, xx = np.mgrid[0:256, 0:256]
+    img = np.zeros((256, 256, 3))
+    for (x, y), bgr in zip(truth, [(0, 0, 1), (0, 1, 0), (1, 0, 0), (1, 1, 1)], strict=True):
+        img += np.exp(-((xx - x) ** 2 + (yy - y) ** 2) / (2 * 20.0**2))[..., None] * np.array(bgr)
+    img = (np.clip(img, 0, 1) * 255).astype(np.uint8)
+    model = KeypointModel(_ColourDots().eval())
+    box = [Predictor(model, backend="torch").detect(img)[0].bbox_px]   # no detector: the whole image
+    base, _ = Predictor(model, backend="torch").keypoints(img, box)
+    assert np.abs(base[0] - truth).max() < 0.25
+    for rot in [(20.0,), (-12.0, 12.0)]:
+        got, _ = Predictor(model, rotations_deg=rot, backend="torch").keypoints(img, box)
+        # Measured within 0.6 px (bilinear warps of a 16 px heatmap); a view left unwarped would pull the fused
+        # peak by several px (a 20 deg view moves a dot 50 px from the centre by 17 px).
+        assert np.abs(got[0] - truth).max() < 1.0

@@ -10,8 +10,24 @@ from sitepose.cli._common import err_console, fail, new_app, progress
 
 app = new_app("sitepose keypoints")
 MODEL_HELP = "Model file, or a shipped model's name (wide, compact); default: the shipped wide model."
-BACKEND_HELP = "Network runtime: torch, or onnxruntime (the same outputs, about 3 x faster on a CPU)."
+BACKEND_HELP = "Network runtime: onnxruntime, or torch (the same outputs; onnxruntime about 3 x faster on a CPU)."
+ROT_HELP = ("Test-time rotations of each crop in degrees, comma-separated, e.g. '-12,12'; 'none' for none "
+            "(default: the model file's).")
 DET_HELP = "Detector score needed to report a machine (default: the model file's, chosen on validation sets)."
+
+
+def _angles(text: str | None) -> tuple[float, ...] | None:
+    """``--rotations``: None keeps the model file's, 'none' gives no rotated views."""
+    from sitepose.errors import InputError
+
+    if text is None:
+        return None
+    if text.strip().lower() in ("", "none"):
+        return ()
+    try:
+        return tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise InputError(f"--rotations: expected degrees separated by commas, e.g. -12,12; got {text!r}") from None
 
 
 def _threads(n: int) -> None:
@@ -155,6 +171,7 @@ def predict(images: str = typer.Argument(..., help="Image, folder of images, vid
             model: Path = typer.Option(None, help=MODEL_HELP),
             det_threshold: float = typer.Option(None, "--det-threshold", help=DET_HELP),
             backend: str = typer.Option("onnxruntime", help=BACKEND_HELP),
+            rotations: str = typer.Option(None, help=ROT_HELP),
             overlay: Path = typer.Option(None, help="Folder for overlay PNGs, or a .mp4 file."),
             camera: Path = typer.Option(None, help="YAML/JSON with 'camera' intrinsics and 'world_from_camera' "
                                                    "(4x4): enables 3D joints_m by the kinematic fit."),
@@ -172,7 +189,8 @@ def predict(images: str = typer.Argument(..., help="Image, folder of images, vid
     from sitepose.keypoints.predict import Predictor
 
     _threads(threads)
-    predictor = Predictor(load_model(model), det_threshold=det_threshold, backend=backend)
+    predictor = Predictor(load_model(model), det_threshold=det_threshold, rotations_deg=_angles(rotations),
+                          backend=backend)
     cam, wfc = _load_camera_file(camera)
     geom = load_machine(machine) if cam is not None else None
     source = open_source(images)
@@ -210,7 +228,8 @@ def predict(images: str = typer.Argument(..., help="Image, folder of images, vid
 def evaluate(data: Path = typer.Option(..., "--data", help="COCO keypoints folder with truth."),
              model: Path = typer.Option(None, help=MODEL_HELP),
              det_threshold: float = typer.Option(None, "--det-threshold", help=DET_HELP),
-             backend: str = typer.Option("torch", help=BACKEND_HELP),
+             backend: str = typer.Option("onnxruntime", help=BACKEND_HELP),
+             rotations: str = typer.Option(None, help=ROT_HELP),
              out: Path = typer.Option(None, help="JSON file for the tables."),
              limit: int = typer.Option(0, help="Evaluate only the first N images (0: all)."),
              three_d: bool = typer.Option(True, "--3d/--no-3d", help="Kinematic fit and lifting in 3D."),
@@ -229,7 +248,8 @@ def evaluate(data: Path = typer.Option(..., "--data", help="COCO keypoints folde
     records = load_coco(data)
     if limit:
         records = records[:limit]
-    predictor = Predictor(load_model(model), det_threshold=det_threshold, backend=backend)
+    predictor = Predictor(load_model(model), det_threshold=det_threshold, rotations_deg=_angles(rotations),
+                          backend=backend)
     with progress() as bar:
         task = bar.add_task("evaluate", total=len(records))
         res = run_eval(records, predictor, three_d=three_d, on_image=lambda: bar.advance(task))

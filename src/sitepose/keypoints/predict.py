@@ -127,15 +127,20 @@ class Predictor:
         either view sees is kept). The four keypoints have no left/right pair, so no channels are swapped.
     duplicate_dist : two detections whose keypoints lie within this mean distance (fraction of the larger box's
         longer side) of each other are one machine: the lower-scored one is dropped.
-    backend : "torch", or "onnxruntime" (the networks exported to ONNX in memory when the predictor is made, about
-        0.5 s; the same outputs to 1e-5, several times faster on a CPU: see benchmarks/keypoints.py).
+    rotations_deg : extra views of each crop, rotated by these angles (test-time augmentation, e.g. (-12, 12));
+        their heatmaps are warped back onto the upright crop's grid and averaged with it (and with the mirrored
+        views under the flip test). Each angle adds one keypoint-network pass (two with the flip test) per machine.
+    backend : "onnxruntime" (the default: the networks exported to ONNX in memory when the predictor is made, about
+        0.5 s; the same keypoints as torch within 1e-4 px, about 3 x faster on a CPU: benchmarks/keypoints.py), or
+        "torch".
     """
 
     DEFAULTS: ClassVar[dict] = {"det_threshold": 0.15, "min_confidence": 0.15, "flip_test": True,
-                                "duplicate_dist": 0.1}
+                                "duplicate_dist": 0.1, "rotations_deg": ()}
 
     def __init__(self, model: KeypointModel, det_threshold: float | None = None, min_confidence: float | None = None,
-                 flip_test: bool | None = None, duplicate_dist: float | None = None, backend: str = "torch") -> None:
+                 flip_test: bool | None = None, duplicate_dist: float | None = None,
+                 rotations_deg: tuple[float, ...] | None = None, backend: str = "onnxruntime") -> None:
         if backend not in BACKENDS:
             raise InputError(f"backend: expected one of {', '.join(BACKENDS)}, got {backend!r}")
         self.model = model
@@ -147,10 +152,11 @@ class Predictor:
             self._sessions = {name: onnx_session(getattr(model, name)) for name in ("detector", "keypoints")
                               if getattr(model, name) is not None}
         given = {"det_threshold": det_threshold, "min_confidence": min_confidence, "flip_test": flip_test,
-                 "duplicate_dist": duplicate_dist}
+                 "duplicate_dist": duplicate_dist, "rotations_deg": rotations_deg}
         shipped = {**self.DEFAULTS, **model.meta.get("predictor", {})}
         for key in self.DEFAULTS:
             setattr(self, key, shipped[key] if given[key] is None else given[key])
+        self.rotations_deg = tuple(float(r) for r in self.rotations_deg)
 
     def _forward(self, name: str, images: list[np.ndarray]) -> np.ndarray:
         """The last stack's output of network ``name`` (detector or keypoints) on a batch of BGR images."""
@@ -185,21 +191,34 @@ class Predictor:
             return np.zeros((0, 4, 2)), np.zeros((0, 4))
         s = self.model.keypoints.config.input_px
         hm = self.model.keypoints.config.heatmap_px
-        crops, affines = [], []
+        to_hm = np.vstack([heatmap_from_input(s, hm), [0, 0, 1]])
+        angles = (0.0, *self.rotations_deg)
+        crops, affines = [], []                                            # (box, angle) order
         for b in boxes:
             c, side = crop_box(b)
-            m = crop_transform(c, side, s)
-            crops.append(cv2.warpAffine(image, m, (s, s), flags=cv2.INTER_LINEAR, borderValue=(114, 114, 114)))
-            affines.append(m)
+            for a in angles:
+                m = crop_transform(c, side, s, rotation_deg=a)
+                crops.append(cv2.warpAffine(image, m, (s, s), flags=cv2.INTER_LINEAR, borderValue=(114, 114, 114)))
+                affines.append(m)
         batch = crops + [c[:, ::-1] for c in crops] if self.flip_test else crops
         heat = self._forward("keypoints", batch)
         if self.flip_test:
             # A mirrored crop's heatmap mirrored back lies on the same pixel grid (pixel-centre convention).
             heat = 0.5 * (heat[:len(crops)] + heat[len(crops):, :, :, ::-1])
-        pts, conf = decode_heatmaps(heat)
+        heat = heat.reshape(len(boxes), len(angles), *heat.shape[1:])
+        upright = affines[::len(angles)]
+        fused = heat[:, 0].copy()
+        for i, j in np.ndindex(len(boxes), len(angles) - 1):
+            # The rotated view's heatmap grid -> the upright one's: image -> upright heatmap after rotated -> image.
+            back = (to_hm @ np.vstack([upright[i], [0, 0, 1]])
+                    @ np.linalg.inv(to_hm @ np.vstack([affines[i * len(angles) + j + 1], [0, 0, 1]])))[:2]
+            fused[i] += cv2.warpAffine(heat[i, j + 1].transpose(1, 2, 0), back, (hm, hm),
+                                       flags=cv2.INTER_LINEAR).reshape(hm, hm, -1).transpose(2, 0, 1)
+        fused /= len(angles)
+        pts, conf = decode_heatmaps(fused)
         from_hm = invert_affine(heatmap_from_input(s, hm))
         out = np.stack([transform_points(invert_affine(m), transform_points(from_hm, p))
-                        for m, p in zip(affines, pts, strict=True)])
+                        for m, p in zip(upright, pts, strict=True)])
         return out, np.clip(conf, 0.0, 1.0)
 
     def predict(self, image, camera: PinholeCamera | None = None, world_from_camera: RigidTransform | None = None,
