@@ -29,13 +29,14 @@ test: $(STAMP)
 lint: $(STAMP)
 	$(VENV)/bin/ruff check src tests benchmarks
 
-# One-core figures run with one thread; the keypoint benchmark reports 2-thread figures too.
+# Every benchmark runs on one thread (the figures in the README).
 bench: $(STAMP)
 	OMP_NUM_THREADS=1 $(PY) benchmarks/markers.py
 	OMP_NUM_THREADS=1 $(PY) benchmarks/lidar.py
 	OMP_NUM_THREADS=1 $(PY) benchmarks/ergonomics.py
 	OMP_NUM_THREADS=1 $(PY) benchmarks/synth.py
-	OMP_NUM_THREADS=2 $(PY) benchmarks/keypoints.py
+	OMP_NUM_THREADS=1 $(PY) benchmarks/keypoints.py
+	OMP_NUM_THREADS=1 $(PY) benchmarks/keypoints_sequences.py
 
 clean:
 	rm -rf $(VENV) out

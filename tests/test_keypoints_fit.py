@@ -70,7 +70,8 @@ def test_reprojection_jacobian_matches_finite_differences(fit_height):
     for _ in range(5):
         _, heading, q, wfc, cam, uv = _scene(rng, g)
         use = np.array([True, True, False, True])
-        prob = _Reprojection(uv, use, np.sqrt(rng.uniform(0.2, 1, 3)), cam, wfc.inverse(), g, 0.0, fit_height)
+        prob = _Reprojection(uv, use, np.sqrt(rng.uniform(0.2, 1, 3)), cam, wfc.inverse(), g, 0.0, fit_height,
+                             rng.uniform(-1, 1, 2), 12.0)
         x = np.concatenate([[heading + 0.1], q[1:] + 0.05, rng.uniform(-1, 1, 2)] + ([[0.3]] if fit_height else []))
         h = 1e-6
         num = np.stack([(prob.residual(x + h * e) - prob.residual(x - h * e)) / (2 * h) for e in np.eye(len(x))], 1)
@@ -89,3 +90,23 @@ def test_analytic_and_finite_difference_jacobians_reach_the_same_pose():
         np.testing.assert_allclose(a.keypoints_world_m, b.keypoints_world_m, atol=1e-3)
     with pytest.raises(InputError, match="jac"):
         fit_excavator(uv, cam, wfc, g, jac="exact")
+
+
+def test_position_prior_pulls_an_underdetermined_fit_to_the_truth():
+    g = load_machine("midsize-20t")
+    rng = np.random.default_rng(8)
+    conf = np.array([1, 1, 1, 0.0])                     # the bucket tip unusable: three points for six unknowns
+    free, held = [], []
+    for _ in range(6):
+        kw, heading, _, wfc, cam, uv = _scene(rng, g)
+        uv = uv + rng.normal(0, 1.0, uv.shape)
+        # The machine origin lies boom_foot_x behind the boom foot along the heading.
+        origin = kw[0, :2] - g.boom_foot_x_m * np.array([np.cos(heading), np.sin(heading)])
+        f = fit_excavator(uv, cam, wfc, g, conf)
+        fp = fit_excavator(uv, cam, wfc, g, conf, position_prior_m=origin, position_sigma_m=0.05)
+        free.append(np.linalg.norm(f.keypoints_world_m[:3] - kw[:3], axis=1).mean())
+        held.append(np.linalg.norm(fp.keypoints_world_m[:3] - kw[:3], axis=1).mean())
+        np.testing.assert_allclose(fp.position_m[:2], origin, atol=0.05)    # measured within 0.017 m
+    assert np.mean(held) < 0.7 * np.mean(free)                              # measured 0.47
+    with pytest.raises(InputError, match="position_prior_m"):
+        fit_excavator(uv, cam, wfc, g, position_prior_m=[np.nan, 0.0])

@@ -70,9 +70,13 @@ def keypoints_world(geometry: MachineGeometry, heading_rad: float, arm_rad, posi
 
 def fit_excavator(points_px, camera: PinholeCamera, world_from_camera: RigidTransform, geometry: MachineGeometry,
                   confidences=None, *, yaw_rad: float = 0.0, ground_z_m: float = 0.0, fit_height: bool = False,
-                  f_scale_px: float = 3.0, min_confidence: float = 0.05, jac: str = "analytic") -> KinematicFit:
+                  f_scale_px: float = 3.0, min_confidence: float = 0.05, jac: str = "analytic",
+                  position_prior_m=None, position_sigma_m: float = 0.25) -> KinematicFit:
     """Fit the excavator model to 2D keypoints (4, 2) px; see the module docstring.
 
+    ``position_prior_m`` (x, y) in the world frame: where the machine is believed to stand (from earlier frames of a
+    fixed camera, as :mod:`sitepose.keypoints.sequence_fit` uses it). It adds a residual of ``f_scale_px`` px per
+    ``position_sigma_m`` of distance from it, under the same robust loss, so a machine that has moved overrides it.
     ``jac``: "analytic" (the default), or SciPy's finite differences ("2-point", "3-point"): the same solution,
     kept as the speed baseline and a check.
 
@@ -93,13 +97,21 @@ def fit_excavator(points_px, camera: PinholeCamera, world_from_camera: RigidTran
         return KinematicFit(np.full(4, np.nan), np.nan, yaw_rad, np.full(3, np.nan), nan4, nan4, np.nan, False,
                             f"only {int(use.sum())} usable keypoints (need 3)")
     sw = np.sqrt(np.clip(w[use], 0, 1))
-    prob = _Reprojection(uv, use, sw, camera, cam_from_world, geometry, ground_z_m, fit_height)
+    prior = None
+    if position_prior_m is not None:
+        prior = check_shape("position_prior_m", position_prior_m, (2,))
+        if not (np.isfinite(prior).all() and position_sigma_m > 0):
+            raise InputError(f"position_prior_m, position_sigma_m: need finite values and sigma > 0, got {prior}, "
+                             f"{position_sigma_m}")
+    prob = _Reprojection(uv, use, sw, camera, cam_from_world, geometry, ground_z_m, fit_height, prior,
+                         f_scale_px / position_sigma_m)
     residual, unpack = prob.residual, prob.unpack
 
     lo = np.concatenate([[-np.inf], lim_lo, [-np.inf, -np.inf]] + ([[-np.inf]] if fit_height else []))
     hi = np.concatenate([[np.inf], lim_hi, [np.inf, np.inf]] + ([[np.inf]] if fit_height else []))
     best = None
-    for heading0, arm0, xy0 in _starts(uv, use, camera, world_from_camera, geometry, ground_z_m):
+    starts = _starts(uv, use, camera, world_from_camera, geometry, ground_z_m, at_xy=prior)
+    for heading0, arm0, xy0 in starts:
         x0 = np.concatenate([[heading0], np.clip(arm0, lim_lo + 1e-6, lim_hi - 1e-6), xy0]
                             + ([[ground_z_m]] if fit_height else []))
         sol = least_squares(residual, x0, bounds=(lo, hi), loss="soft_l1", f_scale=f_scale_px,
@@ -130,6 +142,8 @@ class _Reprojection:
     geometry: MachineGeometry
     ground_z_m: float
     fit_height: bool
+    prior_xy: np.ndarray | None = None
+    prior_px_per_m: float = 0.0
 
     def unpack(self, x):
         z = x[6] if self.fit_height else self.ground_z_m
@@ -145,7 +159,10 @@ class _Reprojection:
         c = self.camera
         z = np.maximum(cam[:, 2], 1e-3)
         proj = np.column_stack([c.fx * cam[:, 0] / z + c.cx, c.fy * cam[:, 1] / z + c.cy])
-        return ((proj[self.use] - self.uv[self.use]) * self.sw[:, None]).ravel()
+        r = ((proj[self.use] - self.uv[self.use]) * self.sw[:, None]).ravel()
+        if self.prior_xy is None:
+            return r
+        return np.concatenate([r, (x[4:6] - self.prior_xy) * self.prior_px_per_m])
 
     def jacobian(self, x) -> np.ndarray:
         q, cam = self._camera_points(x)
@@ -158,15 +175,22 @@ class _Reprojection:
         d_cam = np.einsum("ij,kjp->kip", self.cam_from_world.rotation, d_world)          # (4, 3, P)
         f = np.array([self.camera.fx, self.camera.fy])[None, :, None]
         d_proj = f * (d_cam[:, :2] - (cam[:, :2] / z[:, None])[..., None] * d_cam[:, 2:3]) / z[:, None, None]
-        return (d_proj[self.use] * self.sw[:, None, None]).reshape(-1, len(x))
+        j = (d_proj[self.use] * self.sw[:, None, None]).reshape(-1, len(x))
+        if self.prior_xy is None:
+            return j
+        jp = np.zeros((2, len(x)))
+        jp[0, 4] = jp[1, 5] = self.prior_px_per_m
+        return np.vstack([j, jp])
 
 
-def _starts(uv, use, camera, world_from_camera, geometry, ground_z_m, n_headings: int = 180, n_best: int = 2):
+def _starts(uv, use, camera, world_from_camera, geometry, ground_z_m, n_headings: int = 180, n_best: int = 2,
+            at_xy=None):
     """Starting points by a vectorised sweep over the heading (written by hand: no library does this).
 
     For each heading the detected rays are cut with the vertical arm plane through the boom foot (its ray cut
     with the plane at boom-foot height); the link inclinations read from those points, clipped to the limits,
-    give a full pose whose reprojection error ranks the heading. The ``n_best`` distinct ones are returned.
+    give a full pose whose reprojection error ranks the heading. The ``n_best`` distinct ones are returned, and
+    with ``at_xy`` (a position prior) each once more with the machine moved there.
     """
     eye = world_from_camera.translation_m
     rays = world_from_camera.apply_vector(camera.unproject(np.nan_to_num(uv)))
@@ -216,7 +240,8 @@ def _starts(uv, use, camera, world_from_camera, geometry, ground_z_m, n_headings
             chosen.append(int(i))
         if len(chosen) == n_best:
             break
-    return [(q[i, 0], q[i, 1:], pos[i, :2]) for i in chosen]
+    out = [(q[i, 0], q[i, 1:], pos[i, :2]) for i in chosen]
+    return out + ([(hd, arm, np.asarray(at_xy, float)) for hd, arm, _ in out] if at_xy is not None else [])
 
 
 def _validate_camera(camera) -> None:

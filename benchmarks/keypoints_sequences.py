@@ -1,0 +1,126 @@
+"""3D from image sequences of a fixed camera: per-frame kinematic fits against the static-machine sequence fit
+(`sitepose.keypoints.sequence_fit`), on freshly rendered dig cycles (12 sequences x 40 frames, lab and site at
+10 m), with the shipped model's detected keypoints.
+
+Each detection is assigned to a true machine by the evaluation's matching (the benchmark does not test a
+tracker); a sequence fit runs on each machine's frames in order.
+
+Run: OMP_NUM_THREADS=1 .venv/bin/python benchmarks/keypoints_sequences.py
+(writes benchmarks/results/keypoints_sequences.json)
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import tempfile
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from sitepose.core.camera import PinholeCamera
+from sitepose.core.machines import load_machine
+from sitepose.core.transforms import RigidTransform
+from sitepose.io.results import write_json_atomic
+from sitepose.keypoints.dataset import load_coco
+from sitepose.keypoints.evaluate import match_machines
+from sitepose.keypoints.kinematic_fit import fit_excavator
+from sitepose.keypoints.modelfile import load_model
+from sitepose.keypoints.predict import Predictor
+from sitepose.keypoints.sequence_fit import fit_static_sequence
+from sitepose.synthetic.images import SynthOptions, write_dataset
+
+THREADS = int(os.environ.get("OMP_NUM_THREADS", "1"))
+SETS = {"lab": (SynthOptions("lab", sequence_frames=40), 301),
+        "site_10m": (SynthOptions("site", distance_m=(10.0, 10.0), sequence_frames=40), 300)}
+
+
+def _tracks(folder: Path, predictor: Predictor) -> dict:
+    """Detected keypoints per (sequence, true machine), in frame order, with the truth."""
+    raw = json.loads((folder / "annotations.json").read_text())
+    machine_xy = {(a["image_id"], i): np.asarray(a["world_from_machine"])[:2, 3]
+                  for i, a in enumerate(raw["annotations"])}
+    index = {}
+    for (image_id, i), xy in machine_xy.items():
+        index.setdefault(image_id, []).append((np.asarray(raw["annotations"][i]["keypoints_cam_m"]), xy))
+    tracks = defaultdict(list)
+    for r in load_coco(folder):
+        preds = predictor.predict(cv2.imread(str(r.path)))
+        gts = [a for a in r.annotations if (a.keypoints[:, 2] > 0).any() and a.keypoints_cam_m is not None]
+        if not preds or not gts:
+            continue
+        pairs = match_machines(np.stack([p.keypoints_px for p in preds]), np.stack([a.keypoints[:, :2] for a in gts]),
+                               np.stack([a.keypoints[:, 2] for a in gts]),
+                               np.array([max(a.bbox_px[2:]) for a in gts]))
+        for i, j in pairs:
+            a = gts[j]
+            xy = next(xy for kc, xy in index[r.image_id] if np.allclose(kc, a.keypoints_cam_m))
+            key = (r.extra["sequence"], tuple(np.round(xy, 2)))
+            tracks[key].append({"frame": r.extra["frame"], "uv": preds[i].keypoints_px, "conf": preds[i].confidence,
+                                "truth_cam_m": a.keypoints_cam_m, "xy": xy, "camera": r.camera,
+                                "wfc": r.world_from_camera, "machine": a.machine})
+    return tracks
+
+
+def _errors(tracks: dict) -> dict:
+    err = defaultdict(list)
+    pos = defaultdict(list)
+    seconds = defaultdict(float)
+    frames = 0
+    for items in tracks.values():
+        items.sort(key=lambda t: t["frame"])
+        cam = PinholeCamera.from_dict(items[0]["camera"])
+        wfc = RigidTransform.from_matrix(items[0]["wfc"], "world", "camera")
+        g = load_machine(items[0]["machine"])
+        uv = np.stack([t["uv"] for t in items])
+        conf = np.stack([t["conf"] for t in items])
+        frames += len(items)
+        t0 = time.perf_counter()
+        single = [fit_excavator(u, cam, wfc, g, c) for u, c in zip(uv, conf, strict=True)]
+        seconds["per-frame fit"] += time.perf_counter() - t0
+        runs = {"per-frame fit": single}
+        for window in (1, 5):
+            name = f"sequence fit, median over {window} frames" if window > 1 else "sequence fit, no median"
+            t0 = time.perf_counter()
+            runs[name] = fit_static_sequence(uv, cam, wfc, g, conf, median_window=window)
+            seconds[name] += time.perf_counter() - t0
+        for name, fits in runs.items():
+            for f, t in zip(fits, items, strict=True):
+                if f.success:
+                    err[name].append(np.linalg.norm(f.keypoints_cam_m - t["truth_cam_m"], axis=1).mean() * 1000)
+                    pos[name].append(np.linalg.norm(f.position_m[:2] - t["xy"]))
+    out = {}
+    for name, e in err.items():
+        e = np.array(e)
+        out[name] = {"mean_err3d_mm": float(e.mean()), "median_err3d_mm": float(np.median(e)),
+                     "machines_fitted": len(e), "position_err_median_m": float(np.median(pos[name])),
+                     "ms_per_frame": seconds[name] / max(frames, 1) * 1000}
+    out["tracks"] = len(tracks)
+    out["frames"] = frames
+    return out
+
+
+def main() -> int:
+    torch.set_num_threads(THREADS)
+    predictor = Predictor(load_model())
+    results = {"threads": THREADS, "note": "12 dig cycles x 40 frames per set, fixed camera and machines; "
+               "detections assigned to true machines by matching"}
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, (opts, seed) in SETS.items():
+            write_dataset(Path(tmp) / name, 480, opts, seed=seed, workers=1)
+            results[name] = _errors(_tracks(Path(tmp) / name, predictor))
+            for k, v in results[name].items():
+                print(f"{name} {k}: {v}")
+    path = Path(__file__).parent / "results" / "keypoints_sequences.json"
+    write_json_atomic(path, results)
+    print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
