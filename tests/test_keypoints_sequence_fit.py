@@ -65,3 +65,51 @@ def test_frames_without_keypoints_and_bad_window():
         fit_static_sequence(uv, cam, wfc, G, median_window=4)
     with pytest.raises(InputError, match="points_px"):
         fit_static_sequence(uv[:, :3], cam, wfc, G)
+
+
+def test_static_tracks_follow_each_machine_by_its_boom_foot():
+    from sitepose.keypoints.sequence_fit import link_static_tracks
+
+    rng = np.random.default_rng(0)
+    a, b = np.array([60.0, 120.0]), np.array([180.0, 130.0])
+    feet, sides = [], []
+    for t in range(10):
+        pts = [a + rng.normal(0, 1.5, 2)] + ([b + rng.normal(0, 1.5, 2)] if t % 3 else [])   # b missed at times
+        if t == 5:
+            pts.append(np.array([120.0, 30.0]))                                              # one stray detection
+        order = rng.permutation(len(pts))
+        feet.append(np.array(pts)[order])
+        sides.append(np.full(len(pts), 80.0))
+    tracks = link_static_tracks(feet, sides)
+    lengths = sorted(len(tr) for tr in tracks)
+    assert lengths == [1, 6, 10]
+    for tr in tracks:
+        assert [t for t, _ in tr] == sorted({t for t, _ in tr})               # at most once per frame
+        pts = np.array([feet[t][i] for t, i in tr])
+        assert np.ptp(pts, axis=0).max() < 12.0
+
+
+def test_cli_predict_static_camera_writes_sequence_fits(tmp_path):
+    import json
+
+    from typer.testing import CliRunner
+
+    from sitepose.cli.main import app
+    from sitepose.keypoints.dataset import load_coco
+    from sitepose.synthetic.images import SynthOptions, write_dataset
+
+    write_dataset(tmp_path / "seq", 6, SynthOptions("lab", sequence_frames=6), seed=301, workers=1)
+    r = load_coco(tmp_path / "seq")[0]
+    cam = tmp_path / "cam.json"
+    cam.write_text(json.dumps({"camera": r.camera, "world_from_camera": r.world_from_camera.tolist()}))
+    out = tmp_path / "o.jsonl"
+    runner = CliRunner()
+    res = runner.invoke(app, ["keypoints", "predict", str(tmp_path / "seq" / "images"), "--out", str(out),
+                              "--camera", str(cam), "--machine", r.annotations[0].machine, "--static-camera"])
+    assert res.exit_code == 0, res.output
+    rows = [json.loads(x) for x in (tmp_path / "o.sequence.jsonl").read_text().splitlines()]
+    assert len({row["frame"] for row in rows}) == 6 and all(row["joints_m"] for row in rows)
+    assert {row["track"] for row in rows} == {0}
+    res = runner.invoke(app, ["keypoints", "predict", str(tmp_path / "seq" / "images"), "--out", str(out),
+                              "--static-camera"])
+    assert res.exit_code == 2 and "needs --camera" in res.output

@@ -177,6 +177,10 @@ def predict(images: str = typer.Argument(..., help="Image, folder of images, vid
                                                    "(4x4): enables 3D joints_m by the kinematic fit."),
             machine: str = typer.Option("midsize-20t", help="Machine preset or YAML for 3D."),
             lift: bool = typer.Option(False, help="Also give the lifting network's 3D (joints_lifted_m)."),
+            static_camera: bool = typer.Option(False, "--static-camera",
+                                               help="Frames of one fixed camera with machines standing still: "
+                                                    "also write OUT.sequence.jsonl, 3D by the sequence fit "
+                                                    "(needs --camera)."),
             threads: int = typer.Option(2, help="CPU threads (torch and onnxruntime).")) -> None:
     """Keypoints of every excavator in each image: JSONL with bbox_px, keypoints_px and joints_m (with --camera)."""
     import cv2
@@ -192,8 +196,11 @@ def predict(images: str = typer.Argument(..., help="Image, folder of images, vid
     predictor = Predictor(load_model(model), det_threshold=det_threshold, rotations_deg=_angles(rotations),
                           backend=backend)
     cam, wfc = _load_camera_file(camera)
+    if static_camera and (cam is None or wfc is None):
+        raise fail("--static-camera needs --camera with 'camera' and 'world_from_camera'")
     geom = load_machine(machine) if cam is not None else None
     source = open_source(images)
+    seen: list[tuple[int, list]] = []
     writer_video = None
     n, n_err = 0, 0
     with JsonlWriter(out) as w:
@@ -206,6 +213,8 @@ def predict(images: str = typer.Argument(..., help="Image, folder of images, vid
                 preds = predictor.predict(frame.image, cam, wfc, geom, fit=cam is not None and wfc is not None,
                                           lift=lift)
                 rec["machines"] = [p.to_dict() for p in preds]
+                if static_camera:
+                    seen.append((frame.index, preds))
                 if overlay is not None:
                     img = draw_machines(frame.image, preds)
                     if overlay.suffix.lower() in (".mp4", ".avi"):
@@ -222,6 +231,38 @@ def predict(images: str = typer.Argument(..., help="Image, folder of images, vid
     if writer_video is not None:
         writer_video.release()
     typer.echo(f"{n} frames ({n_err} unreadable) -> {out}")
+    if static_camera:
+        _write_sequence_fits(out.with_suffix(".sequence.jsonl"), seen, cam, wfc, geom)
+
+
+def _write_sequence_fits(path: Path, seen: list, cam, wfc, geom) -> None:
+    """Link the detections into tracks of machines standing still and write each track's sequence fit."""
+    import numpy as np
+
+    from sitepose.io.results import JsonlWriter
+    from sitepose.keypoints.sequence_fit import fit_static_sequence, link_static_tracks
+
+    feet = [np.array([p.keypoints_px[0] for p in preds]).reshape(-1, 2) for _, preds in seen]
+    sides = [np.array([max(p.bbox_px[2], p.bbox_px[3]) for p in preds]) for _, preds in seen]
+    tracks = link_static_tracks(feet, sides)
+    rows = []
+    with progress() as bar:
+        task = bar.add_task("sequence fit", total=len(tracks))
+        for k, track in enumerate(tracks):
+            preds = [seen[t][1][i] for t, i in track]
+            fits = fit_static_sequence(np.stack([p.keypoints_px for p in preds]), cam, wfc, geom,
+                                       np.stack([p.confidence for p in preds]))
+            for (t, i), f in zip(track, fits, strict=True):
+                d = f.to_dict()
+                joints = d.pop("joints_m")
+                d.pop("joints_world_m")
+                rows.append({"frame": seen[t][0], "machine": i, "track": k,
+                             "joints_m": joints if f.success else None, "fit": d})
+            bar.advance(task)
+    with JsonlWriter(path) as w:
+        for row in sorted(rows, key=lambda r: (r["frame"], r["machine"])):
+            w.write(row)
+    typer.echo(f"{len(tracks)} tracks, {len(rows)} sequence fits -> {path}")
 
 
 @app.command()

@@ -20,7 +20,7 @@ from sitepose.core.transforms import RigidTransform
 from sitepose.errors import InputError, check_shape
 from sitepose.keypoints.kinematic_fit import KinematicFit, _Reprojection, fit_excavator, keypoints_world
 
-__all__ = ["fit_static_sequence"]
+__all__ = ["fit_static_sequence", "link_static_tracks"]
 
 
 def fit_static_sequence(points_px, camera: PinholeCamera, world_from_camera: RigidTransform,
@@ -97,3 +97,37 @@ def fit_static_sequence(points_px, camera: PinholeCamera, world_from_camera: Rig
         out[i] = KinematicFit(q, heading, 0.0, pos, kw, cam_from_world.apply(kw),
                               float(np.sqrt(np.mean(r**2))), bool(sol.status >= 0))  # 0: evaluations used up
     return out
+
+
+def link_static_tracks(boom_feet_px: list[np.ndarray], sides_px: list[np.ndarray],
+                       max_shift: float = 0.15) -> list[list[tuple[int, int]]]:
+    """Tracks of machines that stand still before a fixed camera, as lists of (frame, detection) in frame order.
+
+    ``boom_feet_px[t]`` (M_t, 2) are the boom-foot keypoints of frame t's detections and ``sides_px[t]`` (M_t,)
+    their boxes' longer sides. A machine that stands still keeps its boom foot where it is in the image while the
+    arm moves, so a detection joins the track whose median boom foot lies within ``max_shift`` of its side (the
+    nearest one; each track at most once a frame), else it starts a track.
+    """
+    from scipy.optimize import linear_sum_assignment
+
+    tracks: list[list[tuple[int, int]]] = []
+    feet: list[list[np.ndarray]] = []
+    for t, (pts, sides) in enumerate(zip(boom_feet_px, sides_px, strict=True)):
+        pts = np.asarray(pts, float).reshape(-1, 2)
+        sides = np.asarray(sides, float).reshape(-1)
+        taken = set()
+        if tracks and len(pts):
+            centres = np.array([np.median(f, axis=0) for f in feet])
+            cost = np.linalg.norm(pts[:, None] - centres[None], axis=-1) / np.maximum(sides[:, None], 1e-9)
+            cost = np.where(np.isfinite(cost), cost, np.inf)
+            big = np.where(np.isinf(cost), 1e9, cost)
+            for i, k in zip(*linear_sum_assignment(big), strict=True):
+                if cost[i, k] <= max_shift:
+                    tracks[k].append((t, int(i)))
+                    feet[k].append(pts[i])
+                    taken.add(int(i))
+        for i in range(len(pts)):
+            if i not in taken and np.isfinite(pts[i]).all():
+                tracks.append([(t, i)])
+                feet.append([pts[i]])
+    return tracks
