@@ -2,8 +2,9 @@
 (`sitepose.keypoints.sequence_fit`), on freshly rendered dig cycles (12 sequences x 40 frames, lab and site at
 10 m), with the shipped model's detected keypoints.
 
-Each detection is assigned to a true machine by the evaluation's matching (the benchmark does not test a
-tracker); a sequence fit runs on each machine's frames in order.
+Two ways to form each machine's frames: by the truth (each detection assigned to a true machine by the
+evaluation's matching), and as `predict --static-camera` does, by `link_static_tracks` on the detections alone
+(then each fitted detection is scored against the true machine it matches, false detections are left out).
 
 Run: OMP_NUM_THREADS=1 .venv/bin/python benchmarks/keypoints_sequences.py
 (writes benchmarks/results/keypoints_sequences.json)
@@ -32,7 +33,7 @@ from sitepose.keypoints.evaluate import match_machines
 from sitepose.keypoints.kinematic_fit import fit_excavator
 from sitepose.keypoints.modelfile import load_model
 from sitepose.keypoints.predict import Predictor
-from sitepose.keypoints.sequence_fit import fit_static_sequence
+from sitepose.keypoints.sequence_fit import fit_static_sequence, link_static_tracks
 from sitepose.synthetic.images import SynthOptions, write_dataset
 
 THREADS = int(os.environ.get("OMP_NUM_THREADS", "1"))
@@ -40,8 +41,9 @@ SETS = {"lab": (SynthOptions("lab", sequence_frames=40), 301),
         "site_10m": (SynthOptions("site", distance_m=(10.0, 10.0), sequence_frames=40), 300)}
 
 
-def _tracks(folder: Path, predictor: Predictor) -> dict:
-    """Detected keypoints per (sequence, true machine), in frame order, with the truth."""
+def _tracks(folder: Path, predictor: Predictor) -> tuple[dict, dict]:
+    """Detected keypoints per (sequence, true machine), in frame order, with the truth; and per sequence every
+    frame's detections with, for each, its true match or None."""
     raw = json.loads((folder / "annotations.json").read_text())
     machine_xy = {(a["image_id"], i): np.asarray(a["world_from_machine"])[:2, 3]
                   for i, a in enumerate(raw["annotations"])}
@@ -49,9 +51,14 @@ def _tracks(folder: Path, predictor: Predictor) -> dict:
     for (image_id, i), xy in machine_xy.items():
         index.setdefault(image_id, []).append((np.asarray(raw["annotations"][i]["keypoints_cam_m"]), xy))
     tracks = defaultdict(list)
+    frames = defaultdict(list)
     for r in load_coco(folder):
         preds = predictor.predict(cv2.imread(str(r.path)))
         gts = [a for a in r.annotations if (a.keypoints[:, 2] > 0).any() and a.keypoints_cam_m is not None]
+        truth_of = [None] * len(preds)
+        frames[r.extra["sequence"]].append({"frame": r.extra["frame"], "preds": preds, "truth": truth_of,
+                                            "camera": r.camera, "wfc": r.world_from_camera,
+                                            "machine": r.annotations[0].machine if r.annotations else None})
         if not preds or not gts:
             continue
         pairs = match_machines(np.stack([p.keypoints_px for p in preds]), np.stack([a.keypoints[:, :2] for a in gts]),
@@ -61,10 +68,43 @@ def _tracks(folder: Path, predictor: Predictor) -> dict:
             a = gts[j]
             xy = next(xy for kc, xy in index[r.image_id] if np.allclose(kc, a.keypoints_cam_m))
             key = (r.extra["sequence"], tuple(np.round(xy, 2)))
+            truth_of[i] = (a.keypoints_cam_m, xy)
             tracks[key].append({"frame": r.extra["frame"], "uv": preds[i].keypoints_px, "conf": preds[i].confidence,
                                 "truth_cam_m": a.keypoints_cam_m, "xy": xy, "camera": r.camera,
                                 "wfc": r.world_from_camera, "machine": a.machine})
-    return tracks
+    return tracks, frames
+
+
+def _linked_errors(frames: dict) -> dict:
+    """3D error of the sequence fit on tracks linked from the detections alone (as predict --static-camera)."""
+    err, pos, n_tracks, seconds, n_frames = [], [], 0, 0.0, 0
+    for items in frames.values():
+        items.sort(key=lambda f: f["frame"])
+        items = [f for f in items if f["machine"]]
+        if not items:
+            continue
+        cam = PinholeCamera.from_dict(items[0]["camera"])
+        wfc = RigidTransform.from_matrix(items[0]["wfc"], "world", "camera")
+        g = load_machine(items[0]["machine"])
+        t0 = time.perf_counter()
+        tracks = link_static_tracks([np.array([p.keypoints_px[0] for p in f["preds"]]).reshape(-1, 2) for f in items],
+                                    [np.array([max(p.bbox_px[2:]) for p in f["preds"]]) for f in items])
+        n_tracks += len(tracks)
+        for track in tracks:
+            preds = [items[t]["preds"][i] for t, i in track]
+            fits = fit_static_sequence(np.stack([p.keypoints_px for p in preds]), cam, wfc, g,
+                                       np.stack([p.confidence for p in preds]))
+            for (t, i), f in zip(track, fits, strict=True):
+                truth = items[t]["truth"][i]
+                if f.success and truth is not None:
+                    err.append(np.linalg.norm(f.keypoints_cam_m - truth[0], axis=1).mean() * 1000)
+                    pos.append(np.linalg.norm(f.position_m[:2] - truth[1]))
+        seconds += time.perf_counter() - t0
+        n_frames += sum(len(f["preds"]) for f in items)
+    e = np.array(err)
+    return {"mean_err3d_mm": float(e.mean()), "median_err3d_mm": float(np.median(e)), "machines_fitted": len(e),
+            "position_err_median_m": float(np.median(pos)), "tracks": n_tracks,
+            "ms_per_detection": seconds / max(n_frames, 1) * 1000}
 
 
 def _errors(tracks: dict) -> dict:
@@ -113,7 +153,9 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         for name, (opts, seed) in SETS.items():
             write_dataset(Path(tmp) / name, 480, opts, seed=seed, workers=1)
-            results[name] = _errors(_tracks(Path(tmp) / name, predictor))
+            tracks, frames = _tracks(Path(tmp) / name, predictor)
+            results[name] = _errors(tracks)
+            results[name]["sequence fit on linked tracks (as predict --static-camera)"] = _linked_errors(frames)
             for k, v in results[name].items():
                 print(f"{name} {k}: {v}")
     path = Path(__file__).parent / "results" / "keypoints_sequences.json"

@@ -100,7 +100,7 @@ def fit_static_sequence(points_px, camera: PinholeCamera, world_from_camera: Rig
 
 
 def link_static_tracks(boom_feet_px: list[np.ndarray], sides_px: list[np.ndarray],
-                       max_shift: float = 0.15) -> list[list[tuple[int, int]]]:
+                       max_shift: float = 0.35) -> list[list[tuple[int, int]]]:
     """Tracks of machines that stand still before a fixed camera, as lists of (frame, detection) in frame order.
 
     ``boom_feet_px[t]`` (M_t, 2) are the boom-foot keypoints of frame t's detections and ``sides_px[t]`` (M_t,)
