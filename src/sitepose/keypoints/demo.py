@@ -1,5 +1,5 @@
 """Demo section: predicted skeletons on freshly rendered held-out images, 3D by the kinematic fit and the lifting
-network against the truth, and the IMU trajectory comparison."""
+network against the truth, per-frame against sequence fits over a dig cycle, and the IMU trajectory comparison."""
 
 from __future__ import annotations
 
@@ -73,6 +73,7 @@ def demo_section(out_dir: Path, rng: np.random.Generator) -> Section:
                          "2D error (px)": float(e.mean()), "3D fit (mm)": float(ef), "3D lifting (mm)": float(el)})
     fig.suptitle("predicted skeletons (colour) and truth (white) on held-out renders")
     save_figure(fig, out_dir / "keypoints_skeletons.png")
+    seq = _sequence_figure(out_dir, data / "cycle", seed + 3, predictor)
     noise = NoiseModel(**model.meta["noise_model"]) if model.meta.get("noise_model") else NoiseModel()
     comp = compare_trajectory(load_machine("kuka-kr120"), noise, lifting_net=model.lifting, repeats=2, rng=rng)
     save_figure(comp.figure(), out_dir / "keypoints_trajectory.png")
@@ -85,9 +86,62 @@ def demo_section(out_dir: Path, rng: np.random.Generator) -> Section:
             + "<p>The study's trajectory comparison (16 points, here 2 of the 10 repeats for time) on the KUKA lab "
               "arm: vision from the measured 2D error model, IMUs simulated with bias, noise, magnetic disturbance "
               "and dropouts.</p><img src='keypoints_trajectory.png'>" + table_html([{k: float(v) for k, v in
-                                                                                    summ.items()}]))
+                                                                                    summ.items()}])
+            + "<p>A dig cycle seen by a fixed camera: 3D error of each frame's own fit against the sequence fit "
+              "(one shared ground position for the standing machine, a running median over 5 frames; "
+              "<code>predict --static-camera</code>).</p><img src='keypoints_sequence.png'>"
+            + table_html([{k: float(v) for k, v in seq.items()}]))
     metrics = {"mean_2d_err_px": float(np.mean(err2d)) if err2d else None,
                "mean_3d_fit_mm": float(np.nanmean(err_fit)) if err_fit else None,
                "mean_3d_lift_mm": float(np.nanmean(err_lift)) if err_lift else None,
-               "seconds_per_image": float(np.mean(times)), **summ}
+               "seconds_per_image": float(np.mean(times)), **summ, **seq}
     return Section("Marker-less keypoints", body, metrics, ok=bool(err2d))
+
+
+def _sequence_figure(out_dir: Path, folder: Path, seed: int, predictor) -> dict:
+    """Per-frame against sequence fits on a freshly rendered 24-frame dig cycle (lab arm, fixed camera)."""
+    import cv2
+    import matplotlib.pyplot as plt
+
+    from sitepose.core.camera import PinholeCamera
+    from sitepose.core.machines import load_machine
+    from sitepose.core.transforms import RigidTransform
+    from sitepose.keypoints.dataset import load_coco
+    from sitepose.keypoints.kinematic_fit import fit_excavator
+    from sitepose.keypoints.sequence_fit import fit_static_sequence
+    from sitepose.synthetic.images import SynthOptions, write_dataset
+
+    write_dataset(folder, 24, SynthOptions("lab", sequence_frames=24), seed, workers=1)
+    frames, pts, conf, truth = [], [], [], []
+    for r in load_coco(folder):
+        preds = predictor.predict(cv2.imread(str(r.path)))
+        if not preds or not r.annotations:
+            continue
+        a = r.annotations[0]
+        p = min(preds, key=lambda p: np.nanmean(np.linalg.norm(p.keypoints_px - a.keypoints[:, :2], axis=1)))
+        frames.append(r.extra["frame"])
+        pts.append(p.keypoints_px)
+        conf.append(p.confidence)
+        truth.append(a.keypoints_cam_m)
+    if len(frames) < 3:
+        return {}
+    cam = PinholeCamera.from_dict(r.camera)
+    wfc = RigidTransform.from_matrix(r.world_from_camera, "world", "camera")
+    g = load_machine(r.annotations[0].machine)
+
+    def err(f, t):
+        return np.linalg.norm(f.keypoints_cam_m - t, axis=1).mean() * 1000 if f else np.nan
+
+    single = [err(fit_excavator(p, cam, wfc, g, c), t) for p, c, t in zip(pts, conf, truth, strict=True)]
+    joint = [err(f, t) for f, t in zip(fit_static_sequence(np.stack(pts), cam, wfc, g, np.stack(conf)), truth,
+                                       strict=True)]
+    fig, ax = plt.subplots(figsize=(8, 3.5))
+    ax.plot(frames, single, "o-", label=f"per-frame fit (mean {np.nanmean(single):.0f} mm)")
+    ax.plot(frames, joint, "s-", label=f"sequence fit (mean {np.nanmean(joint):.0f} mm)")
+    ax.set_xlabel("frame")
+    ax.set_ylabel("3D mean joint error (mm)")
+    ax.set_yscale("log")
+    ax.legend()
+    ax.set_title("one dig cycle, fixed camera 10 m away")
+    save_figure(fig, out_dir / "keypoints_sequence.png")
+    return {"sequence_per_frame_fit_mm": float(np.nanmean(single)), "sequence_fit_mm": float(np.nanmean(joint))}
