@@ -88,7 +88,7 @@ def _linked_errors(frames: dict) -> dict:
         g = load_machine(items[0]["machine"])
         t0 = time.perf_counter()
         tracks = link_static_tracks([np.array([p.keypoints_px[0] for p in f["preds"]]).reshape(-1, 2) for f in items],
-                                    [np.array([max(p.bbox_px[2:]) for p in f["preds"]]) for f in items])
+                                    [np.array([p.bbox_px for p in f["preds"]]).reshape(-1, 4) for f in items])
         n_tracks += len(tracks)
         for track in tracks:
             preds = [items[t]["preds"][i] for t, i in track]

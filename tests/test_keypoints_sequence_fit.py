@@ -67,26 +67,30 @@ def test_frames_without_keypoints_and_bad_window():
         fit_static_sequence(uv[:, :3], cam, wfc, G)
 
 
-def test_static_tracks_follow_each_machine_by_its_boom_foot():
+def test_static_tracks_follow_each_machine_by_its_boom_foot_or_its_box():
     from sitepose.keypoints.sequence_fit import link_static_tracks
 
     rng = np.random.default_rng(0)
     a, b = np.array([60.0, 120.0]), np.array([180.0, 130.0])
-    feet, sides = [], []
+    box_a, box_b = np.array([20.0, 70.0, 80.0, 70.0]), np.array([150.0, 80.0, 80.0, 70.0])
+    feet, boxes = [], []
     for t in range(10):
         pts = [a + rng.normal(0, 1.5, 2)] + ([b + rng.normal(0, 1.5, 2)] if t % 3 else [])   # b missed at times
+        bxs = [box_a + rng.normal(0, 2, 4)] + ([box_b + rng.normal(0, 2, 4)] if t % 3 else [])
+        if t == 7:
+            pts[0] = a + [45.0, -40.0]                   # a grossly wrong boom foot: the box still links it
         if t == 5:
-            pts.append(np.array([120.0, 30.0]))                                              # one stray detection
+            pts.append(np.array([120.0, 30.0]))          # one stray detection
+            bxs.append(np.array([100.0, 0.0, 40.0, 40.0]))
         order = rng.permutation(len(pts))
         feet.append(np.array(pts)[order])
-        sides.append(np.full(len(pts), 80.0))
-    tracks = link_static_tracks(feet, sides)
-    lengths = sorted(len(tr) for tr in tracks)
-    assert lengths == [1, 6, 10]
+        boxes.append(np.array(bxs)[order])
+    tracks = link_static_tracks(feet, boxes)
+    assert sorted(len(tr) for tr in tracks) == [1, 6, 10]
     for tr in tracks:
         assert [t for t, _ in tr] == sorted({t for t, _ in tr})               # at most once per frame
-        pts = np.array([feet[t][i] for t, i in tr])
-        assert np.ptp(pts, axis=0).max() < 12.0
+        assert np.ptp(np.array([boxes[t][i] for t, i in tr]), axis=0).max() < 20.0
+    assert len(link_static_tracks(feet, boxes, min_iou=1.01)) == 4   # without the box, the wrong foot splits off
 
 
 def test_cli_predict_static_camera_writes_sequence_fits(tmp_path):

@@ -243,8 +243,8 @@ def _write_sequence_fits(path: Path, seen: list, cam, wfc, geom) -> None:
     from sitepose.keypoints.sequence_fit import fit_static_sequence, link_static_tracks
 
     feet = [np.array([p.keypoints_px[0] for p in preds]).reshape(-1, 2) for _, preds in seen]
-    sides = [np.array([max(p.bbox_px[2], p.bbox_px[3]) for p in preds]) for _, preds in seen]
-    tracks = link_static_tracks(feet, sides)
+    boxes = [np.array([p.bbox_px for p in preds]).reshape(-1, 4) for _, preds in seen]
+    tracks = link_static_tracks(feet, boxes)
     rows = []
     with progress() as bar:
         task = bar.add_task("sequence fit", total=len(tracks))

@@ -99,35 +99,52 @@ def fit_static_sequence(points_px, camera: PinholeCamera, world_from_camera: Rig
     return out
 
 
-def link_static_tracks(boom_feet_px: list[np.ndarray], sides_px: list[np.ndarray],
-                       max_shift: float = 0.35) -> list[list[tuple[int, int]]]:
+def link_static_tracks(boom_feet_px: list[np.ndarray], boxes_px: list[np.ndarray], max_shift: float = 0.35,
+                       min_iou: float = 0.5) -> list[list[tuple[int, int]]]:
     """Tracks of machines that stand still before a fixed camera, as lists of (frame, detection) in frame order.
 
-    ``boom_feet_px[t]`` (M_t, 2) are the boom-foot keypoints of frame t's detections and ``sides_px[t]`` (M_t,)
-    their boxes' longer sides. A machine that stands still keeps its boom foot where it is in the image while the
-    arm moves, so a detection joins the track whose median boom foot lies within ``max_shift`` of its side (the
-    nearest one; each track at most once a frame), else it starts a track.
+    ``boom_feet_px[t]`` (M_t, 2) are the boom-foot keypoints of frame t's detections and ``boxes_px[t]`` (M_t, 4)
+    their boxes (x, y, w, h). A machine that stands still keeps its boom foot where it is in the image while the
+    arm moves, and its box changes little from frame to frame. So a detection joins the track whose median boom
+    foot lies within ``max_shift`` of its box's longer side, or whose last box it overlaps by ``min_iou`` (for a
+    grossly wrong boom foot); the nearest such track, each track at most once a frame; else it starts a track.
     """
     from scipy.optimize import linear_sum_assignment
 
     tracks: list[list[tuple[int, int]]] = []
     feet: list[list[np.ndarray]] = []
-    for t, (pts, sides) in enumerate(zip(boom_feet_px, sides_px, strict=True)):
+    last: list[np.ndarray] = []
+    for t, (pts, boxes) in enumerate(zip(boom_feet_px, boxes_px, strict=True)):
         pts = np.asarray(pts, float).reshape(-1, 2)
-        sides = np.asarray(sides, float).reshape(-1)
+        boxes = np.asarray(boxes, float).reshape(-1, 4)
         taken = set()
         if tracks and len(pts):
-            centres = np.array([np.median(f, axis=0) for f in feet])
-            cost = np.linalg.norm(pts[:, None] - centres[None], axis=-1) / np.maximum(sides[:, None], 1e-9)
+            sides = boxes[:, 2:].max(1)
+            centres = np.array([np.nanmedian(f, axis=0) if np.isfinite(f).any() else [np.nan, np.nan]
+                                for f in map(np.array, feet)])
+            with np.errstate(invalid="ignore"):
+                cost = np.linalg.norm(pts[:, None] - centres[None], axis=-1) / np.maximum(sides[:, None], 1e-9)
             cost = np.where(np.isfinite(cost), cost, np.inf)
-            big = np.where(np.isinf(cost), 1e9, cost)
-            for i, k in zip(*linear_sum_assignment(big), strict=True):
+            overlap = _iou(boxes, np.array(last)) >= min_iou
+            cost = np.where(overlap, np.minimum(cost, max_shift), cost)
+            for i, k in zip(*linear_sum_assignment(np.where(np.isinf(cost), 1e9, cost)), strict=True):
                 if cost[i, k] <= max_shift:
                     tracks[k].append((t, int(i)))
                     feet[k].append(pts[i])
+                    last[k] = boxes[i]
                     taken.add(int(i))
         for i in range(len(pts)):
-            if i not in taken and np.isfinite(pts[i]).all():
+            if i not in taken:
                 tracks.append([(t, i)])
                 feet.append([pts[i]])
+                last.append(boxes[i])
     return tracks
+
+
+def _iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Intersection over union of boxes (N, 4) and (M, 4), (x, y, w, h): (N, M)."""
+    lo = np.maximum(a[:, None, :2], b[None, :, :2])
+    hi = np.minimum(a[:, None, :2] + a[:, None, 2:], b[None, :, :2] + b[None, :, 2:])
+    inter = np.prod(np.clip(hi - lo, 0, None), axis=-1)
+    union = a[:, None, 2:].prod(-1) + b[None, :, 2:].prod(-1) - inter
+    return inter / np.maximum(union, 1e-12)
