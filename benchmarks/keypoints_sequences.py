@@ -45,11 +45,9 @@ def _tracks(folder: Path, predictor: Predictor) -> tuple[dict, dict]:
     """Detected keypoints per (sequence, true machine), in frame order, with the truth; and per sequence every
     frame's detections with, for each, its true match or None."""
     raw = json.loads((folder / "annotations.json").read_text())
-    machine_xy = {(a["image_id"], i): np.asarray(a["world_from_machine"])[:2, 3]
-                  for i, a in enumerate(raw["annotations"])}
-    index = {}
-    for (image_id, i), xy in machine_xy.items():
-        index.setdefault(image_id, []).append((np.asarray(raw["annotations"][i]["keypoints_cam_m"]), xy))
+    index = defaultdict(list)                      # image id -> (camera-frame keypoints, ground position)
+    for a in raw["annotations"]:
+        index[a["image_id"]].append((np.asarray(a["keypoints_cam_m"]), np.asarray(a["world_from_machine"])[:2, 3]))
     tracks = defaultdict(list)
     frames = defaultdict(list)
     for r in load_coco(folder):

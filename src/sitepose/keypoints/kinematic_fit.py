@@ -4,7 +4,7 @@ Unknowns: the arm's heading (machine yaw plus swing: the four keypoints cannot t
 bucket angles, and the machine's position on the ground (optionally its ground height). Known: the camera
 intrinsics, the camera's pose relative to the ground (``world_from_camera``; from a site survey or the camera's
 own IMU) and the machine's link lengths. Residuals are reprojection errors in px weighted by the square root of
-each keypoint's confidence, with a robust (soft-L1) loss and an analytic Jacobian (2.5-3 x faster than finite
+each keypoint's confidence, with a robust (soft-L1) loss and an analytic Jacobian (1.9 x faster than SciPy's finite
 differences, same solution); several starts cover the heading and elbow branches.
 """
 
@@ -17,7 +17,7 @@ from scipy.optimize import least_squares
 
 from sitepose.core.camera import PinholeCamera
 from sitepose.core.kinematics import KEYPOINT_NAMES, MachineGeometry, forward_kinematics, jacobian_all
-from sitepose.core.rotations import rot_z, wrap_rad
+from sitepose.core.rotations import wrap_rad
 from sitepose.core.transforms import RigidTransform
 from sitepose.errors import InputError, check_shape
 
@@ -62,10 +62,10 @@ class KinematicFit:
 def keypoints_world(geometry: MachineGeometry, heading_rad: float, arm_rad, position_m) -> np.ndarray:
     """World-frame keypoints (4, 3) of a machine at ``position_m`` whose arm points along ``heading_rad``.
 
-    ``arm_rad`` is (boom, stick, bucket).
+    ``arm_rad`` is (boom, stick, bucket); the heading enters the kinematics as a swing with zero yaw.
     """
-    q = np.concatenate([[0.0], np.asarray(arm_rad, float)])
-    return forward_kinematics(geometry, q) @ rot_z(heading_rad).T + np.asarray(position_m, float)
+    q = np.concatenate([[heading_rad], np.asarray(arm_rad, float)])
+    return forward_kinematics(geometry, q) + np.asarray(position_m, float)
 
 
 def fit_excavator(points_px, camera: PinholeCamera, world_from_camera: RigidTransform, geometry: MachineGeometry,
@@ -85,7 +85,7 @@ def fit_excavator(points_px, camera: PinholeCamera, world_from_camera: RigidTran
     """
     uv = check_shape("points_px", points_px, (4, 2))
     w = np.ones(4) if confidences is None else check_shape("confidences", confidences, (4,))
-    use = np.isfinite(uv).all(1) & np.isfinite(w) & (w >= min_confidence)
+    use = _usable(uv, w, min_confidence)
     lim_lo = np.asarray(geometry.limits.lower_rad)[1:]
     lim_hi = np.asarray(geometry.limits.upper_rad)[1:]
     _validate_camera(camera)
@@ -96,15 +96,14 @@ def fit_excavator(points_px, camera: PinholeCamera, world_from_camera: RigidTran
     if use.sum() < 3:
         return KinematicFit(np.full(4, np.nan), np.nan, yaw_rad, np.full(3, np.nan), nan4, nan4, np.nan, False,
                             f"only {int(use.sum())} usable keypoints (need 3)")
-    sw = np.sqrt(np.clip(w[use], 0, 1))
     prior = None
     if position_prior_m is not None:
         prior = check_shape("position_prior_m", position_prior_m, (2,))
         if not (np.isfinite(prior).all() and position_sigma_m > 0):
             raise InputError(f"position_prior_m, position_sigma_m: need finite values and sigma > 0, got {prior}, "
                              f"{position_sigma_m}")
-    prob = _Reprojection(uv, use, sw, camera, cam_from_world, geometry, ground_z_m, fit_height, prior,
-                         f_scale_px / position_sigma_m)
+    prob = _Reprojection.of(uv, w, camera, cam_from_world, geometry, ground_z_m, fit_height, min_confidence,
+                            prior, f_scale_px / position_sigma_m)
     residual, unpack = prob.residual, prob.unpack
 
     lo = np.concatenate([[-np.inf], lim_lo, [-np.inf, -np.inf]] + ([[-np.inf]] if fit_height else []))
@@ -145,14 +144,22 @@ class _Reprojection:
     prior_xy: np.ndarray | None = None
     prior_px_per_m: float = 0.0
 
+    @classmethod
+    def of(cls, uv, confidences, camera, cam_from_world, geometry, ground_z_m: float, fit_height: bool,
+           min_confidence: float, prior_xy=None, prior_px_per_m: float = 0.0) -> _Reprojection:
+        """The problem of keypoints (4, 2) with confidences (4,): the usable ones, weighted by sqrt(confidence)."""
+        use = _usable(uv, confidences, min_confidence)
+        return cls(uv, use, np.sqrt(np.clip(confidences[use], 0, 1)), camera, cam_from_world, geometry, ground_z_m,
+                   fit_height, prior_xy, prior_px_per_m)
+
     def unpack(self, x):
         z = x[6] if self.fit_height else self.ground_z_m
         return x[0], x[1:4], np.array([x[4], x[5], z])
 
     def _camera_points(self, x):
         heading, arm, pos = self.unpack(x)
-        q = np.concatenate([[heading], arm])
-        return q, self.cam_from_world.apply(forward_kinematics(self.geometry, q) + pos)
+        return np.concatenate([[heading], arm]), self.cam_from_world.apply(keypoints_world(self.geometry, heading,
+                                                                                          arm, pos))
 
     def residual(self, x) -> np.ndarray:
         _, cam = self._camera_points(x)
@@ -224,9 +231,7 @@ def _starts(uv, use, camera, world_from_camera, geometry, ground_z_m, n_headings
     pos = foot - offset
     pos[:, 2] = ground_z_m
     q = np.concatenate([h[:, None], arm], 1)
-    kw = forward_kinematics(geometry, np.concatenate([np.zeros((len(h), 1)), arm], 1))
-    c, s = np.cos(h)[:, None], np.sin(h)[:, None]
-    kw = np.stack([kw[..., 0] * c - kw[..., 1] * s, kw[..., 0] * s + kw[..., 1] * c, kw[..., 2]], -1)
+    kw = forward_kinematics(geometry, q)                                   # heading as swing, (H, 4, 3)
     kc = world_from_camera.inverse().apply(kw + pos[:, None])
     z = np.maximum(kc[..., 2], 1e-3)
     proj = np.stack([camera.fx * kc[..., 0] / z + camera.cx, camera.fy * kc[..., 1] / z + camera.cy], -1)
@@ -242,6 +247,10 @@ def _starts(uv, use, camera, world_from_camera, geometry, ground_z_m, n_headings
             break
     out = [(q[i, 0], q[i, 1:], pos[i, :2]) for i in chosen]
     return out + ([(hd, arm, np.asarray(at_xy, float)) for hd, arm, _ in out] if at_xy is not None else [])
+
+
+def _usable(uv: np.ndarray, confidences: np.ndarray, min_confidence: float) -> np.ndarray:
+    return np.isfinite(uv).all(1) & np.isfinite(confidences) & (confidences >= min_confidence)
 
 
 def _validate_camera(camera) -> None:

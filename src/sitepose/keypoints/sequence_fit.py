@@ -47,9 +47,8 @@ def fit_static_sequence(points_px, camera: PinholeCamera, world_from_camera: Rig
     cam_from_world = world_from_camera.inverse()
     probs, x0 = [], [xy0]
     for i in ok:
-        use = np.isfinite(uv[i]).all(1) & np.isfinite(w[i]) & (w[i] >= min_confidence)
-        probs.append(_Reprojection(uv[i], use, np.sqrt(np.clip(w[i][use], 0, 1)), camera, cam_from_world, geometry,
-                                   ground_z_m, False))
+        probs.append(_Reprojection.of(uv[i], w[i], camera, cam_from_world, geometry, ground_z_m, False,
+                                      min_confidence))
         start = fit_excavator(uv[i], camera, world_from_camera, geometry, w[i], ground_z_m=ground_z_m,
                               f_scale_px=f_scale_px, min_confidence=min_confidence, position_prior_m=xy0)
         x0.append(np.concatenate([[start.heading_rad], start.q_rad[1:]]))
