@@ -198,12 +198,16 @@ class CropSampler:
 
 
 class DetectorSampler:
-    """Detector samples: the whole image letterboxed to ``input_px``; targets (3, S/4, S/4) = centre heatmap and
-    log box width / height (fraction of the input side), and a mask (S/4, S/4) where the size is supervised."""
+    """Detector samples: the whole image letterboxed to ``input_px``; targets (C, S/4, S/4) = centre heatmap and
+    log box width / height (fraction of the input side) and, with ``pose`` (C = 3 + 2 K), each keypoint's offset
+    from the box centre as a fraction of the box's longer side (the CenterNet multi-pose idea: an estimate of
+    where each machine's joints are that knows which machine it belongs to); mask (1 + K, S/4, S/4): where the
+    size (0) and each keypoint's offset (1 + k) are supervised, or (S/4, S/4) without ``pose``."""
 
     def __init__(self, records: list[ImageRecord], input_px: int, sigma_px: float = 1.5, *, augment: bool = True,
-                 seed: int = 0) -> None:
+                 seed: int = 0, pose: bool = False) -> None:
         self.records = [r for r in records if r.annotations]
+        self.pose = pose
         if not self.records:
             raise InputError("data: no image with an annotated machine")
         self.input_px, self.sigma_px, self.augment, self.seed = input_px, sigma_px, augment, seed
@@ -234,12 +238,14 @@ class DetectorSampler:
             x = _colour_jitter(x, rng)
         hm = self.input_px // 4
         to_hm = heatmap_from_input(self.input_px, hm)
-        target = np.zeros((3, hm, hm), np.float32)
-        mask = np.zeros((hm, hm), np.float32)
+        n_kp = len(rec.annotations[0].keypoints) if self.pose else 0
+        target = np.zeros((3 + 2 * n_kp, hm, hm), np.float32)
+        mask = np.zeros((1 + n_kp, hm, hm), np.float32)
         scale = abs(np.linalg.det(m[:, :2])) ** 0.5
         for a in rec.annotations:
             bx, by, bw, bh = a.bbox_px
-            c = transform_points(to_hm, transform_points(m, [bx + bw / 2 - 0.5, by + bh / 2 - 0.5]))
+            c_in = transform_points(m, [bx + bw / 2 - 0.5, by + bh / 2 - 0.5])
+            c = transform_points(to_hm, c_in)
             heat = gaussian_targets(c[None], [True], hm, self.sigma_px)[0]
             target[0] = np.maximum(target[0], heat)
             ix, iy = (int(v) for v in np.rint(c))
@@ -247,5 +253,11 @@ class DetectorSampler:
                 y0, y1, x0, x1 = max(iy - 1, 0), min(iy + 2, hm), max(ix - 1, 0), min(ix + 2, hm)
                 target[1, y0:y1, x0:x1] = np.log(max(bw * scale, 1.0) / self.input_px)
                 target[2, y0:y1, x0:x1] = np.log(max(bh * scale, 1.0) / self.input_px)
-                mask[y0:y1, x0:x1] = 1.0
-        return (np.ascontiguousarray(x[..., ::-1].transpose(2, 0, 1), dtype=np.float32) / 255.0, target, mask)
+                mask[0, y0:y1, x0:x1] = 1.0
+                side = max(bw, bh, 1.0) * scale
+                offsets = (transform_points(m, a.keypoints[:, :2]) - c_in) / side
+                for k in np.flatnonzero(a.keypoints[:n_kp, 2] > 0):
+                    target[3 + 2 * k:5 + 2 * k, y0:y1, x0:x1] = offsets[k][:, None, None]
+                    mask[1 + k, y0:y1, x0:x1] = 1.0
+        return (np.ascontiguousarray(x[..., ::-1].transpose(2, 0, 1), dtype=np.float32) / 255.0, target,
+                mask if self.pose else mask[0])

@@ -138,3 +138,25 @@ class StackedHourglass(nn.Module):
             if i < self.config.n_stacks - 1:
                 x = x + self.merge_features[i](feat) + self.merge_heatmaps[i](heat)
         return torch.stack(outputs, dim=1)
+
+
+def grow_outputs(source: StackedHourglass, target: StackedHourglass) -> StackedHourglass:
+    """Copy ``source``'s weights into ``target``, a network of the same shape with as many or more outputs: the
+    first outputs keep their weights, the new ones start at zero in the heads and in the re-injection into the
+    next stack, so ``target`` first computes what ``source`` does on the shared outputs."""
+    k = source.config.n_keypoints
+    if target.config.n_keypoints < k:
+        raise InputError(f"grow_outputs: {target.config.n_keypoints} outputs cannot hold {k}")
+    state = target.state_dict()
+    with torch.no_grad():
+        for name, value in source.state_dict().items():
+            if state[name].shape == value.shape:
+                state[name].copy_(value)
+            elif name.startswith("heads."):
+                state[name].zero_()
+                state[name][:k].copy_(value)
+            else:  # merge_heatmaps.*.weight: (channels, outputs, 1, 1)
+                state[name].zero_()
+                state[name][:, :k].copy_(value)
+    target.load_state_dict(state)
+    return target

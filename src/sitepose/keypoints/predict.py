@@ -15,7 +15,7 @@ from sitepose.core.kinematics import KEYPOINT_NAMES, MachineGeometry
 from sitepose.core.poses import jsonable
 from sitepose.core.transforms import RigidTransform
 from sitepose.errors import InputError
-from sitepose.keypoints.dataset import crop_box, letterbox_transform
+from sitepose.keypoints.dataset import CROP_MARGIN, crop_box, letterbox_transform
 from sitepose.keypoints.heatmaps import (
     crop_transform,
     decode_heatmaps,
@@ -32,10 +32,12 @@ BACKENDS = ("torch", "onnxruntime")
 
 @dataclass(frozen=True)
 class Detection:
-    """A machine box (x, y, w, h) px in the image and the detector's centre-peak score."""
+    """A machine box (x, y, w, h) px in the image, the detector's centre-peak score and, from a detector with
+    keypoint offsets, its own estimate of the machine's keypoints (4, 2) px."""
 
     bbox_px: np.ndarray
     score: float
+    keypoints_px: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -69,7 +71,8 @@ def _to_tensor(images: list[np.ndarray]) -> torch.Tensor:
 
 def decode_detections(output: np.ndarray, affine: np.ndarray, input_px: int, threshold: float = 0.3,
                       max_machines: int = 10) -> list[Detection]:
-    """Boxes from a detector output (3, H, W): local maxima of channel 0 above ``threshold``, log sizes in 1, 2.
+    """Boxes from a detector output (C, H, W): local maxima of channel 0 above ``threshold``, log sizes in 1, 2,
+    and, where C = 3 + 2 K, each keypoint's offset from the centre (fraction of the box's longer side) in 3:.
 
     ``affine`` is the letterbox map image -> input used to make the input.
     """
@@ -92,7 +95,11 @@ def decode_detections(output: np.ndarray, affine: np.ndarray, input_px: int, thr
         c_in = transform_points(from_hm, [x + dxy[0] - 1, y + dxy[1] - 1])
         c_img = transform_points(inv, c_in)
         w, h = np.exp(output[1, y, x]) * input_px / scale, np.exp(output[2, y, x]) * input_px / scale
-        out.append(Detection(np.array([c_img[0] + 0.5 - w / 2, c_img[1] + 0.5 - h / 2, w, h]), float(heat[y, x])))
+        kps = None
+        if len(output) > 3:
+            kps = transform_points(inv, c_in + output[3:, y, x].reshape(-1, 2) * max(w, h) * scale)
+        out.append(Detection(np.array([c_img[0] + 0.5 - w / 2, c_img[1] + 0.5 - h / 2, w, h]), float(heat[y, x]),
+                             kps))
     return out
 
 
@@ -170,8 +177,6 @@ class Predictor:
         """Machine boxes; without a detector in the model, the whole image is one box."""
         h, w = image.shape[:2]
         if self.model.detector is None:
-            from sitepose.keypoints.dataset import CROP_MARGIN
-
             bw, bh = w / CROP_MARGIN, h / CROP_MARGIN
             return [Detection(np.array([(w - bw) / 2, (h - bh) / 2, bw, bh]), 1.0)]
         s = self.model.detector.config.input_px
@@ -179,7 +184,9 @@ class Predictor:
         x = cv2.warpAffine(image, m, (s, s), flags=cv2.INTER_AREA, borderValue=(114, 114, 114))
         if self.flip_test:
             both = self._forward("detector", [x, x[:, ::-1]])
-            out = 0.5 * (both[0] + both[1, :, :, ::-1])
+            mirrored = both[1, :, :, ::-1].copy()
+            mirrored[3::2] *= -1                                # keypoint offsets along x change sign
+            out = 0.5 * (both[0] + mirrored)
             out[0] = np.maximum(both[0, 0], both[1, 0, :, ::-1])  # keep every peak either view sees
         else:
             out = self._forward("detector", [x])[0]

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -24,7 +24,7 @@ import torch
 
 from sitepose.errors import InputError
 from sitepose.keypoints.dataset import CropSampler, DetectorSampler, ImageRecord
-from sitepose.keypoints.hourglass import HourglassConfig, StackedHourglass
+from sitepose.keypoints.hourglass import HourglassConfig, StackedHourglass, grow_outputs
 
 __all__ = ["DETECTOR_CONFIG", "DETECTOR_CONFIGS", "TrainReport", "detector_loss", "keypoint_loss", "train_network"]
 
@@ -32,6 +32,9 @@ DETECTOR_CONFIGS = {
     "small": HourglassConfig("detector", n_stacks=1, channels=32, input_px=128, n_keypoints=3, depth=3,
                              sigma_px=1.5),
     "wide": HourglassConfig("detector-wide", n_stacks=2, channels=48, input_px=128, n_keypoints=3, depth=3,
+                            sigma_px=1.5),
+    # The wide detector plus each of the four keypoints' offset from the centre (3 + 2 x 4 outputs).
+    "pose": HourglassConfig("detector-pose", n_stacks=2, channels=48, input_px=128, n_keypoints=11, depth=3,
                             sigma_px=1.5),
 }
 DETECTOR_CONFIG = DETECTOR_CONFIGS["wide"]
@@ -67,11 +70,20 @@ def keypoint_loss(pred: torch.Tensor, target: torch.Tensor, weight: torch.Tensor
 
 def detector_loss(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     """Centre-heatmap L2 plus L1 of the log box size where ``mask`` (B, H, W) is set, summed over every stack
-    (intermediate supervision); pred (B, S, 3, H, W)."""
+    (intermediate supervision); pred (B, S, 3, H, W). With keypoint offsets (pred (B, S, 3 + 2 K, H, W), mask
+    (B, 1 + K, H, W)), plus their L1 where each keypoint's mask is set."""
     heat = ((pred[:, :, 0] - target[:, None, 0]) ** 2).mean(dim=(0, 2, 3)).sum() * 100.0
-    m = mask[:, None, None]
-    size = (torch.abs(pred[:, :, 1:] - target[:, None, 1:]) * m).sum() / (m.sum() * pred.shape[1]).clamp(min=1.0)
-    return heat + size * pred.shape[1]
+    n_stacks = pred.shape[1]
+    if mask.dim() == 3:
+        mask = mask[:, None]
+    m = mask[:, None, :1]
+    size = (torch.abs(pred[:, :, 1:3] - target[:, None, 1:3]) * m).sum() / (2 * m.sum() * n_stacks).clamp(min=1.0)
+    loss = heat + 2 * size * n_stacks
+    if mask.shape[1] > 1:
+        mk = mask[:, None, 1:].repeat_interleave(2, dim=2)
+        off = (torch.abs(pred[:, :, 3:] - target[:, None, 3:]) * mk).sum() / (mk.sum() * n_stacks).clamp(min=1.0)
+        loss = loss + 2 * off * n_stacks
+    return loss
 
 
 def _batches(n: int, batch: int, rng: np.random.Generator):
@@ -100,13 +112,14 @@ def train_network(records: list[ImageRecord], config: HourglassConfig, *, kind: 
     torch.manual_seed(seed)
     sampler = (CropSampler(records, config.input_px, config.sigma_px, augment=augment, seed=seed)
                if kind == "keypoints" else
-               DetectorSampler(records, config.input_px, config.sigma_px, augment=augment, seed=seed))
+               DetectorSampler(records, config.input_px, config.sigma_px, augment=augment, seed=seed,
+                               pose=config.n_keypoints > 3))
     batch = min(batch, len(sampler))
     net = StackedHourglass(config)
     if init is not None:
-        if init.config != config:
+        if replace(init.config, name=config.name, n_keypoints=config.n_keypoints) != config:
             raise InputError(f"init: its config {init.config.name!r} differs from the one trained, {config.name!r}")
-        net.load_state_dict(init.state_dict())
+        grow_outputs(init, net)
     opt = torch.optim.Adam(net.parameters(), lr=lr)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: float(0.5 * (1 + np.cos(np.pi * min(s, steps) / steps))))
     step, losses = 0, []
