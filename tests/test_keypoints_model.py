@@ -301,6 +301,31 @@ def test_evaluate_splits_machines_found_by_machines_in_view():
     assert rows[2]["found_rate"] == 0.5 and rows[2]["found_with_pck0.1_rate"] == 0.5
     assert res.summary["found_rate"] == 0.5 and res.summary["mean_err_px"] == 0.0
     assert res.summary["noise_model"]["outlier_rate"] == 0.0
+    assert rows[2]["mean_err_px"] == 0.0 and rows[2]["share_of_err_sum"] is None     # no error to share
+
+
+def test_evaluate_splits_the_2d_error_by_machines_in_view():
+    from types import SimpleNamespace
+
+    from sitepose.keypoints.evaluate import evaluate
+    from sitepose.keypoints.predict import MachinePrediction
+
+    records = load_coco(DATA / "site") + load_coco(DATA / "multi")
+    shift = {r.path: (1.0 if len(r.annotations) == 1 else 3.0) for r in records}
+    queue = iter(records)
+
+    def shifted_truth(image, fit=False):  # every machine's truth, 1 px off alone in view, 3 px off beside another
+        r = next(queue)
+        return [MachinePrediction(np.asarray(a.bbox_px), 1.0, a.keypoints[:, :2] + [shift[r.path], 0.0],
+                                  np.ones(4)) for a in r.annotations]
+
+    oracle = SimpleNamespace(predict=shifted_truth, model=SimpleNamespace(lifting=None))
+    rows = {d["machines_in_image"]: d for d in evaluate(records, oracle, three_d=False).summary["by_machines_in_image"]}
+    assert rows[1]["mean_err_px"] == pytest.approx(1.0) and rows[2]["mean_err_px"] == pytest.approx(3.0)
+    n1, n2 = (sum(int((a.keypoints[:, 2] > 0).sum()) for r in records for a in r.annotations
+                  if (len(r.annotations) == 1) == single) for single in (True, False))
+    assert rows[2]["share_of_err_sum"] == pytest.approx(3 * n2 / (n1 + 3 * n2))
+    assert rows[1]["share_of_err_sum"] + rows[2]["share_of_err_sum"] == pytest.approx(1.0)
 
 
 def test_predictor_settings_come_from_the_model_file_unless_given():

@@ -205,15 +205,19 @@ def _all_within(row: dict, alpha: float = 0.1) -> bool:
 
 
 def _by_machines_in_image(records, rows) -> list[dict]:
-    """Machines found, and found with every labelled keypoint within PCK 0.1, by machines in view per image."""
+    """Machines found, found with every labelled keypoint within PCK 0.1, and the found machines' 2D error (mean
+    px and the share of the summed error over every labelled keypoint), by machines in view per image."""
     in_view = [sum(1 for a in r.annotations if (a.keypoints[:, 2] > 0).any()) for r in records]
+    total = sum(float(r["err_px"][r["vis"] > 0].sum()) for r in rows)
     out = []
     for n in sorted(set(in_view) - {0}):
         n_img = in_view.count(n)
         sel = [r for r in rows if r["n_machines"] == n]
+        err = np.concatenate([r["err_px"][r["vis"] > 0] for r in sel]) if sel else np.zeros(0)
         out.append({"machines_in_image": n, "images": n_img, "machines": n * n_img,
                     "found_rate": len(sel) / (n * n_img),
-                    "found_with_pck0.1_rate": sum(map(_all_within, sel)) / (n * n_img)})
+                    "found_with_pck0.1_rate": sum(map(_all_within, sel)) / (n * n_img),
+                    "mean_err_px": _mean(err), "share_of_err_sum": float(err.sum()) / total if total else None})
     return out
 
 
