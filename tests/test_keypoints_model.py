@@ -127,20 +127,23 @@ def test_shipped_model_3d_by_fit_and_lifting():
     from sitepose.core.machines import load_machine
     from sitepose.core.transforms import RigidTransform
 
-    model = load_model()
-    r = load_coco(DATA / "site")[0]
-    a = r.annotations[0]
-    cam = PinholeCamera.from_dict(r.camera)
-    wfc = RigidTransform.from_matrix(r.world_from_camera, "world", "camera")
-    out = Predictor(model).predict(cv2.imread(str(r.path)), cam, wfc, load_machine(a.machine), lift=True)
-    assert len(out) == 1
-    d = out[0].to_dict()
-    assert set(d["keypoints_px"]) == {"boom_foot", "boom_stick", "stick_bucket", "bucket_tip"}
-    fit_err = np.linalg.norm(out[0].joints_m - a.keypoints_cam_m, axis=1).mean()
-    assert fit_err < 1.0  # metres, camera 10 m away: the 2D errors bound this (measured 0.19 m, wide model)
-    reproj = cam.project(out[0].joints_m)
-    assert np.median(np.linalg.norm(reproj - out[0].keypoints_px, axis=1)) < 0.05 * max(a.bbox_px[2:])
-    assert out[0].joints_lifted_m.shape == (4, 3)
+    pred = Predictor(load_model())
+    errors = []
+    for r in load_coco(DATA / "site"):
+        a = r.annotations[0]
+        cam = PinholeCamera.from_dict(r.camera)
+        wfc = RigidTransform.from_matrix(r.world_from_camera, "world", "camera")
+        out = pred.predict(cv2.imread(str(r.path)), cam, wfc, load_machine(a.machine), lift=True)
+        assert len(out) == 1
+        d = out[0].to_dict()
+        assert set(d["keypoints_px"]) == {"boom_foot", "boom_stick", "stick_bucket", "bucket_tip"}
+        errors.append(np.linalg.norm(out[0].joints_m - a.keypoints_cam_m, axis=1).mean())
+        reproj = cam.project(out[0].joints_m)
+        assert np.median(np.linalg.norm(reproj - out[0].keypoints_px, axis=1)) < 0.05 * max(a.bbox_px[2:])
+        assert out[0].joints_lifted_m.shape == (4, 3)
+    # Metres, camera 10 m away; the 2D errors bound these: measured 1.50, 0.19 and 0.17 m (2D errors of at most
+    # 3.6 px: a few px on an occluded joint can move the depth by a metre, README "noise floor").
+    assert np.median(errors) < 0.5 and max(errors) < 2.5
 
 
 def test_no_excavator_gives_empty_result():
