@@ -118,8 +118,9 @@ def test_shipped_model_finds_machines_and_places_keypoints():
     pck_lab, found_lab = _match_rate(model, DATA / "lab")
     pck_multi, found_multi = _match_rate(model, DATA / "multi")
     assert pck_site >= 0.9 and pck_lab >= 0.9 and found_site == 1 and found_lab == 1  # measured: 1.0 and 1.0
-    # Two-machine images are the weak spot of the shipped models (README, keypoints section): measured 0.375, 0.5.
-    assert pck_multi >= 0.2 and found_multi >= 0.5
+    # Two-machine images are the weak spot of the shipped models (README, keypoints section): measured 0.625, 0.75
+    # (v1: 0.375, 0.5).
+    assert pck_multi >= 0.5 and found_multi >= 0.5
 
 
 def test_shipped_model_3d_by_fit_and_lifting():
