@@ -43,8 +43,8 @@ def train(data: list[Path] = typer.Option(..., "--data", help="COCO keypoints fo
           parts: str = typer.Option("keypoints,detector,lifting", help="What to train (comma list)."),
           steps: int = typer.Option(3000, help="Keypoint-network steps."),
           detector_steps: int = typer.Option(1500, help="Detector steps."),
-          detector_config: str = typer.Option("wide", help="Machine detector: wide (2 x 48), pose (wide, plus each "
-                                              "keypoint's offset from the centre) or small (1 x 32)."),
+          detector_config: str = typer.Option("pose", help="Machine detector: pose (the shipped one: wide, plus each "
+                                              "keypoint's offset from the centre), wide (2 x 48) or small (1 x 32)."),
           batch: int = typer.Option(16, help="Batch size."),
           lr: float = typer.Option(1e-3, help="Learning rate (Adam, cosine decay)."),
           seed: int = typer.Option(0, help="Seed: the same seed and data give the same model."),

@@ -37,7 +37,7 @@ DETECTOR_CONFIGS = {
     "pose": HourglassConfig("detector-pose", n_stacks=2, channels=48, input_px=128, n_keypoints=11, depth=3,
                             sigma_px=1.5),
 }
-DETECTOR_CONFIG = DETECTOR_CONFIGS["wide"]
+DETECTOR_CONFIG = DETECTOR_CONFIGS["pose"]
 
 
 @dataclass(frozen=True)
