@@ -6,6 +6,8 @@ import cv2
 import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from typer.testing import CliRunner
 
 from sitepose.cli.main import app
@@ -283,6 +285,24 @@ def test_evaluate_reports_medians_beside_means():
     assert res.summary["mean_err_px"] == pytest.approx(err.mean())
     fit = [r["err3d_fit_mm"].mean() for r in rows if "err3d_fit_mm" in r]
     assert fit and res.summary["median_err3d_fit_mm"] == pytest.approx(np.median(fit))
+    rel = np.stack([r["err3d_fit_rootrel_mm"] for r in rows if "err3d_fit_rootrel_mm" in r])
+    assert rel.shape == (len(fit), 3) and res.summary["mean_err3d_fit_rootrel_mm"] == pytest.approx(rel.mean())
+    assert res.per_joint[0]["err3d_fit_rootrel_mm"] is None
+    assert res.per_joint[3]["err3d_fit_rootrel_mm"] == pytest.approx(rel[:, 2].mean())
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.lists(st.floats(-20, 20), min_size=27, max_size=27))
+def test_root_relative_error_ignores_where_the_pose_is(v):
+    from sitepose.keypoints.evaluate import root_relative_err_mm
+
+    truth, pred, shift = np.reshape(v[:12], (4, 3)), np.reshape(v[12:24], (4, 3)), np.array(v[24:])
+    e = root_relative_err_mm(pred, truth)
+    assert e.shape == (3,) and np.allclose(root_relative_err_mm(pred + shift, truth), e, atol=1e-6)
+    assert np.allclose(root_relative_err_mm(truth + shift, truth), 0, atol=1e-6)
+    moved = truth.copy()
+    moved[3] += shift  # only the tip moves: that joint's error is the move, the others none
+    assert np.allclose(root_relative_err_mm(moved, truth), [0, 0, np.linalg.norm(shift) * 1000], atol=1e-6)
 
 
 def test_evaluate_splits_machines_found_by_machines_in_view():

@@ -45,6 +45,9 @@ def train(data: list[Path] = typer.Option(..., "--data", help="COCO keypoints fo
           detector_steps: int = typer.Option(1500, help="Detector steps."),
           detector_config: str = typer.Option("pose", help="Machine detector: pose (the shipped one: wide, plus each "
                                               "keypoint's offset from the centre), wide (2 x 48) or small (1 x 32)."),
+          detector_noise_images: float = typer.Option(0.0, help="Share of detector samples replaced by a random-"
+                                                      "noise image with no machine (negatives; images of "
+                                                      "empty sites in --data are negatives too)."),
           batch: int = typer.Option(16, help="Batch size."),
           lr: float = typer.Option(1e-3, help="Learning rate (Adam, cosine decay)."),
           seed: int = typer.Option(0, help="Seed: the same seed and data give the same model."),
@@ -97,7 +100,7 @@ def train(data: list[Path] = typer.Option(..., "--data", help="COCO keypoints fo
             task = bar.add_task(f"train {part}", total=n_steps)
             net, rep = train_network(records, cfg_p, kind=part, steps=n_steps, batch=batch, lr=lr, seed=seed,
                                      checkpoint=out.with_suffix(f".{part}.ckpt"), resume=resume,
-                                     time_budget_s=budget,
+                                     time_budget_s=budget, noise_prob=detector_noise_images,
                                      init=(kp_net if part == "keypoints" else det_net) if finetune else None,
                                      on_step=lambda s, loss, t=task, p=part: bar.update(t, completed=s,
                                                                                 description=f"{p} loss {loss:.3f}"))
@@ -105,6 +108,9 @@ def train(data: list[Path] = typer.Option(..., "--data", help="COCO keypoints fo
                                "samples": rep.samples, "batch": batch, "lr": lr, "seed": seed,
                                "final_loss": float(sum(rep.losses[-50:]) / max(len(rep.losses[-50:]), 1)),
                                "data": [str(d) for d in data], "n_images": len(records)}
+        if part == "detector":
+            meta["train"][part].update(noise_images=detector_noise_images,
+                                       n_empty_images=sum(1 for r in records if not r.annotations))
         if part == "keypoints":
             kp_net = net
         else:

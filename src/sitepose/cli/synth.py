@@ -19,7 +19,8 @@ def images(
     style: str = typer.Option("site", "--style", help="site (excavators outdoors) or lab (KUKA arm with bucket)."),
     seed: int = typer.Option(0, "--seed", help="Base seed; image i uses seed [SEED, i]."),
     size: str = typer.Option("256", "--size", help="Image size: N (square) or WxH, pixels."),
-    machines: str = typer.Option("1", "--machines", help="Machines per image: N or a range LOW-HIGH."),
+    machines: str = typer.Option("1", "--machines", help="Machines per image: N or a range LOW-HIGH "
+                                "(0: an empty site, a negative for the detector)."),
     distance: str = typer.Option("", "--distance", help="Camera distance range, m (site 5-40, lab 10)."),
     height: str = typer.Option("", "--height", help="Camera height range, m (site 1-10, lab 1.2-3)."),
     preset: list[str] = typer.Option([], "--preset", help="Machine preset or YAML (repeat for several)."),

@@ -135,6 +135,20 @@ def _occlude(img: np.ndarray, rng: np.random.Generator, max_n: int = 2) -> np.nd
     return out
 
 
+def noise_image(size_px: int, rng: np.random.Generator) -> np.ndarray:
+    """A random image with no machine in it (a detector negative; written by hand, no library draws these):
+    per-pixel uniform noise, Gaussian noise about a random grey, or smooth random colour blobs."""
+    kind = int(rng.integers(3))
+    if kind == 0:
+        return rng.integers(0, 256, (size_px, size_px, 3), dtype=np.uint8)
+    if kind == 1:
+        grey = rng.uniform(40, 215)
+        return np.clip(grey + rng.uniform(5, 60) * rng.standard_normal((size_px, size_px, 3)), 0, 255).astype(np.uint8)
+    n = int(rng.integers(2, 17))
+    small = rng.integers(0, 256, (n, n, 3), dtype=np.uint8)
+    return cv2.resize(small, (size_px, size_px), interpolation=cv2.INTER_CUBIC)
+
+
 class _ImageCache:
     def __init__(self, max_items: int = 4000) -> None:
         self.max_items = max_items
@@ -202,14 +216,22 @@ class DetectorSampler:
     log box width / height (fraction of the input side) and, with ``pose`` (C = 3 + 2 K), each keypoint's offset
     from the box centre as a fraction of the box's longer side (the CenterNet multi-pose idea: an estimate of
     where each machine's joints are that knows which machine it belongs to); mask (1 + K, S/4, S/4): where the
-    size (0) and each keypoint's offset (1 + k) are supervised, or (S/4, S/4) without ``pose``."""
+    size (0) and each keypoint's offset (1 + k) are supervised, or (S/4, S/4) without ``pose``.
+
+    Images without a machine (``synth images --machines 0``: empty sites) are negatives, all-zero targets; with
+    ``noise_prob`` that share of the samples is a :func:`noise_image` instead, also with zero targets."""
 
     def __init__(self, records: list[ImageRecord], input_px: int, sigma_px: float = 1.5, *, augment: bool = True,
-                 seed: int = 0, pose: bool = False) -> None:
-        self.records = [r for r in records if r.annotations]
-        self.pose = pose
-        if not self.records:
+                 seed: int = 0, pose: bool = False, noise_prob: float = 0.0) -> None:
+        annotated = [r for r in records if r.annotations]
+        if not annotated:
             raise InputError("data: no image with an annotated machine")
+        if not 0 <= noise_prob < 1:
+            raise InputError(f"noise_prob: must be within 0 to 1 (excluded), got {noise_prob}")
+        self.records = list(records)
+        self.pose = pose
+        self.n_kp = len(annotated[0].annotations[0].keypoints) if pose else 0
+        self.noise_prob = noise_prob
         self.input_px, self.sigma_px, self.augment, self.seed = input_px, sigma_px, augment, seed
         self.cache = _ImageCache()
         self.epoch = 0
@@ -220,6 +242,12 @@ class DetectorSampler:
     def __getitem__(self, i: int):
         rec = self.records[i]
         rng = np.random.default_rng([self.seed, self.epoch, i, 7])
+        hm = self.input_px // 4
+        if self.noise_prob and rng.random() < self.noise_prob:
+            x = noise_image(self.input_px, rng)
+            mask = np.zeros((1 + self.n_kp, hm, hm), np.float32)
+            return (np.ascontiguousarray(x.transpose(2, 0, 1), dtype=np.float32) / 255.0,
+                    np.zeros((3 + 2 * self.n_kp, hm, hm), np.float32), mask if self.pose else mask[0])
         img = self.cache.get(rec.path)
         h, w = img.shape[:2]
         m = letterbox_transform(w, h, self.input_px)
@@ -236,9 +264,8 @@ class DetectorSampler:
                            borderMode=cv2.BORDER_CONSTANT, borderValue=(114, 114, 114))
         if self.augment:
             x = _colour_jitter(x, rng)
-        hm = self.input_px // 4
         to_hm = heatmap_from_input(self.input_px, hm)
-        n_kp = len(rec.annotations[0].keypoints) if self.pose else 0
+        n_kp = self.n_kp
         target = np.zeros((3 + 2 * n_kp, hm, hm), np.float32)
         mask = np.zeros((1 + n_kp, hm, hm), np.float32)
         scale = abs(np.linalg.det(m[:, :2])) ** 0.5

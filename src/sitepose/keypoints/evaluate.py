@@ -3,9 +3,11 @@
 Per keypoint: mean Euclidean error in px, in % of the image diagonal and in mm at the keypoint's depth (px times
 depth over focal length, the study's conversion); component (link) length error % in the image and in 3D; PCK at
 0.05 and 0.1 of the box's longer side; COCO OKS AP through pycocotools, for all, visible and occluded keypoints;
-3D error per keypoint (camera frame, mm) of the kinematic fit and of the lifting network, by camera distance;
-machines found in multi-machine images; time per image. Medians stand beside the means (the errors are
-heavy-tailed): of all labelled keypoints in px, and in 3D of each machine's mean over its four joints.
+3D error per keypoint (camera frame, mm) of the kinematic fit and of the lifting network, by camera distance, and
+root-relative (the study's measure); machines found in multi-machine images; false detections (reported machines
+that match none) per image, the whole story on images of empty sites; time per image. Medians stand beside the
+means (the errors are heavy-tailed): of all labelled keypoints in px, and in 3D of each machine's mean over its
+four joints.
 """
 
 from __future__ import annotations
@@ -111,7 +113,7 @@ def evaluate(records: list[ImageRecord], predictor: Predictor, *, three_d: bool 
     import cv2
 
     rows, preds, t2d, t3d = [], {}, [], []
-    n_gt, n_found = 0, 0
+    n_gt, n_found, false = 0, 0, []
     for r in records:
         img = cv2.imread(str(r.path), cv2.IMREAD_COLOR)
         if img is None:
@@ -134,6 +136,7 @@ def evaluate(records: list[ImageRecord], predictor: Predictor, *, three_d: bool 
         else:
             pairs = []
         n_found += len(pairs)
+        false.append(len(out) - len(pairs))
         diag = float(np.hypot(r.width_px, r.height_px))
         for i, j in pairs:
             a, p = gts[j], out[i]
@@ -161,6 +164,7 @@ def evaluate(records: list[ImageRecord], predictor: Predictor, *, three_d: bool 
                     true3 = np.array([np.linalg.norm(truth[k] - truth[m]) for _, k, m in LINKS])
                     if f.success:
                         row["err3d_fit_mm"] = np.linalg.norm(f.keypoints_cam_m - truth, axis=1) * 1000
+                        row["err3d_fit_rootrel_mm"] = root_relative_err_mm(f.keypoints_cam_m, truth)
                         kc = f.keypoints_cam_m
                         fl = np.array([np.linalg.norm(kc[k] - kc[m]) for _, k, m in LINKS])
                         row["len3d_fit_pct"] = np.abs(fl - true3) / true3 * 100
@@ -169,12 +173,22 @@ def evaluate(records: list[ImageRecord], predictor: Predictor, *, three_d: bool 
 
                         lp = lift_fn(predictor.model.lifting, p.keypoints_px, cam, g, wfc)
                         row["err3d_lift_mm"] = np.linalg.norm(lp - truth, axis=1) * 1000
+                        row["err3d_lift_rootrel_mm"] = root_relative_err_mm(lp, truth)
                         ll = np.array([np.linalg.norm(lp[k] - lp[m]) for _, k, m in LINKS])
                         row["len3d_lift_pct"] = np.abs(ll - true3) / true3 * 100
             rows.append(row)
         if on_image is not None:
             on_image()
-    return _summarise(records, rows, preds, n_gt, n_found, t2d, t3d, distance_bins)
+    res = _summarise(records, rows, preds, n_gt, n_found, t2d, t3d, distance_bins)
+    res.summary["false_detections_per_image"] = _mean(false)
+    res.summary["images_with_false_detection_rate"] = _mean([f > 0 for f in false])
+    return res
+
+
+def root_relative_err_mm(pred_m: np.ndarray, truth_m: np.ndarray) -> np.ndarray:
+    """3D error of boom-stick, stick-bucket and bucket tip after both poses are moved to put the boom foot (the
+    root) at the origin, mm: the study's 3D measure (its 144.65 mm is the mean of exactly these three joints)."""
+    return np.linalg.norm((pred_m[1:] - pred_m[0]) - (truth_m[1:] - truth_m[0]), axis=1) * 1000
 
 
 def _extent(kp: np.ndarray) -> float:
@@ -223,7 +237,7 @@ def _by_machines_in_image(records, rows) -> list[dict]:
 
 def _stack(rows, key):
     v = [r[key] for r in rows if key in r]
-    return np.stack(v) if v else np.zeros((0, 4))
+    return np.stack(v) if v else np.zeros((0, 3 if key.endswith("rootrel_mm") else 4))
 
 
 def _pck(rows, alpha, mask_fn=lambda v: v > 0):
@@ -247,6 +261,8 @@ def _summarise(records, rows, preds, n_gt, n_found, t2d, t3d, distance_bins) -> 
         mm = _stack(rows, "err_mm")
         f3 = _stack(rows, "err3d_fit_mm")
         l3 = _stack(rows, "err3d_lift_mm")
+        fr = _stack(rows, "err3d_fit_rootrel_mm")
+        lr = _stack(rows, "err3d_lift_rootrel_mm")
         per_joint.append({
             "keypoint": name,
             "err_px": _mean(e), "err_pct_diag": _mean((e / diag[m]) * 100) if len(e) else None,
@@ -255,6 +271,8 @@ def _summarise(records, rows, preds, n_gt, n_found, t2d, t3d, distance_bins) -> 
             "err_px_occluded": _mean(err[vis[:, k] == 1, k]) if len(err) else None,
             "err3d_fit_mm": _mean(f3[:, k]) if len(f3) else None,
             "err3d_lift_mm": _mean(l3[:, k]) if len(l3) else None,
+            "err3d_fit_rootrel_mm": _mean(fr[:, k - 1]) if k and len(fr) else None,
+            "err3d_lift_rootrel_mm": _mean(lr[:, k - 1]) if k and len(lr) else None,
         })
     # Missed machines count as wrong keypoints in PCK.
     missed = 0
@@ -276,6 +294,8 @@ def _summarise(records, rows, preds, n_gt, n_found, t2d, t3d, distance_bins) -> 
     len3f = _stack(rows, "len3d_fit_pct")
     f3 = _stack(rows, "err3d_fit_mm")
     l3 = _stack(rows, "err3d_lift_mm")
+    fr = _stack(rows, "err3d_fit_rootrel_mm")
+    lr = _stack(rows, "err3d_lift_rootrel_mm")
     summary = {
         "images": len(records), "machines": n_gt, "machines_found": n_found,
         "found_rate": n_found / max(n_gt, 1),
@@ -296,6 +316,10 @@ def _summarise(records, rows, preds, n_gt, n_found, t2d, t3d, distance_bins) -> 
         "median_err_px": float(np.median(err[lab])) if len(err) and lab.any() else None,
         "median_err3d_fit_mm": float(np.median(f3.mean(1))) if len(f3) else None,
         "median_err3d_lift_mm": float(np.median(l3.mean(1))) if len(l3) else None,
+        "mean_err3d_fit_rootrel_mm": _mean(fr.ravel()) if len(fr) else None,
+        "mean_err3d_lift_rootrel_mm": _mean(lr.ravel()) if len(lr) else None,
+        "median_err3d_fit_rootrel_mm": float(np.median(fr.mean(1))) if len(fr) else None,
+        "median_err3d_lift_rootrel_mm": float(np.median(lr.mean(1))) if len(lr) else None,
         "seconds_per_image_2d": _mean(t2d), "seconds_per_fit": _mean(t3d),
     }
     summary["by_machines_in_image"] = _by_machines_in_image(records, rows)
@@ -316,9 +340,11 @@ def _summarise(records, rows, preds, n_gt, n_found, t2d, t3d, distance_bins) -> 
             continue
         f = _stack(sel, "err3d_fit_mm")
         li = _stack(sel, "err3d_lift_mm")
+        fr = _stack(sel, "err3d_fit_rootrel_mm")
         e = _stack(sel, "err_px")
         v = _stack(sel, "vis")
         by_distance.append({"distance_m": f"{lo}-{hi}", "machines": len(sel),
                             "err_px": _mean(e[v > 0]), "err3d_fit_mm": _mean(f.ravel()) if len(f) else None,
-                            "err3d_lift_mm": _mean(li.ravel()) if len(li) else None})
+                            "err3d_lift_mm": _mean(li.ravel()) if len(li) else None,
+                            "err3d_fit_rootrel_mm": _mean(fr.ravel()) if len(fr) else None})
     return EvalResult(summary, per_joint, by_distance, rows)

@@ -96,7 +96,7 @@ def train_network(records: list[ImageRecord], config: HourglassConfig, *, kind: 
                   steps: int = 1000, batch: int = 16, lr: float = 1e-3, seed: int = 0,
                   checkpoint: str | Path | None = None, resume: bool = False, checkpoint_every: int = 200,
                   time_budget_s: float | None = None, augment: bool = True,
-                  init: StackedHourglass | None = None,
+                  init: StackedHourglass | None = None, noise_prob: float = 0.0,
                   on_step: Callable[[int, float], None] | None = None) -> tuple[StackedHourglass, TrainReport]:
     """Train a keypoint network (``kind="keypoints"``) or the detector (``kind="detector"``).
 
@@ -104,6 +104,7 @@ def train_network(records: list[ImageRecord], config: HourglassConfig, *, kind: 
     existing ``checkpoint`` training continues from its step; a checkpoint is written every
     ``checkpoint_every`` steps and at the end. ``time_budget_s`` stops early (a checkpoint is written).
     ``init`` (a network of the same config) fine-tunes from its weights instead of a fresh start.
+    ``noise_prob``: the detector's share of random-noise negatives (:class:`DetectorSampler`).
     """
     if kind not in ("keypoints", "detector"):
         raise InputError(f"kind: must be 'keypoints' or 'detector', got {kind!r}")
@@ -113,7 +114,7 @@ def train_network(records: list[ImageRecord], config: HourglassConfig, *, kind: 
     sampler = (CropSampler(records, config.input_px, config.sigma_px, augment=augment, seed=seed)
                if kind == "keypoints" else
                DetectorSampler(records, config.input_px, config.sigma_px, augment=augment, seed=seed,
-                               pose=config.n_keypoints > 3))
+                               pose=config.n_keypoints > 3, noise_prob=noise_prob))
     batch = min(batch, len(sampler))
     net = StackedHourglass(config)
     if init is not None:

@@ -141,8 +141,8 @@ class SynthOptions:
         bad = [h for h in self.hard if h not in HARD_CASES]
         if bad:
             raise InputError(f"hard: unknown hard case(s) {bad}; known: {', '.join(HARD_CASES)}")
-        if not (1 <= self.machines[0] <= self.machines[1] <= 8):
-            raise InputError(f"machines: need 1 <= low <= high <= 8, got {self.machines}")
+        if not (0 <= self.machines[0] <= self.machines[1] <= 8):
+            raise InputError(f"machines: need 0 <= low <= high <= 8, got {self.machines}")
         for key in ("hard_prob", "shadow_prob", "gripper_prob"):
             if not 0 <= getattr(self, key) <= 1:
                 raise InputError(f"{key}: must be within 0 to 1, got {getattr(self, key)}")
@@ -354,6 +354,8 @@ def sample_scene(opts: SynthOptions, rng, frame: int = 0) -> SceneSpec:
     n_machines = int(rng.integers(opts.machines[0], opts.machines[1] + 1))
     occlusion = "occlusion" in hard
     occluder = str(rng.choice(["machine", "pile", "worker"])) if occlusion else ""
+    if occluder == "machine" and n_machines == 0:
+        occluder = "worker"
     if occluder == "machine" and n_machines < 2:
         n_machines = 2
     # Other machines stand where the camera, aimed at the main machine, will see them beside it: 0.3 to 0.8 of the
@@ -447,6 +449,8 @@ def sample_scene(opts: SynthOptions, rng, frame: int = 0) -> SceneSpec:
         seed=int(rng.integers(2**31)) + frame,
     )
     horiz = float(np.hypot(eye[0], eye[1]))
+    if n_machines == 0:  # an empty site: framed, lit and propped as if the main machine stood there
+        machines = []
     return SceneSpec(camera, world_from_camera, tuple(machines), tuple(props), lighting, eff, opts.style, hard,
                      horiz, sky=not lab, extra={"occluder": occluder or None, "hfov_deg": float(
                          np.degrees(2 * np.arctan(0.5 * opts.width_px / f_px)))})
