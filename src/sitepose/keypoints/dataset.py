@@ -242,12 +242,13 @@ class DetectorSampler:
     def __getitem__(self, i: int):
         rec = self.records[i]
         rng = np.random.default_rng([self.seed, self.epoch, i, 7])
-        hm = self.input_px // 4
+        hm, n_kp = self.input_px // 4, self.n_kp
+        target = np.zeros((3 + 2 * n_kp, hm, hm), np.float32)
+        mask = np.zeros((1 + n_kp, hm, hm), np.float32)
         if self.noise_prob and rng.random() < self.noise_prob:
             x = noise_image(self.input_px, rng)
-            mask = np.zeros((1 + self.n_kp, hm, hm), np.float32)
-            return (np.ascontiguousarray(x.transpose(2, 0, 1), dtype=np.float32) / 255.0,
-                    np.zeros((3 + 2 * self.n_kp, hm, hm), np.float32), mask if self.pose else mask[0])
+            return (np.ascontiguousarray(x.transpose(2, 0, 1), dtype=np.float32) / 255.0, target,
+                    mask if self.pose else mask[0])
         img = self.cache.get(rec.path)
         h, w = img.shape[:2]
         m = letterbox_transform(w, h, self.input_px)
@@ -265,9 +266,6 @@ class DetectorSampler:
         if self.augment:
             x = _colour_jitter(x, rng)
         to_hm = heatmap_from_input(self.input_px, hm)
-        n_kp = self.n_kp
-        target = np.zeros((3 + 2 * n_kp, hm, hm), np.float32)
-        mask = np.zeros((1 + n_kp, hm, hm), np.float32)
         scale = abs(np.linalg.det(m[:, :2])) ** 0.5
         for a in rec.annotations:
             bx, by, bw, bh = a.bbox_px

@@ -179,10 +179,7 @@ def evaluate(records: list[ImageRecord], predictor: Predictor, *, three_d: bool 
             rows.append(row)
         if on_image is not None:
             on_image()
-    res = _summarise(records, rows, preds, n_gt, n_found, t2d, t3d, distance_bins)
-    res.summary["false_detections_per_image"] = _mean(false)
-    res.summary["images_with_false_detection_rate"] = _mean([f > 0 for f in false])
-    return res
+    return _summarise(records, rows, preds, n_gt, n_found, false, t2d, t3d, distance_bins)
 
 
 def root_relative_err_mm(pred_m: np.ndarray, truth_m: np.ndarray) -> np.ndarray:
@@ -235,9 +232,9 @@ def _by_machines_in_image(records, rows) -> list[dict]:
     return out
 
 
-def _stack(rows, key):
+def _stack(rows, key, width: int = 4):
     v = [r[key] for r in rows if key in r]
-    return np.stack(v) if v else np.zeros((0, 3 if key.endswith("rootrel_mm") else 4))
+    return np.stack(v) if v else np.zeros((0, width))
 
 
 def _pck(rows, alpha, mask_fn=lambda v: v > 0):
@@ -249,20 +246,20 @@ def _pck(rows, alpha, mask_fn=lambda v: v > 0):
     return hit, tot
 
 
-def _summarise(records, rows, preds, n_gt, n_found, t2d, t3d, distance_bins) -> EvalResult:
+def _summarise(records, rows, preds, n_gt, n_found, false, t2d, t3d, distance_bins) -> EvalResult:
     err = _stack(rows, "err_px")
     vis = _stack(rows, "vis")
     lab = vis > 0
     diag = np.array([r["diag_px"] for r in rows]) if rows else np.zeros(0)
+    mm = _stack(rows, "err_mm")
+    f3 = _stack(rows, "err3d_fit_mm")
+    l3 = _stack(rows, "err3d_lift_mm")
+    fr = _stack(rows, "err3d_fit_rootrel_mm", 3)
+    lr = _stack(rows, "err3d_lift_rootrel_mm", 3)
     per_joint = []
     for k, name in enumerate(KEYPOINT_NAMES):
         m = lab[:, k] if len(lab) else np.zeros(0, bool)
         e = err[m, k] if len(err) else np.zeros(0)
-        mm = _stack(rows, "err_mm")
-        f3 = _stack(rows, "err3d_fit_mm")
-        l3 = _stack(rows, "err3d_lift_mm")
-        fr = _stack(rows, "err3d_fit_rootrel_mm")
-        lr = _stack(rows, "err3d_lift_rootrel_mm")
         per_joint.append({
             "keypoint": name,
             "err_px": _mean(e), "err_pct_diag": _mean((e / diag[m]) * 100) if len(e) else None,
@@ -289,20 +286,16 @@ def _summarise(records, rows, preds, n_gt, n_found, t2d, t3d, distance_bins) -> 
         pck[f"pck@{alpha}_visible_matched"] = hv / tv if tv else None
         pck[f"pck@{alpha}_occluded_matched"] = ho / to if to else None
     all_ok = [_all_within(r) for r in rows]
-    len2d = _stack(rows, "len2d_pct")
-    len3d = _stack(rows, "len3d_lift_pct")
-    len3f = _stack(rows, "len3d_fit_pct")
-    f3 = _stack(rows, "err3d_fit_mm")
-    l3 = _stack(rows, "err3d_lift_mm")
-    fr = _stack(rows, "err3d_fit_rootrel_mm")
-    lr = _stack(rows, "err3d_lift_rootrel_mm")
+    len2d = _stack(rows, "len2d_pct", 3)
+    len3d = _stack(rows, "len3d_lift_pct", 3)
+    len3f = _stack(rows, "len3d_fit_pct", 3)
     summary = {
         "images": len(records), "machines": n_gt, "machines_found": n_found,
         "found_rate": n_found / max(n_gt, 1),
         "machines_all_keypoints_pck0.1": int(sum(all_ok)), "found_with_pck0.1_rate": sum(all_ok) / max(n_gt, 1),
         "mean_err_px": _mean(err[lab]) if len(err) else None,
         "mean_err_pct_diag": _mean((err / diag[:, None])[lab] * 100) if len(err) else None,
-        "mean_err_mm": _mean(_stack(rows, "err_mm")[lab]) if len(_stack(rows, "err_mm")) == len(lab) else None,
+        "mean_err_mm": _mean(mm[lab]) if len(mm) == len(lab) else None,
         "tip_over_foot": None,
         **pck,
         "labelled_keypoints_missed": missed,
@@ -321,6 +314,8 @@ def _summarise(records, rows, preds, n_gt, n_found, t2d, t3d, distance_bins) -> 
         "median_err3d_fit_rootrel_mm": float(np.median(fr.mean(1))) if len(fr) else None,
         "median_err3d_lift_rootrel_mm": float(np.median(lr.mean(1))) if len(lr) else None,
         "seconds_per_image_2d": _mean(t2d), "seconds_per_fit": _mean(t3d),
+        "false_detections_per_image": _mean(false),
+        "images_with_false_detection_rate": _mean([f > 0 for f in false]),
     }
     summary["by_machines_in_image"] = _by_machines_in_image(records, rows)
     noise = _noise_model(rows)
@@ -340,7 +335,7 @@ def _summarise(records, rows, preds, n_gt, n_found, t2d, t3d, distance_bins) -> 
             continue
         f = _stack(sel, "err3d_fit_mm")
         li = _stack(sel, "err3d_lift_mm")
-        fr = _stack(sel, "err3d_fit_rootrel_mm")
+        fr = _stack(sel, "err3d_fit_rootrel_mm", 3)
         e = _stack(sel, "err_px")
         v = _stack(sel, "vis")
         by_distance.append({"distance_m": f"{lo}-{hi}", "machines": len(sel),
