@@ -1,5 +1,6 @@
 """Excavator fit, targets, gate, the whole update, baselines and the CLI, on simulated truth."""
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -120,7 +121,7 @@ def test_line_fit_baseline_and_icp_on_the_real_pair():
 
 def test_cli_synth_scan_process_resolution(tmp_path):
     runner = CliRunner()
-    res = runner.invoke(app, ["synth", "scan", "--out", str(tmp_path / "s"), "--updates", "1", "--seed", "2"])
+    res = runner.invoke(app, ["synth", "scan", "--out", str(tmp_path / "s"), "--updates", "2", "--seed", "2"])
     assert res.exit_code == 0, res.output
     (tmp_path / "s" / "zz_bad.npy").write_bytes(b"junk")
     out = tmp_path / "ws.json"
@@ -131,14 +132,20 @@ def test_cli_synth_scan_process_resolution(tmp_path):
     import json
 
     ups = json.loads(out.read_text())["updates"]
-    assert len(ups) == 2 and len(ups[0]["excavators"]) == 2 and ups[1]["reason"]
+    assert len(ups) == 3 and len(ups[0]["excavators"]) == len(ups[1]["excavators"]) == 2 and ups[2]["reason"]
+    res = runner.invoke(app, ["scan", "process", str(tmp_path / "s"), "--out", str(tmp_path / "cold.json"),
+                              "--no-warm-start"])
+    cold = json.loads((tmp_path / "cold.json").read_text())["updates"]
+    assert res.exit_code == 0 and len(cold[1]["excavators"]) == 2
+    for w, c in zip(ups[1]["excavators"], cold[1]["excavators"], strict=True):     # same machines, same ids
+        assert w["id"] == c["id"] and np.linalg.norm(np.subtract(w["base_m"], c["base_m"])) < 0.3
     assert (tmp_path / "ply" / "update_00000.ply").exists() and (tmp_path / "snap.png").stat().st_size > 10000
     from mcap.reader import make_reader
 
     with open(tmp_path / "rec.mcap", "rb") as f:
         msgs = [(c.topic, s.name, json.loads(m.data)) for s, c, m in make_reader(f).iter_messages()]
     assert [(t, n) for t, n, _ in msgs] == [("/lidar/points", "foxglove.PointCloud"),
-                                            ("/lidar/scene", "foxglove.SceneUpdate")]
+                                            ("/lidar/scene", "foxglove.SceneUpdate")] * 2
     assert sum(e["id"].startswith("excavator") for e in msgs[1][2]["entities"]) == 2
     res = runner.invoke(app, ["scan", "process", str(tmp_path / "nope.xyz"), "--out", str(out)])
     assert res.exit_code == 2 and "error:" in res.output
@@ -345,3 +352,70 @@ def test_compiled_kernels_equal_the_numpy_distances(tool):
     near = ref[0].argmin(0)
     np.testing.assert_allclose(r0, ref[0].min(0), atol=1e-12)
     np.testing.assert_allclose(diff, ((ref[1:, near, np.arange(300)] - r0) / 0.5).T, atol=1e-12)
+
+
+@pytest.fixture(scope="module")
+def stream():
+    """Two consecutive updates of a moving two-machine scene (the joints move on at their rates)."""
+    from sitepose.synthetic.lidar_scene import scene_at
+
+    scene = random_scene(5, n_excavators=2)
+    return [simulate_update(scene_at(scene, 2.4 * i), rng=20 + i, n_slices=3) for i in range(2)]
+
+
+def test_warm_start_from_the_last_update_skips_the_cold_fit_and_agrees_with_it(stream, monkeypatch):
+    import sitepose.lidar.excavator as ex
+    from sitepose.lidar.workspace import WorkspaceConfig
+
+    first = process_update(stream[0].points_m)
+    cold = process_update(stream[1].points_m, WorkspaceConfig(warm_start=False))
+    calls = []
+    real = ex._cold_fit
+    monkeypatch.setattr(ex, "_cold_fit", lambda *a: calls.append(1) or real(*a))
+    warm = process_update(stream[1].points_m, previous=[e for _, e in first.excavators])
+    assert len(first.excavators) == len(warm.excavators) == len(cold.excavators) == 2
+    assert not calls                                   # both machines fitted from their last pose alone
+    for tr in stream[1].truth["excavators"]:
+        w = min((e for _, e in warm.excavators), key=lambda e: np.linalg.norm(e.base_m - tr["base_m"]))
+        c = min((e for _, e in cold.excavators), key=lambda e: np.linalg.norm(e.base_m - tr["base_m"]))
+        assert w.tool == c.tool == tr["tool"]
+        assert np.linalg.norm(w.end_effector_m - tr["end_effector_m"]) < 0.25
+        assert np.linalg.norm(w.end_effector_m - c.end_effector_m) < 0.1
+
+
+def test_a_stale_warm_start_falls_back_to_the_cold_fit(stream, monkeypatch):
+    import sitepose.lidar.excavator as ex
+    from sitepose.lidar.workspace import WorkspaceConfig
+
+    cold = process_update(stream[1].points_m, WorkspaceConfig(warm_start=False))
+    calls = []
+    real = ex._cold_fit
+    monkeypatch.setattr(ex, "_cold_fit", lambda *a: calls.append(1) or real(*a))
+    # Each machine's last pose turned half round: it fits its points badly, so the cold starts run.
+    stale = []
+    for _, e in cold.excavators:
+        x = e.params.copy()
+        x[2:4] += np.pi
+        stale.append(replace(e, params=x))
+    warm = process_update(stream[1].points_m, previous=stale)
+    assert len(calls) == 2
+    for (_, w), (_, c) in zip(warm.excavators, cold.excavators, strict=True):
+        assert w.tool == c.tool and np.allclose(w.end_effector_m, c.end_effector_m, atol=1e-9)
+
+
+def test_tracker_warm_starts_each_machine_in_a_stream(stream, monkeypatch):
+    import sitepose.lidar.excavator as ex
+
+    tr = WorkspaceTracker()
+    out0 = tr.step(stream[0].points_m, 0, 0.0)
+    assert len(tr.previous) == 2
+    calls = []
+    real = ex._cold_fit
+    monkeypatch.setattr(ex, "_cold_fit", lambda *a: calls.append(1) or real(*a))
+    out1 = tr.step(stream[1].points_m, 1, 2.4)
+    assert not calls
+    before = dict(out0.excavators)
+    assert sorted(before) == sorted(i for i, _ in out1.excavators) == [0, 1]
+    assert all(np.linalg.norm(e.base_m - before[i].base_m) < 0.5 for i, e in out1.excavators)   # stable ids
+    tr.step(np.zeros((0, 3)), 2, 4.8)                 # a bad update keeps the last machines for the next
+    assert len(tr.previous) == 2

@@ -29,6 +29,9 @@ def process(
                                                 "the sweep in the scan frame."),
     mount_height_m: float = typer.Option(1.0, "--mount-height-m",
                                          help="With --stepper-update-s: the sensor's height above the scan frame."),
+    warm_start: bool = typer.Option(True, "--warm-start/--no-warm-start",
+                                    help="Start each machine's fit from its pose in the last update (a stream); "
+                                         "off: every update fitted from its points alone."),
 ) -> None:
     """Segment each update, find excavators and targets, and write poses and distances d1, d2, d3."""
     import numpy as np
@@ -39,7 +42,7 @@ def process(
 
     if ground not in ("ransac", "nonflat"):
         raise InputError(f"--ground: must be ransac or nonflat, got {ground!r}")
-    cfg = WorkspaceConfig(ground=ground)
+    cfg = WorkspaceConfig(ground=ground, warm_start=warm_start)
     if machine:
         from dataclasses import replace
 

@@ -21,21 +21,16 @@ def scan(
     from sitepose.cli._common import progress
     from sitepose.io.results import JsonlWriter
     from sitepose.lidar.scanner import Vlp16Mount
-    from sitepose.synthetic.lidar_scene import LABELS, random_scene, simulate_update
+    from sitepose.synthetic.lidar_scene import LABELS, random_scene, scene_at, simulate_update
 
     rng = np.random.default_rng(seed)
     scene = random_scene(rng, n_excavators=excavators)
     mount = Vlp16Mount(update_s=update_s)
     out.mkdir(parents=True, exist_ok=True)
-    from dataclasses import replace
-
     with JsonlWriter(out / "truth.jsonl") as w, progress() as bar:
         task = bar.add_task("updates", total=updates)
         for i in range(updates):
-            # The machines move on between updates at their joint rates.
-            moved = replace(scene, excavators=tuple(
-                replace(e, q_rad=tuple(e.q_at(i * update_s))) for e in scene.excavators))
-            u = simulate_update(moved, mount, rng, t0_s=i * update_s)
+            u = simulate_update(scene_at(scene, i * update_s), mount, rng, t0_s=i * update_s)
             np.save(out / f"update_{i:05d}.npy", u.points_m.astype(np.float32))
             if labels:
                 (out / "labels").mkdir(exist_ok=True)

@@ -178,9 +178,12 @@ def _arm_plane_search(pts, geometry, center, theta):
 
 def estimate_excavator(points_m, geometry: MachineGeometry, ground_normal=(0, 0, 1), ground_offset_m: float = 0.0,
                        *, tool: str | None = None, scanner_xy_m=(0.0, 0.0), max_points: int = 200,
-                       max_nfev: int = 12,
+                       max_nfev: int = 12, previous: ExcavatorEstimate | None = None,
                        rng=None) -> ExcavatorEstimate:
     """Fit one machine's pose to its points (N, 3), scan frame; ``tool`` None tries bucket and gripper.
+
+    ``previous``: this machine's estimate from the last update of a stream (its ``params``, ground frame). Its pose
+    starts the fit; when that fits within 5 cm rms, the starts from the points alone are skipped.
 
     Returns angles in degrees, the base (swing axis at ground) and end effector in the scan frame, and the end
     effector's 1-sigma uncertainty from the fit.
@@ -192,12 +195,29 @@ def estimate_excavator(points_m, geometry: MachineGeometry, ground_normal=(0, 0,
     rng = np.random.default_rng(rng)
     r_g, o_g = ground_frame(ground_normal, ground_offset_m)
     pg = (p - o_g) @ r_g.T
+    sub = _uniform_subsample(pg, max_points, rng)
+    fitted = None
+    if previous is not None and len(previous.params) >= 7:
+        # The last pose replaces the starts from the points (their arm-plane search and the retries); the tool
+        # is chosen afresh, as below, so that a wrong first choice does not stick.
+        warm = _fit(previous.params[:7], sub, geometry, "bucket", max_nfev)
+        if _rms(warm) < 0.05:
+            fitted = _choose_tool(warm, sub, geometry, tool, max_nfev)
+            fitted = fitted if _rms(fitted[0]) < 0.05 else None
+    if fitted is None:
+        scanner = ((np.array([*scanner_xy_m, 0.0]) - o_g) @ r_g.T)[:2]
+        fitted = _cold_fit(pg, sub, geometry, tool, scanner, max_nfev)
+    if fitted is None:
+        return failed_estimate("excavator: no arm points beyond the body", len(p))
+    return _estimate(*fitted, geometry, r_g, o_g, len(p))
+
+
+def _cold_fit(pg, sub, geometry, tool, scanner, max_nfev):
+    """The fit from the points alone (ground frame): (fit, tool name), or None without arm points."""
     b = geometry.body or {}
     th = b.get("track_height_m", 0.5)
     body_top = th + b.get("house_height_m", 0.8)
-    scanner = ((np.array([*scanner_xy_m, 0.0]) - o_g) @ r_g.T)[:2]
     body_level = pg[pg[:, 2] < body_top] if (pg[:, 2] < body_top).sum() >= 5 else pg
-    sub = _uniform_subsample(pg, max_points, rng)
     # Starts: the body's median and its min-area box (with the arm's corridor cut out), each with the arm
     # heading seen from there; the second start is tried only when the first fit is poor.
     res, tried, starts = None, [], []
@@ -220,41 +240,53 @@ def estimate_excavator(points_m, geometry: MachineGeometry, ground_normal=(0, 0,
         starts.append(np.array([*center, psi0, theta0, *angles]))
         r = _fit(starts[-1], sub, geometry, "bucket", max_nfev)
         tried.append(r)
-        if np.sqrt(np.mean(r.fun**2)) < 0.05:
+        if _rms(r) < 0.05:
             break
     if not tried:
-        return failed_estimate("excavator: no arm points beyond the body", len(p))
+        return None
     res = min(tried, key=_cost)
-    if np.sqrt(np.mean(res.fun**2)) > 0.05:
+    if _rms(res) > 0.05:
         # Still poor: the tracks a quarter turn off (the box's long side was hidden), or the heading off.
         for shift in ((2, np.pi / 2), (3, 0.3), (3, -0.3)):
             x1 = res.x.copy()
             x1[shift[0]] += shift[1]
             tried.append(_fit(x1, sub, geometry, "bucket", max_nfev))
-            if np.sqrt(np.mean(tried[-1].fun**2)) < 0.05:
+            if _rms(tried[-1]) < 0.05:
                 break
         res = min(tried, key=_cost)
+    res, tl = _choose_tool(res, sub, geometry, tool, max_nfev)
+    if tool != "bucket" and _rms(res) > 0.05:
+        # A poor fit may be a gripper machine whose bucket fit went astray: the gripper from the first starts.
+        best = min((_fit(np.r_[x0, 0.6], sub, geometry, "gripper", max_nfev) for x0 in starts), key=_cost)
+        if _cost(best) < _cost(res):
+            res, tl = best, "gripper"
+    return res, tl
+
+
+def _choose_tool(res, sub, geometry, tool, max_nfev):
+    """(fit, tool name) from a bucket fit ``res``: its tool angle retried, then the gripper where it fits better."""
     res = _retry_tool_angle(res, sub, geometry, max_nfev)
-    tl = "bucket"
-    if tool != "bucket":
-        # Gripper or bucket: the gripper model at a few openings and tool angles (one jaw alone fits several),
-        # started from the bucket fit; the two best candidates are fitted (a tight fit can still hold a jaw on the
-        # wrong side, so the fit's rms cannot tell when the second is needed).
-        lo_k, hi_k = geometry.limits.lower_rad[3] + 1e-3, geometry.limits.upper_rad[3] - 1e-3
-        cand = _tool_grid(res.x, np.clip(res.x[6] + np.radians([0, -40, 40, -80]), lo_k, hi_k),
-                          np.radians([15, 35, 55, 80]))
-        costs = np.minimum(_residuals_batch(cand, sub, geometry, "gripper"), 0.3).mean(1)
-        bucket_cost = _cost(res)
-        if tool == "gripper" or costs.min() < bucket_cost:
-            fits = [_fit(cand[i], sub, geometry, "gripper", max_nfev) for i in np.argsort(costs, kind="stable")[:2]]
-            res = _retry_tool_angle(min(fits, key=_cost), sub, geometry, max_nfev, "gripper")
-            tl = "gripper"
-        if np.sqrt(np.mean(res.fun**2)) > 0.05:
-            # A poor fit may be a gripper machine whose bucket fit went astray: the gripper from the first starts.
-            grip = [_fit(np.r_[x0, 0.6], sub, geometry, "gripper", max_nfev) for x0 in starts]
-            best = min(grip, key=_cost)
-            if _cost(best) < _cost(res):
-                res, tl = best, "gripper"
+    if tool == "bucket":
+        return res, "bucket"
+    # Gripper or bucket: the gripper model at a few openings and tool angles (one jaw alone fits several), started
+    # from the bucket fit; the two best candidates are fitted (a tight fit can still hold a jaw on the wrong side,
+    # so the fit's rms cannot tell when the second is needed).
+    lo_k, hi_k = geometry.limits.lower_rad[3] + 1e-3, geometry.limits.upper_rad[3] - 1e-3
+    cand = _tool_grid(res.x, np.clip(res.x[6] + np.radians([0, -40, 40, -80]), lo_k, hi_k),
+                      np.radians([15, 35, 55, 80]))
+    costs = np.minimum(_residuals_batch(cand, sub, geometry, "gripper"), 0.3).mean(1)
+    if tool == "gripper" or costs.min() < _cost(res):
+        fits = [_fit(cand[i], sub, geometry, "gripper", max_nfev) for i in np.argsort(costs, kind="stable")[:2]]
+        return _retry_tool_angle(min(fits, key=_cost), sub, geometry, max_nfev, "gripper"), "gripper"
+    return res, "bucket"
+
+
+def _rms(res) -> float:
+    return float(np.sqrt(np.mean(res.fun**2)))
+
+
+def _estimate(res, tl, geometry, r_g, o_g, n_points) -> ExcavatorEstimate:
+    """The estimate (scan frame) of a fit in the ground frame ``(r_g, o_g)``."""
     x = res.x
     base_g, psi, q = _q(x)
     opening = float(x[7]) if tl == "gripper" else 0.0
@@ -279,7 +311,7 @@ def estimate_excavator(points_m, geometry: MachineGeometry, ground_normal=(0, 0,
         boom_deg=float(np.degrees(q[1])), arm_deg=float(np.degrees(q[2])), bucket_deg=float(np.degrees(q[3])),
         end_effector_m=to_scan @ ee_g + o_g, gripper_opening_deg=float(np.degrees(opening)) if tl == "gripper"
         else None, tool=tl, end_effector_std_m=ee_std, rms_m=float(np.sqrt(np.mean(res.fun**2))),
-        n_points=len(p), params=x)
+        n_points=n_points, params=x)
 
 
 def _cost(r) -> float:

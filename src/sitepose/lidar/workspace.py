@@ -48,6 +48,8 @@ class WorkspaceConfig:
     scanner_xy_m: tuple = (0.0, 0.0)
     geometry: MachineGeometry = field(default_factory=default_machine)
     seed: int = 0
+    warm_start: bool = True                # in a stream, start each machine's fit from its last pose
+    warm_start_gate_m: float = 3.0         # ... when its base lies this near the cluster's median
 
 
 @dataclass(frozen=True)
@@ -97,8 +99,11 @@ def _empty(update, n, dropped, reason, timing=None, ground=None, seg=None) -> Wo
 
 
 def process_update(points, config: WorkspaceConfig | None = None, *, update: int = 0,
-                   classifier=None, with_segments: bool = False) -> WorkspaceUpdate:
+                   classifier=None, with_segments: bool = False, previous=()) -> WorkspaceUpdate:
     """Model the workspace in one cloud (N, 3+) in the scan frame, metres.
+
+    ``previous``: the machines (ExcavatorEstimate) of the stream's last update; each warm-starts the fit of the
+    cluster nearest it (``config.warm_start``, ``warm_start_gate_m``).
 
     Returns a result with a reason (never raises) for an empty cloud, only non-finite points or no ground;
     raises InputError only for an array of the wrong shape.
@@ -142,12 +147,15 @@ def process_update(points, config: WorkspaceConfig | None = None, *, update: int
     ground_pts = seg_.ground_points_m
     fallback = (ground.normal, ground.offset_m)
     excavators, bases, excavator_points, rejected = [], [], [], []
+    unused = [e for e in previous if e] if cfg.warm_start else []
     for c in np.flatnonzero(cls == CLASSES.index("excavator")):
         pts = v[labels == c]
         if len(pts) < cfg.min_excavator_voxels:
             continue
         normal, offset = local_plane(ground_pts, pts[:, :2].mean(0), 6.0, fallback)
-        est = estimate_excavator(pts, cfg.geometry, normal, offset, scanner_xy_m=cfg.scanner_xy_m, rng=cfg.seed)
+        warm = _nearest(unused, np.median(pts[:, :2], 0), cfg.warm_start_gate_m)
+        est = estimate_excavator(pts, cfg.geometry, normal, offset, scanner_xy_m=cfg.scanner_xy_m, rng=cfg.seed,
+                                 previous=warm)
         if est and est.rms_m > cfg.max_fit_rms_m:
             rejected.append({"centroid_m": pts.mean(0), "n_points": len(pts),
                              "reason": f"machine model fits at {est.rms_m:.2f} m rms > {cfg.max_fit_rms_m} m"})
@@ -194,6 +202,15 @@ def process_update(points, config: WorkspaceConfig | None = None, *, update: int
     return WorkspaceUpdate(update, ground, [(i, e) for i, (e, _, _) in enumerate(excavators)],
                            [(j, tg) for j, (tg, _) in enumerate(targets)], distances, timing, n, dropped, reason, seg,
                            rejected, clusters)
+
+
+def _nearest(estimates: list, xy, gate_m: float):
+    """Remove and return the estimate whose base lies nearest ``xy`` within ``gate_m``, else None."""
+    if not estimates:
+        return None
+    d = [np.hypot(*(e.base_m[:2] - xy)) for e in estimates]
+    i = int(np.argmin(d))
+    return estimates.pop(i) if d[i] <= gate_m else None
 
 
 def _merge_fragments(points, labels, cls, bottom, reach_m: float = 5.5):
@@ -281,13 +298,17 @@ class WorkspaceTracker:
     gate: SmoothMotionGate = field(default_factory=SmoothMotionGate)
     machines: ClusterTracker = field(default_factory=lambda: ClusterTracker(gate_m=1.5))
     objects: ClusterTracker = field(default_factory=lambda: ClusterTracker(gate_m=1.0))
+    previous: list = field(default_factory=list)     # the last update's machines: warm starts for the next
 
     def step(self, points, update: int, t_s: float, with_segments: bool = False) -> WorkspaceUpdate | dict:
         """One update; a bad one (wrong shape, unreadable) returns ``{"update": i, "reason": ...}``."""
         try:
-            res = process_update(points, self.config, update=update, with_segments=with_segments)
+            res = process_update(points, self.config, update=update, with_segments=with_segments,
+                                 previous=self.previous)
         except InputError as exc:
             return {"update": update, "reason": str(exc)}
+        if res.ground is not None:
+            self.previous = [e for _, e in res.excavators]
         mid = self.machines.assign([e.base_m for _, e in res.excavators]) if res.excavators else []
         tid = self.objects.assign([tg.centroid_m for _, tg in res.targets]) if res.targets else []
         exc = []

@@ -10,7 +10,7 @@ exact meshes.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -19,8 +19,8 @@ from sitepose.errors import InputError
 from sitepose.lidar.machine_model import SUPERSTRUCTURE, BoxSet, default_machine, end_effector_point, machine_boxes
 from sitepose.lidar.scanner import MAX_RANGE_M, Vlp16Mount
 
-__all__ = ["LABELS", "ExcavatorSpec", "LidarScene", "ScanUpdate", "TargetSpec", "random_scene", "simulate_update",
-           "small_excavator", "study_scene"]
+__all__ = ["LABELS", "ExcavatorSpec", "LidarScene", "ScanUpdate", "TargetSpec", "random_scene", "scene_at",
+           "simulate_update", "small_excavator", "study_scene"]
 
 _CORNERS = np.array([[i, j, k] for i in (-1, 1) for j in (-1, 1) for k in (-1, 1)], float)
 LABELS = {"ground": 0, "scanner": 1, "excavator": 2, "target": 3, "debris": 4}
@@ -158,6 +158,11 @@ def _distance(meshes, point) -> float:
 def _excavator_at(scene: LidarScene, e: ExcavatorSpec, dt_s: float) -> BoxSet:
     base = np.array([*e.base_xy_m, float(scene.ground_z(np.array(e.base_xy_m)))])
     return machine_boxes(e.geometry, base, e.track_yaw_rad, e.q_at(dt_s), e.tool, e.opening_rad)
+
+
+def scene_at(scene: LidarScene, dt_s: float) -> LidarScene:
+    """The scene ``dt_s`` later: each machine's joints moved on at their rates (consecutive updates of a stream)."""
+    return replace(scene, excavators=tuple(replace(e, q_rad=tuple(e.q_at(dt_s))) for e in scene.excavators))
 
 
 def simulate_update(scene: LidarScene, mount: Vlp16Mount | None = None, rng=None, *, t0_s: float = 0.0,
