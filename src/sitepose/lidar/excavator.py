@@ -310,7 +310,7 @@ def _estimate(res, tl, geometry, r_g, o_g, n_points) -> ExcavatorEstimate:
         base_m=to_scan @ base_g + o_g, track_yaw_deg=track_scan, swing_deg=swing_scan,
         boom_deg=float(np.degrees(q[1])), arm_deg=float(np.degrees(q[2])), bucket_deg=float(np.degrees(q[3])),
         end_effector_m=to_scan @ ee_g + o_g, gripper_opening_deg=float(np.degrees(opening)) if tl == "gripper"
-        else None, tool=tl, end_effector_std_m=ee_std, rms_m=float(np.sqrt(np.mean(res.fun**2))),
+        else None, tool=tl, end_effector_std_m=ee_std, rms_m=_rms(res),
         n_points=n_points, params=x)
 
 
