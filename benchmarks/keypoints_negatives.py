@@ -48,7 +48,7 @@ def main(argv=None) -> dict:
     sets["noise"] = [noise_image(256, rng) for _ in range(args.noise)]
     models = {}
     for name in args.model:
-        pred = Predictor(load_model(None if name == "wide" else name))
+        pred = Predictor(load_model(name))
         models[name] = {"det_threshold": pred.det_threshold,
                         **{s: false_machines(pred, imgs) for s, imgs in sets.items()}}
         print(name, {s: round(v["false_per_image"], 3) for s, v in models[name].items() if isinstance(v, dict)})
