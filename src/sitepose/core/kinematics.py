@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from sitepose.core.body import MachineBody
 from sitepose.errors import EstimationError, InputError
 
 __all__ = [
@@ -74,7 +75,8 @@ class MachineGeometry:
 
     ``*_marker_offset_rad`` is the kinematic-equivalency offset: the pin-to-pin line's inclination minus the
     inclination of the line through that link's markers (10.56 deg on the boom of the marker study's backhoe).
-    ``body`` holds optional dimensions (m) used by renderers and scanners: track, house and cab sizes.
+    ``body`` holds the body's dimensions (:class:`sitepose.core.body.MachineBody`), from which renderers, the
+    LiDAR fit and the safety checks derive their shapes.
     """
 
     name: str
@@ -87,7 +89,7 @@ class MachineGeometry:
     stick_marker_offset_rad: float = 0.0
     bucket_marker_offset_rad: float = 0.0
     limits: JointLimits = field(default_factory=JointLimits)
-    body: dict = field(default_factory=dict, compare=False)
+    body: MachineBody = field(default_factory=MachineBody, compare=False)
 
     def __post_init__(self) -> None:
         for key in ("boom_m", "stick_m", "bucket_m"):

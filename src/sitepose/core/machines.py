@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
+from sitepose.core.body import MachineBody
 from sitepose.core.config import parse_yaml_mapping, validate_config
 from sitepose.core.kinematics import JointLimits, MachineGeometry
 from sitepose.errors import InputError
@@ -60,15 +61,17 @@ class _Limits(_Strict):
 
 
 class _Body(_Strict):
-    track_length_m: float = Field(4.4, gt=0)
-    track_width_m: float = Field(2.8, gt=0)
-    track_height_m: float = Field(0.9, gt=0)
-    house_length_m: float = Field(3.0, gt=0)
-    house_width_m: float = Field(2.6, gt=0)
-    house_height_m: float = Field(1.1, gt=0)
-    cab_height_m: float = Field(1.6, ge=0)
-    link_width_m: float = Field(0.5, gt=0)
-    bucket_width_m: float = Field(1.2, gt=0)
+    """The body block; its defaults are :class:`MachineBody`'s, held there alone."""
+
+    track_length_m: float = Field(MachineBody.track_length_m, gt=0, lt=100)
+    track_width_m: float = Field(MachineBody.track_width_m, gt=0, lt=100)
+    track_height_m: float = Field(MachineBody.track_height_m, gt=0, lt=100)
+    house_length_m: float = Field(MachineBody.house_length_m, gt=0, lt=100)
+    house_width_m: float = Field(MachineBody.house_width_m, gt=0, lt=100)
+    house_height_m: float = Field(MachineBody.house_height_m, gt=0, lt=100)
+    cab_height_m: float = Field(MachineBody.cab_height_m, ge=0, lt=100)
+    link_width_m: float = Field(MachineBody.link_width_m, gt=0, lt=100)
+    bucket_width_m: float = Field(MachineBody.bucket_width_m, gt=0, lt=100)
 
 
 class MachineSpec(_Strict):
@@ -102,7 +105,7 @@ def machine_from_spec(spec: MachineSpec) -> MachineGeometry:
         stick_marker_offset_rad=float(off[1]),
         bucket_marker_offset_rad=float(off[2]),
         limits=JointLimits(tuple(map(float, lo)), tuple(map(float, hi))),
-        body=spec.body.model_dump(),
+        body=MachineBody(**spec.body.model_dump()),
     )
 
 

@@ -38,14 +38,14 @@ class BaselineEstimate:
 def _split(points_m, geometry, normal, offset):
     r_g, o_g = ground_frame(normal, offset)
     pg = (np.asarray(points_m, float) - o_g) @ r_g.T
-    b = geometry.body or {}
-    body_top = b.get("track_height_m", 0.5) + b.get("house_height_m", 0.8)
+    b = geometry.body
+    body_top = b.track_height_m + b.house_height_m
     low = pg[pg[:, 2] < body_top]
     base = np.median((low if len(low) >= 5 else pg)[:, :2], axis=0)
     rad = np.hypot(*(pg[:, :2] - base).T)
-    reach_body = 0.5 * np.hypot(b.get("track_length_m", 2.6), b.get("track_width_m", 1.9))
+    reach_body = 0.5 * np.hypot(b.track_length_m, b.track_width_m)
     arm = rad > reach_body + 0.2
-    body = ~arm & (pg[:, 2] > b.get("track_height_m", 0.5) + 0.05)     # house and cab, as d3 measures
+    body = ~arm & (pg[:, 2] > b.track_height_m + 0.05)     # house and cab, as d3 measures
     return r_g, o_g, pg, base, arm, body
 
 
@@ -71,8 +71,8 @@ def line_fit_end_effector(points_m, geometry: MachineGeometry, normal=(0, 0, 1),
 
 def tool_model_points(geometry: MachineGeometry, spacing_m: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
     """Surface points of the bucket box in its own frame (x from the stick pin to the tip), and the tip (3,)."""
-    b = geometry.body or {}
-    half = np.array([geometry.bucket_m / 2, b.get("bucket_width_m", 0.6) / 2, 0.45 * geometry.bucket_m / 2])
+    b = geometry.body
+    half = np.array([geometry.bucket_m / 2, b.bucket_width_m / 2, 0.45 * geometry.bucket_m / 2])
     g = [np.arange(-h, h + 1e-9, spacing_m) for h in half]
     pts = []
     for axis in range(3):

@@ -121,12 +121,12 @@ def _residuals_and_jacobian(x, pts, geometry, tool):
 
 def _arm_plane_search(pts, geometry, center, theta):
     """Coarse grid over (boom, stick, bucket): mean distance of arm points to the three link segments, 2D."""
-    b = geometry.body or {}
+    b = geometry.body
     d = np.array([np.cos(theta), np.sin(theta)])
     rel = pts[:, :2] - center
     s = rel @ d
     lat = rel @ np.array([-d[1], d[0]])
-    arm = (np.abs(lat) < 0.7) & ((s > 0.6) | (pts[:, 2] > b.get("track_height_m", 0.5) + b.get("house_height_m", 0.8)
+    arm = (np.abs(lat) < 0.7) & ((s > 0.6) | (pts[:, 2] > b.track_height_m + b.house_height_m
                                                + 0.15))
     sz = np.stack([s[arm], pts[arm, 2]], 1)
     if len(sz) < 5:
@@ -214,9 +214,9 @@ def estimate_excavator(points_m, geometry: MachineGeometry, ground_normal=(0, 0,
 
 def _cold_fit(pg, sub, geometry, tool, scanner, max_nfev):
     """The fit from the points alone (ground frame): (fit, tool name), or None without arm points."""
-    b = geometry.body or {}
-    th = b.get("track_height_m", 0.5)
-    body_top = th + b.get("house_height_m", 0.8)
+    b = geometry.body
+    th = b.track_height_m
+    body_top = th + b.house_height_m
     body_level = pg[pg[:, 2] < body_top] if (pg[:, 2] < body_top).sum() >= 5 else pg
     # Starts: the body's median and its min-area box (with the arm's corridor cut out), each with the arm
     # heading seen from there; the second start is tried only when the first fit is poor.

@@ -30,10 +30,6 @@ def default_machine() -> MachineGeometry:
     from sitepose.core.machines import load_machine
 
     return load_machine(str(resources.files("sitepose.lidar") / "models" / "small_excavator.yaml"))
-_DEFAULT_BODY = {"track_length_m": 2.6, "track_width_m": 1.9, "track_height_m": 0.5, "house_length_m": 2.0,
-                 "house_width_m": 1.8, "house_height_m": 0.8, "cab_height_m": 1.2, "link_width_m": 0.28,
-                 "bucket_width_m": 0.6}
-
 
 @dataclass(frozen=True)
 class BoxSet:
@@ -50,7 +46,7 @@ class BoxSet:
 
 
 def _body(geometry: MachineGeometry) -> dict:
-    return {**_DEFAULT_BODY, **(geometry.body or {})}
+    return geometry.body.to_dict()
 
 
 def _set_yaw(rots: np.ndarray, c: np.ndarray, s: np.ndarray) -> None:

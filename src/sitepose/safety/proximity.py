@@ -37,8 +37,7 @@ def machine_shape(geometry: MachineGeometry, q, world_from_machine: RigidTransfo
     """Collision shape of a machine at joint angles ``q`` (4,) rad, in the world frame."""
     w = world_from_machine or RigidTransform.identity("world")
     kp = w.apply(forward_kinematics(geometry, q))
-    body = {"track_length_m": 4.4, "track_width_m": 2.8, "track_height_m": 0.9, "house_length_m": 3.0,
-            "house_width_m": 2.6, "house_height_m": 1.1, "link_width_m": 0.5, "bucket_width_m": 1.2, **geometry.body}
+    body = geometry.body.to_dict()
     segs = np.stack([kp[0:2], kp[1:3], kp[2:4]])
     radii = np.array([body["link_width_m"] / 2, body["link_width_m"] / 2, body["bucket_width_m"] / 2])
     c, s = np.cos(q[0]), np.sin(q[0])

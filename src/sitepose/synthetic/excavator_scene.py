@@ -219,7 +219,7 @@ def machine_keypoints_world(machine: MachineInstance) -> np.ndarray:
 
 def _link_height(geometry: MachineGeometry, name: str) -> float:
     length = geometry.boom_m if name == "boom" else geometry.stick_m
-    return max(0.12 * length, 0.8 * geometry.body.get("link_width_m", 0.5))
+    return max(0.12 * length, 0.8 * geometry.body.link_width_m)
 
 
 def keypoint_tolerance_m(geometry: MachineGeometry) -> np.ndarray:
@@ -230,8 +230,8 @@ def keypoint_tolerance_m(geometry: MachineGeometry) -> np.ndarray:
     boom-stick pin, the bucket's side plates at the bucket pin and tip), times 1.1, plus 3 cm.
     """
     b = geometry.body
-    lw = b.get("link_width_m", 0.5)
-    bw = b.get("bucket_width_m", 1.0)
+    lw = b.link_width_m
+    bw = b.bucket_width_m
     boom_h, stick_h = _link_height(geometry, "boom"), _link_height(geometry, "stick")
 
     def half_diag(w: float, h: float) -> float:
@@ -259,7 +259,7 @@ def machine_parts(machine: MachineInstance) -> list[Part]:
     kuka = look.style == "kuka"
 
     # Undercarriage (does not swing).
-    th, tl, tw = b.get("track_height_m", 0.9), b.get("track_length_m", 4.4), b.get("track_width_m", 2.8)
+    th, tl, tw = b.track_height_m, b.track_length_m, b.track_width_m
     if look.undercarriage == "pedestal":
         parts.append(Part("cyl", DARK, w @ _pose(np.eye(3), [0, 0, th / 2]) @ np.diag([tw, tw, th, 1.0]), inst))
         parts.append(box_part(w, [0, 0, 0.02], [tl * 1.6, tw * 1.6, 0.04], STEEL, inst))
@@ -278,7 +278,7 @@ def machine_parts(machine: MachineInstance) -> list[Part]:
         parts.append(box_part(w, [0, 0, th * 0.55], [tl * 0.5, tw - 2 * shoe, th * 0.5], STEEL, inst))
 
     # Upper structure (swings with the house frame).
-    hh, hl, hw = b.get("house_height_m", 1.1), b.get("house_length_m", 3.0), b.get("house_width_m", 2.6)
+    hh, hl, hw = b.house_height_m, b.house_length_m, b.house_width_m
     ring = 0.08 if not kuka else 0.0
     z0 = th + ring
     front = g.boom_foot_x_m - 0.1 * hl
@@ -294,7 +294,7 @@ def machine_parts(machine: MachineInstance) -> list[Part]:
         parts.append(box_part(house_frame, [front - hl / 2, 0, z0 + hh / 2], [hl, hw, hh], body, inst))
         parts.append(box_part(house_frame, [front - hl + 0.2 * hl / 2 - 0.05, 0, z0 + hh * 0.55],
                               [0.2 * hl, hw * 0.98, hh * 1.1], body, inst))  # counterweight
-        cab_h = b.get("cab_height_m", 1.6)
+        cab_h = b.cab_height_m
         if cab_h > 0:
             cab_w = min(0.38 * hw, 1.0)
             cab_l = min(0.55 * hl, 1.7)
@@ -332,7 +332,7 @@ def machine_parts(machine: MachineInstance) -> list[Part]:
     tail = 0.18 * S if not kuka else 0.05 * S
     parts.append(box_part(f["stick"], [(S - tail) / 2, 0, 0], [S + tail, 0.85 * link_w, stick_h],
                           body if kuka or look.body_color != "white" else BODY_COLOURS["volvo-grey"], inst))
-    parts.append(_cyl_y(f["bucket"], [0, 0, 0], 0.4 * stick_h, b.get("bucket_width_m", 1.0) * 0.9, STEEL, inst))
+    parts.append(_cyl_y(f["bucket"], [0, 0, 0], 0.4 * stick_h, b.bucket_width_m * 0.9, STEEL, inst))
 
     # Hydraulic rams (excavators only): boom, stick and bucket cylinders.
     if not kuka:
@@ -348,7 +348,7 @@ def machine_parts(machine: MachineInstance) -> list[Part]:
         parts.append(segment_part(a[:3], c[:3], ram_r * 0.8, CHROME, inst))
 
     # End effector.
-    bw = b.get("bucket_width_m", 1.0)
+    bw = b.bucket_width_m
     if look.end_effector == "gripper":
         L3 = g.bucket_m
         for side in (-1.0, 1.0):

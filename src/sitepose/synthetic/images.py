@@ -213,15 +213,15 @@ class SceneSpec:
 def _machine_points(m: MachineInstance) -> np.ndarray:
     """Keypoints plus the corners of the undercarriage and house roof, world frame (N, 3)."""
     b = m.geometry.body
-    tl, tw = b.get("track_length_m", 4), b.get("track_width_m", 2.5)
-    top = b.get("track_height_m", 0.9) + b.get("house_height_m", 1.1) + b.get("cab_height_m", 0)
+    tl, tw = b.track_length_m, b.track_width_m
+    top = b.track_height_m + b.house_height_m + b.cab_height_m
     corners = np.array([[sx * tl / 2, sy * tw / 2, z] for sx in (-1, 1) for sy in (-1, 1) for z in (0, top)])
     w = np.asarray(m.world_from_machine)
     return np.concatenate([machine_keypoints_world(m), corners @ w[:3, :3].T + w[:3, 3]])
 
 
 def _footprint_m(g: MachineGeometry) -> float:
-    return 0.5 * float(np.hypot(g.body.get("track_length_m", 4), g.body.get("track_width_m", 2.5)))
+    return 0.5 * float(np.hypot(g.body.track_length_m, g.body.track_width_m))
 
 
 def _reach_m(g: MachineGeometry) -> float:

@@ -246,7 +246,7 @@ def _tag_centers(geometry: MachineGeometry, layout: MarkerLayout, incl_rad) -> d
 def _arm_polygons(geometry: MachineGeometry, incl_rad, face_y_m: float) -> list[np.ndarray]:
     q = np.concatenate([[0.0], relative_from_absolute(np.asarray(incl_rad, float))])
     pins = forward_kinematics(geometry, q)
-    w = float(geometry.body.get("link_width_m", 0.5))
+    w = float(geometry.body.link_width_m)
     polys = []
     for k in range(3):
         d = pins[k + 1] - pins[k]

@@ -53,7 +53,7 @@ def pose_is_plausible(geometry: MachineGeometry, q, min_z_m: float = -1.5) -> bo
         return False
     radial = np.hypot(kp[:, 0], kp[:, 1]) * np.sign(np.cos(np.arctan2(kp[:, 1], kp[:, 0]) - q[0]))
     # The stick-bucket pin and tip must stay in front of the boom foot or above the house roof.
-    roof = geometry.body.get("track_height_m", 0.9) + geometry.body.get("house_height_m", 1.1) + 0.2
+    roof = geometry.body.track_height_m + geometry.body.house_height_m + 0.2
     for k in (2, 3):
         if radial[k] < geometry.boom_foot_x_m + 0.3 * geometry.bucket_m and kp[k, 2] < roof:
             return False
