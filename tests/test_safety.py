@@ -22,7 +22,7 @@ def test_distance_to_straight_boom_is_exact():
     worker[:, 2] += MID.boom_foot_z_m - 1.40  # thorax (and shoulders) level with the arm
     r = proximity(worker, shape)
     # Beside a horizontal segment along x at the boom-foot height, clearance = hypot(dy, dz) - radius.
-    expected = np.hypot(worker[:, 1], worker[:, 2] - MID.boom_foot_z_m) - MID.body["link_width_m"] / 2
+    expected = np.hypot(worker[:, 1], worker[:, 2] - MID.boom_foot_z_m) - MID.body.link_width_m / 2
     assert r.part == "boom" and r.joint == "r_elbow"
     assert r.distance_m == pytest.approx(expected.min(), abs=1e-9)
     assert r.zone == "warning"  # 2.5 m: inside the 3 m warning band
