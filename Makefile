@@ -1,12 +1,15 @@
 # Fresh machine: python3, pip and apt. `make demo` and `make test` set everything up, then run.
+# constraints.txt holds the exact versions CI tests with; pyproject.toml holds compatible ranges.
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.sitepose-installed
-APT_PKGS := libusb-1.0-0 libegl1 libgl1 libglib2.0-0 libgles2 libegl-mesa0 libgl1-mesa-dri
+# Open3D needs libusb; the headless renderer needs EGL/GL (Mesa); the view's browser tests need Chromium.
+APT_PKGS := libusb-1.0-0 libegl1 libgl1 libglib2.0-0 libgles2 libegl-mesa0 libgl1-mesa-dri chromium
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 JOBS ?= 2
+EXTRAS := all,dev
 
-.PHONY: demo test lint bench clean
+.PHONY: demo test lint fuzz bench clean
 
 $(VENV)/.apt-done:
 	@mkdir -p $(VENV)
@@ -14,10 +17,10 @@ $(VENV)/.apt-done:
 	  DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq --no-install-recommends $(APT_PKGS); }
 	@touch $@
 
-$(STAMP): pyproject.toml $(VENV)/.apt-done
+$(STAMP): pyproject.toml constraints.txt $(VENV)/.apt-done
 	@[ -x $(PY) ] || python3 -m venv $(VENV)
-	$(PY) -m pip install -q torch==2.13.0
-	$(PY) -m pip install -q -e ".[dev]"
+	$(PY) -m pip install -q -c constraints.txt torch==2.13.0
+	$(PY) -m pip install -q -c constraints.txt -e ".[$(EXTRAS)]"
 	@touch $@
 
 demo: $(STAMP)
@@ -28,15 +31,16 @@ test: $(STAMP)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check src tests benchmarks
+	$(VENV)/bin/mypy
 
-# Every benchmark runs on one thread (the figures in the README).
+# The long randomised sweep of every command over corrupted inputs (tests/fuzz), for local use.
+fuzz: $(STAMP)
+	SITEPOSE_FUZZ=long $(PY) -m pytest -n $(JOBS) tests/fuzz
+
+# Every benchmark runs on one thread (the figures in the README and docs/).
+BENCHES := markers lidar lidar_stream ergonomics synth keypoints keypoints_sequences
 bench: $(STAMP)
-	OMP_NUM_THREADS=1 $(PY) benchmarks/markers.py
-	OMP_NUM_THREADS=1 $(PY) benchmarks/lidar.py
-	OMP_NUM_THREADS=1 $(PY) benchmarks/ergonomics.py
-	OMP_NUM_THREADS=1 $(PY) benchmarks/synth.py
-	OMP_NUM_THREADS=1 $(PY) benchmarks/keypoints.py
-	OMP_NUM_THREADS=1 $(PY) benchmarks/keypoints_sequences.py
+	@for b in $(BENCHES); do echo "== $$b"; OMP_NUM_THREADS=1 $(PY) benchmarks/$$b.py || exit 1; done
 
 clean:
 	rm -rf $(VENV) out
