@@ -9,7 +9,7 @@ SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 JOBS ?= 2
 EXTRAS := all,dev
 
-.PHONY: demo test lint fuzz bench clean
+.PHONY: demo test lint fuzz bench constraints clean
 
 $(VENV)/.apt-done:
 	@mkdir -p $(VENV)
@@ -41,6 +41,11 @@ fuzz: $(STAMP)
 BENCHES := markers lidar lidar_stream ergonomics synth keypoints keypoints_sequences
 bench: $(STAMP)
 	@for b in $(BENCHES); do echo "== $$b"; OMP_NUM_THREADS=1 $(PY) benchmarks/$$b.py || exit 1; done
+
+# After a deliberate upgrade in the venv: record the exact versions that CI will then install.
+constraints: $(STAMP)
+	@{ echo "# The exact versions CI tests with (pip freeze of the Makefile's venv). Regenerate: make constraints"; \
+	  $(VENV)/bin/pip freeze --exclude-editable | grep -v -e '^sitepose' -e '^-e'; } > constraints.txt
 
 clean:
 	rm -rf $(VENV) out
