@@ -18,7 +18,8 @@ from sitepose.ergonomics import RebaInputs, RulaInputs, reba_arrays, rula_arrays
 from sitepose.ergonomics.joint_angles import ErgoContext, measure_angles
 from sitepose.ergonomics.metrics import mpjpe_mm, pa_mpjpe_mm
 from sitepose.ergonomics.scoring import score_angles, score_joints
-from sitepose.synthetic.workers import ACTIVITIES, PARAMS, activity_motion, pose_skeleton, truth_angles
+from sitepose.studies.ergonomics_truth import truth_angles
+from sitepose.synthetic.workers import ACTIVITIES, PARAMS, activity_motion, pose_skeleton
 
 OUT = Path(__file__).parent / "results" / "ergonomics.json"
 ANGLES = ("trunk_flexion_deg", "neck_flexion_deg", "r_upper_arm_flexion_deg", "r_lower_arm_flexion_deg",
@@ -161,7 +162,7 @@ def bench_lifter():
 
     from sitepose.ergonomics.backends.torch import LifterConfig, evaluate_lifter, train_lifter
     from sitepose.ergonomics.mocap import load_coco3d
-    from sitepose.synthetic.workers import synthetic_coco3d
+    from sitepose.studies.ergonomics_truth import synthetic_coco3d
 
     torch.set_num_threads(1)
     with tempfile.TemporaryDirectory() as d:

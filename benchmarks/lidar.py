@@ -22,10 +22,10 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 
 from sitepose.lidar.classify import load_classifier  # noqa: E402
-from sitepose.lidar.evaluation import evaluate_trials, table2_rows  # noqa: E402
 from sitepose.lidar.scanner import Vlp16Mount  # noqa: E402
 from sitepose.lidar.workspace import process_update  # noqa: E402
-from sitepose.synthetic.lidar_scene import random_scene, simulate_update  # noqa: E402
+from sitepose.studies.lidar_evaluation import evaluate_trials, table2_rows  # noqa: E402
+from sitepose.studies.lidar_scene import random_scene, simulate_update  # noqa: E402
 
 OUT = Path(__file__).parent / "results" / "lidar.json"
 STAGES = ("ground", "voxel", "cluster", "classify", "excavator", "targets_distances", "total")

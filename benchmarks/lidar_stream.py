@@ -26,7 +26,7 @@ import sitepose.lidar.excavator as ex  # noqa: E402
 from lidar import pin_one_core  # noqa: E402
 from sitepose.lidar.classify import load_classifier  # noqa: E402
 from sitepose.lidar.workspace import WorkspaceConfig, WorkspaceTracker  # noqa: E402
-from sitepose.synthetic.lidar_scene import random_scene, scene_at, simulate_update  # noqa: E402
+from sitepose.studies.lidar_scene import random_scene, scene_at, simulate_update  # noqa: E402
 
 OUT = Path(__file__).parent / "results" / "lidar_stream.json"
 UPDATE_S = 2.4

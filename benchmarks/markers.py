@@ -33,8 +33,8 @@ from sitepose.markers.detect import (
     read_luma_apriltag,
 )
 from sitepose.markers.rig import rig_from_dict
-from sitepose.markers.sensitivity import BASE, evaluate_cell
 from sitepose.markers.track import MarkerTracker
+from sitepose.studies.markers_sensitivity import BASE, evaluate_cell
 from sitepose.synthetic.marker_scene import (
     make_marker_scene,
     render_marker_frame,

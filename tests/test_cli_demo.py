@@ -1,6 +1,7 @@
 import json
 
-from sitepose.cli.demo import STAGES, run_demo
+from sitepose.cli.demo import run_demo
+from sitepose.demo import STAGES
 
 
 def test_demo_writes_report_with_kinematics_stage(tmp_path):
@@ -13,8 +14,11 @@ def test_demo_writes_report_with_kinematics_stage(tmp_path):
 
 
 def test_demo_shows_a_failed_stage(tmp_path):
-    index, sections = run_demo(tmp_path, stages=(("Broken", "sitepose.viz.kinematics_demo:no_such_function"),))
-    assert not sections[0].ok and "no_such_function" in index.read_text()
+    def no_such_section(out, rng):
+        raise RuntimeError("no_such_section: this stage is broken")
+
+    index, sections = run_demo(tmp_path, stages=(("Broken", no_such_section),))
+    assert not sections[0].ok and "no_such_section: this stage is broken" in index.read_text()
 
 
 def test_full_demo_every_stage_ok(tmp_path):

@@ -7,7 +7,8 @@ from sitepose.core.skeleton import JOINTS, mirror
 from sitepose.ergonomics.joint_angles import NOT_OBSERVED, ErgoContext, inputs_from_angles, measure_angles
 from sitepose.ergonomics.scoring import score_angles, score_joints
 from sitepose.errors import InputError
-from sitepose.synthetic.workers import ACTIVITIES, PARAMS, activity_motion, pose_skeleton, truth_angles
+from sitepose.studies.ergonomics_truth import truth_angles
+from sitepose.synthetic.workers import ACTIVITIES, PARAMS, activity_motion, pose_skeleton
 
 ANGLES = ("trunk_flexion_deg", "trunk_side_bend_deg", "trunk_twist_deg", "neck_flexion_deg", "neck_side_bend_deg",
           "l_upper_arm_flexion_deg", "r_upper_arm_flexion_deg", "l_upper_arm_abduction_deg",

@@ -18,7 +18,7 @@ from sitepose.ergonomics.backends.torch import (
 )
 from sitepose.ergonomics.mocap import load_coco3d
 from sitepose.errors import ModelWeightsError
-from sitepose.synthetic.workers import synthetic_coco3d
+from sitepose.studies.ergonomics_truth import synthetic_coco3d
 
 
 class TinyPoseNet(torch.nn.Module):

@@ -4,7 +4,7 @@ import csv
 
 import numpy as np
 
-from sitepose.ergonomics.demo import demo_section
+from sitepose.demo.ergonomics import demo_section
 from sitepose.ergonomics.joint_angles import ErgoContext
 from sitepose.ergonomics.report import band_times, write_report
 from sitepose.ergonomics.scoring import score_joints

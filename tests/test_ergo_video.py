@@ -12,7 +12,8 @@ from sitepose.ergonomics.scoring import score_joints
 from sitepose.ergonomics.video import analyse_frames
 from sitepose.io.results import read_jsonl
 from sitepose.io.video import Frame, ListSource
-from sitepose.synthetic.workers import activity_motion, pose_skeleton, render_worker_frames, truth_angles
+from sitepose.studies.ergonomics_truth import truth_angles
+from sitepose.synthetic.workers import activity_motion, pose_skeleton, render_worker_frames
 
 runner = CliRunner()
 

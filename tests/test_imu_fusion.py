@@ -2,9 +2,9 @@ import numpy as np
 
 from sitepose.core.kinematics import forward_kinematics
 from sitepose.core.machines import load_machine
-from sitepose.imu.compare import compare_trajectory, study_points
 from sitepose.imu.fuse import fuse_imus
 from sitepose.imu.simulate import ImuNoise, link_rotations, simulate_imus, waypoint_trajectory
+from sitepose.studies.imu_compare import compare_trajectory, study_points
 
 QUIET = ImuNoise(gyro_noise_deg_s=0, gyro_bias_deg_s=0, gyro_bias_walk_deg_s2=0, accel_noise_m_s2=0,
                  accel_bias_m_s2=0, mag_noise=0, mag_hard_iron=0, mag_disturbance=0, dropout_rate_hz=0)

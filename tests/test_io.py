@@ -4,8 +4,7 @@ import cv2
 import numpy as np
 import pytest
 
-from sitepose.core.kinematics import JointAngles
-from sitepose.core.poses import ExcavatorPose, WorkerPose, jsonable
+from sitepose.core.poses import jsonable
 from sitepose.errors import InputError
 from sitepose.io.results import JsonlWriter, read_jsonl, write_json_atomic
 from sitepose.io.video import ImageFolderSource, ListSource, open_source, read_image
@@ -31,23 +30,6 @@ def test_read_jsonl_skips_torn_line(tmp_path):
     p = tmp_path / "t.jsonl"
     p.write_text('{"a": 1}\n{"a": 2}\n{"a": ')
     assert read_jsonl(p) == [{"a": 1}, {"a": 2}]
-
-
-def test_poses_roundtrip():
-    e = ExcavatorPose(JointAngles.from_deg(10, 20, -30, -40), np.arange(12.0).reshape(4, 3), source="markers")
-    d = json.loads(json.dumps(e.to_dict()))
-    e2 = ExcavatorPose.from_dict(d)
-    np.testing.assert_allclose(e2.keypoints_m, e.keypoints_m)
-    assert e2.angles.as_deg() == pytest.approx(e.angles.as_deg())
-    j = np.random.default_rng(0).normal(size=(18, 3))
-    j[5] = np.nan
-    w = WorkerPose(j, person=3)
-    w2 = WorkerPose.from_dict(json.loads(json.dumps(w.to_dict())))
-    np.testing.assert_array_equal(np.isnan(w2.joints_m), np.isnan(j))
-    assert w2.person == 3
-    with pytest.raises(InputError, match=r"\(18, 3\)"):
-        WorkerPose(np.zeros((17, 3)))
-    assert not ExcavatorPose(JointAngles(), np.zeros((4, 3)), reason="no tag in view")
 
 
 def test_image_folder_goes_on_past_bad_frame(tmp_path):

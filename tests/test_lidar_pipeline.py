@@ -16,7 +16,7 @@ from sitepose.lidar.gate import SmoothMotionGate, gate_step
 from sitepose.lidar.ground import voxel_downsample
 from sitepose.lidar.objects import estimate_target
 from sitepose.lidar.workspace import WorkspaceTracker, process_update
-from sitepose.synthetic.lidar_scene import LABELS, random_scene, simulate_update, small_excavator
+from sitepose.studies.lidar_scene import LABELS, random_scene, simulate_update, small_excavator
 
 DATA = Path(__file__).parent / "data" / "lidar"
 
@@ -357,7 +357,7 @@ def test_compiled_kernels_equal_the_numpy_distances(tool):
 @pytest.fixture(scope="module")
 def stream():
     """Two consecutive updates of a moving two-machine scene (the joints move on at their rates)."""
-    from sitepose.synthetic.lidar_scene import scene_at
+    from sitepose.studies.lidar_scene import scene_at
 
     scene = random_scene(5, n_excavators=2)
     return [simulate_update(scene_at(scene, 2.4 * i), rng=20 + i, n_slices=3) for i in range(2)]

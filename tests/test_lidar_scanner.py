@@ -12,7 +12,7 @@ from sitepose.lidar.scanner import (
     beam_directions_sensor,
     resolution_table,
 )
-from sitepose.synthetic.lidar_scene import LABELS, LidarScene, random_scene, simulate_update
+from sitepose.studies.lidar_scene import LABELS, LidarScene, random_scene, simulate_update
 
 
 def test_beam_table_and_timing():

@@ -172,7 +172,7 @@ def test_voxels_of_absurd_extents_and_tiny_clouds():
 
 def test_ground_first_segmentation_matches_the_truth():
     from sitepose.lidar.segment import segment_cloud
-    from sitepose.synthetic.lidar_scene import LABELS, random_scene, simulate_update
+    from sitepose.studies.lidar_scene import LABELS, random_scene, simulate_update
 
     u = simulate_update(random_scene(5, n_excavators=2), rng=5, n_slices=3)
     p = u.points_m

@@ -5,8 +5,8 @@ from hypothesis import strategies as st
 
 from sitepose.core.kinematics import forward_kinematics
 from sitepose.core.machines import load_machine
+from sitepose.demo.safety import _STANDING
 from sitepose.errors import InputError
-from sitepose.safety.demo import _STANDING
 from sitepose.safety.depth import depth_below_plane_m, plane_from_touch
 from sitepose.safety.proximity import machine_shape, proximity, zone_for
 

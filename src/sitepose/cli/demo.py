@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib
 import time
 import traceback
 from pathlib import Path
@@ -11,33 +10,27 @@ import numpy as np
 import typer
 
 from sitepose.cli._common import err_console, progress
+from sitepose.io.report import Section, render_report
 from sitepose.io.results import write_json_atomic
-from sitepose.viz.report import Section, render_report
-
-# Each stage is "module:function" with signature (out_dir: Path, rng: np.random.Generator) -> Section.
-STAGES = (
-    ("Excavator model", "sitepose.viz.kinematics_demo:demo_section"),
-    ("Marker arm monitoring", "sitepose.markers.demo:demo_section"),
-    ("Synthetic excavator imagery", "sitepose.synthetic.demo:demo_section"),
-    ("Marker-less keypoints", "sitepose.keypoints.demo:demo_section"),
-    ("LiDAR workspace", "sitepose.lidar.demo:demo_section"),
-    ("Worker ergonomics", "sitepose.ergonomics.demo:demo_section"),
-    ("Site safety", "sitepose.safety.demo:demo_section"),
-)
 
 
-def run_demo(out: Path, seed: int = 0, stages=STAGES) -> tuple[Path, list[Section]]:
-    """Run the stages, write ``out/index.html`` and ``out/summary.json``; a failed stage is shown, not hidden."""
+def run_demo(out: Path, seed: int = 0, stages=None) -> tuple[Path, list[Section]]:
+    """Run the stages, write ``out/index.html`` and ``out/summary.json``; a failed stage is shown, not hidden.
+
+    ``stages``: (title, function) pairs, each function ``(out_dir: Path, rng: np.random.Generator) -> Section``;
+    by default :data:`sitepose.demo.STAGES` (imported here, so ``sitepose --help`` stays light).
+    """
+    if stages is None:
+        from sitepose.demo import STAGES as stages
     out.mkdir(parents=True, exist_ok=True)
     sections, summary = [], {}
     with progress() as bar:
         task = bar.add_task("demo", total=len(stages))
-        for title, target in stages:
+        for title, section_fn in stages:
             bar.update(task, description=title)
             t0 = time.perf_counter()
             try:
-                module, func = target.split(":")
-                section = getattr(importlib.import_module(module), func)(out, np.random.default_rng(seed))
+                section = section_fn(out, np.random.default_rng(seed))
             except Exception as exc:  # a stage's failure goes into the report and the exit code
                 section = Section(title, f"<pre>{traceback.format_exc()[-3000:]}</pre>", ok=False)
                 err_console.print(f"[red]stage {title!r} failed: {exc}")

@@ -239,7 +239,7 @@ def synth_coco(n: int = typer.Argument(..., help="Number of annotated poses."),
                seed: int = typer.Option(0, help="Random seed.")) -> None:
     """Synthetic COCO-style 3D annotations (keypoints_cam in mm, intrinsics per image) of the 14 activities."""
     from sitepose.io.results import write_json_atomic
-    from sitepose.synthetic.workers import synthetic_coco3d
+    from sitepose.studies.ergonomics_truth import synthetic_coco3d
 
     write_json_atomic(out, synthetic_coco3d(n, rng=seed), indent=None)
     typer.echo(f"{n} annotations -> {out}")

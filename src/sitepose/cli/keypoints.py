@@ -340,11 +340,11 @@ def imu_compare(out: Path = typer.Option(..., "--out", help="Folder for trajecto
                 seed: int = typer.Option(0, help="Seed.")) -> None:
     """The study's 16-point x 10-repeat trajectory: vision (fit, lifting) against four fused IMUs and the truth."""
     from sitepose.core.machines import load_machine
-    from sitepose.imu.compare import compare_trajectory
+    from sitepose.io.report import save_figure
     from sitepose.io.results import write_json_atomic
     from sitepose.keypoints.lifting import NoiseModel
     from sitepose.keypoints.modelfile import load_model
-    from sitepose.viz.report import save_figure
+    from sitepose.studies.imu_compare import compare_trajectory
 
     m = load_model(model)
     noise = NoiseModel(**m.meta["noise_model"]) if m.meta.get("noise_model") else NoiseModel()

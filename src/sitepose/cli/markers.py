@@ -114,7 +114,7 @@ def sensitivity_cmd(
     seed: int = typer.Option(0, "--seed", help="Seed of the synthetic scenes."),
 ) -> None:
     """Re-create the marker study's Tables 1 and 3-6 on synthetic scenes, for both methods."""
-    from sitepose.markers.sensitivity import full_grid, quick_grid, run_study
+    from sitepose.studies.markers_sensitivity import full_grid, quick_grid, run_study
 
     grid = quick_grid() if quick else full_grid()
     with progress() as bar:

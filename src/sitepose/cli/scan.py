@@ -86,8 +86,8 @@ def process(
         recorder.close()
     write_json_atomic(out, {"updates": updates})
     if snapshot is not None and last_good is not None:
+        from sitepose.io.report import save_figure
         from sitepose.lidar.plots import snapshot_figure
-        from sitepose.viz.report import save_figure
 
         save_figure(snapshot_figure(np.asarray(last_good[0])[:, :3], last_good[1]), snapshot)
     n_exc = sum(len(u.get("excavators", [])) for u in updates)
@@ -132,7 +132,7 @@ def evaluate(
     from rich.table import Table
 
     from sitepose.io.results import write_json_atomic
-    from sitepose.lidar.evaluation import evaluate_trials, table2_rows
+    from sitepose.studies.lidar_evaluation import evaluate_trials, table2_rows
 
     with progress() as bar:
         task = bar.add_task("trials", total=trials)

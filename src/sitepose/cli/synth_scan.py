@@ -21,7 +21,7 @@ def scan(
     from sitepose.cli._common import progress
     from sitepose.io.results import JsonlWriter
     from sitepose.lidar.scanner import Vlp16Mount
-    from sitepose.synthetic.lidar_scene import LABELS, random_scene, scene_at, simulate_update
+    from sitepose.studies.lidar_scene import LABELS, random_scene, scene_at, simulate_update
 
     rng = np.random.default_rng(seed)
     scene = random_scene(rng, n_excavators=excavators)

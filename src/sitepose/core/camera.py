@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import cv2
 import numpy as np
 
 from sitepose.errors import InputError
@@ -67,6 +66,8 @@ class PinholeCamera:
         front = flat[:, 2] > 1e-9
         if np.any(front):
             if self.distorted:
+                import cv2  # only distortion needs OpenCV; core stays NumPy/SciPy at import
+
                 uv, _ = cv2.projectPoints(flat[front], np.zeros(3), np.zeros(3), self.K, self.dist_array)
                 out[front] = uv.reshape(-1, 2)
             else:
@@ -81,6 +82,8 @@ class PinholeCamera:
         shape = uv.shape[:-1]
         flat = uv.reshape(-1, 2)
         if self.distorted:
+            import cv2  # only distortion needs OpenCV
+
             n = cv2.undistortPoints(flat.reshape(-1, 1, 2), self.K, self.dist_array).reshape(-1, 2)
         else:
             n = np.column_stack([(flat[:, 0] - self.cx) / self.fx, (flat[:, 1] - self.cy) / self.fy])

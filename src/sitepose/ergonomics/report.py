@@ -12,8 +12,8 @@ import numpy as np
 
 from sitepose.ergonomics.reba import REBA_RISK
 from sitepose.ergonomics.rula import RULA_ACTION
+from sitepose.io.report import Section, render_report, save_figure, table_html
 from sitepose.io.results import write_text_atomic
-from sitepose.viz.report import Section, render_report, save_figure, table_html
 
 __all__ = ["REBA_COLORS", "RULA_COLORS", "band_times", "plot_sides", "plot_timeseries", "write_csv", "write_pdf",
            "write_report"]

@@ -2,7 +2,7 @@
 
 Classes: ``other`` (debris, clutter), ``scanner`` (the scanning robot itself), ``excavator``, ``target``. The
 forest is trained on descriptors of clusters from simulated scans (``models/cluster_descriptors.npz``, made by
-:func:`sitepose.lidar.training.build_training_set`); it is fitted once per process from that file (a fixed seed,
+:func:`sitepose.studies.lidar_training.build_training_set`); it is fitted once per process from that file (a fixed seed,
 about 0.3 s), so no pickled model is shipped.
 
 References
@@ -79,5 +79,5 @@ def load_classifier():
             x, y = data["features"], data["classes"]
     except (FileNotFoundError, OSError, KeyError) as exc:
         raise ModelWeightsError(f"{path}: cannot read the cluster classifier's training set ({exc}); "
-                                "rebuild it with `python -m sitepose.lidar.training`") from None
+                                "rebuild it with `python -m sitepose.studies.lidar_training`") from None
     return train_classifier(x, y)

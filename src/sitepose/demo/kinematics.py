@@ -8,8 +8,8 @@ import numpy as np
 
 from sitepose.core.kinematics import tip_error
 from sitepose.core.machines import load_machine
+from sitepose.io.report import Section, save_figure, table_html
 from sitepose.viz.kinematics import arm_poses_figure, tip_error_figure, tip_error_grid
-from sitepose.viz.report import Section, save_figure, table_html
 
 
 def demo_section(out_dir: Path, rng: np.random.Generator) -> Section:

@@ -1,6 +1,6 @@
 """The study's Table 2 on simulated trials: d1, d2, d3 errors of line fitting, ICP and the kinematic fit.
 
-Each trial simulates one update of a random workspace (``synthetic.lidar_scene``), runs the segmentation once,
+Each trial simulates one update of a random workspace (``studies.lidar_scene``), runs the segmentation once,
 and for every machine found (matched to truth by its base) computes d1 (to its nearest target), d2 and d3 with each
 method. Errors are |estimate - truth| in metres, reported as mean and standard deviation.
 """
@@ -31,7 +31,7 @@ def _distances(ee, target_pts, ground_pts, plane, body_d3):
 
 def evaluate_trials(n_trials: int = 10, rng=0, n_excavators: int = 2, progress=None) -> dict:
     """Errors per method and distance over ``n_trials`` simulated updates; also counts of machines found."""
-    from sitepose.synthetic.lidar_scene import random_scene, simulate_update
+    from sitepose.studies.lidar_scene import random_scene, simulate_update
 
     rng = np.random.default_rng(rng)
     geometry = default_machine()

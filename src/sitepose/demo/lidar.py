@@ -6,14 +6,14 @@ from pathlib import Path
 
 import numpy as np
 
+from sitepose.io.report import Section, save_figure, table_html
 from sitepose.lidar.plots import snapshot_figure
 from sitepose.lidar.workspace import process_update
-from sitepose.viz.report import Section, save_figure, table_html
 
 
 def demo_section(out_dir: Path, rng: np.random.Generator) -> Section:
     from sitepose.lidar.classify import load_classifier
-    from sitepose.synthetic.lidar_scene import random_scene, simulate_update
+    from sitepose.studies.lidar_scene import random_scene, simulate_update
 
     load_classifier()        # fitted once per process; kept out of the update's timing
     scene = random_scene(rng, n_excavators=2)

@@ -1,6 +1,6 @@
 """Training set for the cluster classifier: descriptors of clusters in simulated scans, labelled by truth.
 
-Run ``python -m sitepose.lidar.training`` to rebuild ``models/cluster_descriptors.npz`` (about a minute) and
+Run ``python -m sitepose.studies.lidar_training`` to rebuild ``models/cluster_descriptors.npz`` (about a minute) and
 print the held-out confusion matrix.
 """
 
@@ -16,7 +16,7 @@ from sitepose.lidar.segment import segment_cloud
 
 __all__ = ["TRUTH_TO_CLASS", "build_training_set", "confusion_matrix", "scan_clusters"]
 
-# Simulator labels (synthetic.lidar_scene.LABELS: ground, scanner, excavator, target, debris) to classes.
+# Simulator labels (studies.lidar_scene.LABELS: ground, scanner, excavator, target, debris) to classes.
 TRUTH_TO_CLASS = np.array([CLASSES.index("other"), CLASSES.index("scanner"), CLASSES.index("excavator"),
                            CLASSES.index("target"), CLASSES.index("other")])
 
@@ -42,7 +42,7 @@ def scan_clusters(points_m, point_labels, voxel_m=0.1, seed=0):
 
 def build_training_set(n_scenes: int = 36, seed: int = 100, progress=None):
     """Descriptors and classes from ``n_scenes`` random simulated scenes (one or two machines, slopes, debris)."""
-    from sitepose.synthetic.lidar_scene import random_scene, simulate_update
+    from sitepose.studies.lidar_scene import random_scene, simulate_update
 
     rng = np.random.default_rng(seed)
     xs, ys = [], []

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sitepose.viz.report import Section, save_figure, table_html
+from sitepose.io.report import Section, save_figure, table_html
 
 
 def demo_section(out_dir: Path, rng: np.random.Generator) -> Section:
@@ -19,12 +19,12 @@ def demo_section(out_dir: Path, rng: np.random.Generator) -> Section:
     from sitepose.core.camera import PinholeCamera
     from sitepose.core.machines import load_machine
     from sitepose.core.transforms import RigidTransform
-    from sitepose.imu.compare import compare_trajectory
     from sitepose.keypoints.dataset import load_coco
     from sitepose.keypoints.draw import draw_machines
     from sitepose.keypoints.lifting import NoiseModel, lift
     from sitepose.keypoints.modelfile import load_model
     from sitepose.keypoints.predict import Predictor
+    from sitepose.studies.imu_compare import compare_trajectory
     from sitepose.synthetic.images import SynthOptions, write_dataset
 
     torch.set_num_threads(2)

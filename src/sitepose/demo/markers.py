@@ -8,6 +8,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from sitepose.io.report import Section, save_figure, table_html
 from sitepose.io.video import Frame
 from sitepose.markers.overlay import draw_overlay
 from sitepose.markers.rig import rig_from_dict
@@ -19,7 +20,6 @@ from sitepose.synthetic.marker_scene import (
     scene_rig_dict,
     sweep_inclinations_deg,
 )
-from sitepose.viz.report import Section, save_figure, table_html
 
 LINKS = ("boom", "stick", "bucket")
 

@@ -3,7 +3,7 @@
 import numpy as np
 from PIL import Image
 
-from sitepose.synthetic.demo import _OCCLUDED, _VISIBLE, contact_sheet, draw_annotations, save_png
+from sitepose.demo.synthetic import _OCCLUDED, _VISIBLE, contact_sheet, draw_annotations, save_png
 
 
 def test_markers_drawn_at_keypoints_and_kept_exact(tmp_path):

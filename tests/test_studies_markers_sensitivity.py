@@ -7,7 +7,7 @@ import csv
 from typer.testing import CliRunner
 
 from sitepose.cli.main import app
-from sitepose.markers.sensitivity import full_grid, quick_grid
+from sitepose.studies.markers_sensitivity import full_grid, quick_grid
 
 
 def test_full_grid_is_the_studys():

@@ -132,7 +132,7 @@ def hard_case_tiles(seed: int, size_px: int = 256) -> list[np.ndarray]:
 
 def demo_section(out_dir: Path, rng: np.random.Generator):
     """Demo stage: a contact sheet of random site and lab samples and the dataset's truth checks."""
-    from sitepose.viz.report import Section, table_html
+    from sitepose.io.report import Section, table_html
 
     seed = int(rng.integers(0, 2**31))
     tiles, st = sample_tiles(12, 4, seed)

@@ -4,15 +4,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from sitepose.cli.demo import STAGES
-from sitepose.markers.demo import demo_section
+from sitepose.demo import STAGES
+from sitepose.demo.markers import demo_section
 from sitepose.markers.detect import TagDetector, to_gray
 from sitepose.markers.track import RoiDetector
 from sitepose.synthetic.marker_scene import make_marker_scene, render_marker_frame, sweep_inclinations_deg
 
 
 def test_demo_section(tmp_path):
-    assert ("Marker arm monitoring", "sitepose.markers.demo:demo_section") in STAGES
+    assert ("Marker arm monitoring", demo_section) in STAGES
     s = demo_section(tmp_path, np.random.default_rng(0))
     assert s.ok, s.body_html[:500]
     assert (tmp_path / "markers_overlay.png").stat().st_size > 10_000

@@ -173,7 +173,7 @@ def _fmt(v) -> str:
 def _plot(table: StudyTable, rows: list[dict], path: Path) -> None:
     import matplotlib.pyplot as plt
 
-    from sitepose.viz.report import save_figure
+    from sitepose.io.report import save_figure
 
     fig, ax = plt.subplots(figsize=(6.4, 3.6))
     if table.key == "table1":

@@ -11,8 +11,9 @@ from sitepose.ergonomics.metrics import mpjpe_mm
 from sitepose.ergonomics.reba import REBA_RISK, reba_risk
 from sitepose.ergonomics.report import REBA_COLORS
 from sitepose.ergonomics.scoring import score_angles, score_joints
-from sitepose.synthetic.workers import ACTIVITIES, activity_motion, truth_angles
-from sitepose.viz.report import Section, save_figure, table_html
+from sitepose.io.report import Section, save_figure, table_html
+from sitepose.studies.ergonomics_truth import truth_angles
+from sitepose.synthetic.workers import ACTIVITIES, activity_motion
 
 NOISE_M = 0.020
 

@@ -9,9 +9,9 @@ import numpy as np
 
 from sitepose.core.kinematics import forward_kinematics, inverse_kinematics
 from sitepose.core.machines import load_machine
+from sitepose.io.report import Section, save_figure, table_html
 from sitepose.safety.depth import depth_below_plane_m, plane_from_touch
 from sitepose.safety.proximity import machine_shape, proximity
-from sitepose.viz.report import Section, save_figure, table_html
 
 # A standing worker, pelvis at the origin, facing +x (metres); the 18 joints in the shared order.
 _STANDING = np.array([
