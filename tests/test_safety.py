@@ -5,6 +5,7 @@ from hypothesis import strategies as st
 
 from sitepose.core.kinematics import forward_kinematics
 from sitepose.core.machines import load_machine
+from sitepose.core.shapes import link_cross_section_m
 from sitepose.demo.safety import _STANDING
 from sitepose.errors import InputError
 from sitepose.safety.depth import depth_below_plane_m, plane_from_touch
@@ -22,7 +23,8 @@ def test_distance_to_straight_boom_is_exact():
     worker[:, 2] += MID.boom_foot_z_m - 1.40  # thorax (and shoulders) level with the arm
     r = proximity(worker, shape)
     # Beside a horizontal segment along x at the boom-foot height, clearance = hypot(dy, dz) - radius.
-    expected = np.hypot(worker[:, 1], worker[:, 2] - MID.boom_foot_z_m) - MID.body.link_width_m / 2
+    # The boom's capsule radius: half the larger side of its box's cross-section (core.shapes).
+    expected = np.hypot(worker[:, 1], worker[:, 2] - MID.boom_foot_z_m) - max(link_cross_section_m(MID, "boom")) / 2
     assert r.part == "boom" and r.joint == "r_elbow"
     assert r.distance_m == pytest.approx(expected.min(), abs=1e-9)
     assert r.zone == "warning"  # 2.5 m: inside the 3 m warning band

@@ -17,6 +17,7 @@ from scipy.optimize import least_squares
 
 from sitepose.core.camera import PinholeCamera
 from sitepose.core.kinematics import KEYPOINT_NAMES, MachineGeometry, forward_kinematics, jacobian_all
+from sitepose.core.poses import Outcome
 from sitepose.core.rotations import wrap_rad
 from sitepose.core.transforms import RigidTransform
 from sitepose.errors import InputError, check_shape
@@ -25,7 +26,7 @@ __all__ = ["KinematicFit", "fit_excavator", "keypoints_world"]
 
 
 @dataclass(frozen=True)
-class KinematicFit:
+class KinematicFit(Outcome):
     """Result of :func:`fit_excavator`.
 
     ``q_rad`` is (swing, boom, stick, bucket) with swing relative to ``yaw_rad`` (the given machine yaw, 0 when
@@ -40,11 +41,8 @@ class KinematicFit:
     keypoints_world_m: np.ndarray
     keypoints_cam_m: np.ndarray
     rms_px: float
-    success: bool
-    reason: str = ""
-
-    def __bool__(self) -> bool:
-        return self.success
+    success: bool                # the same as bool(fit): ``reason`` is None (kept for existing readers)
+    reason: str | None = None
 
     def to_dict(self) -> dict:
         from sitepose.core.poses import jsonable
@@ -125,7 +123,8 @@ def fit_excavator(points_px, camera: PinholeCamera, world_from_camera: RigidTran
     r = residual(best.x)
     rms = float(np.sqrt(np.mean(r**2))) if len(r) else np.nan
     q = np.concatenate([[wrap_rad(heading - yaw_rad)], arm])
-    return KinematicFit(q, heading, float(yaw_rad), pos, kw, kc, rms, bool(best.success))
+    return KinematicFit(q, heading, float(yaw_rad), pos, kw, kc, rms, bool(best.success),
+                        None if best.success else f"the fit did not converge: {best.message}")
 
 
 @dataclass(frozen=True)

@@ -94,7 +94,8 @@ def fit_static_sequence(points_px, camera: PinholeCamera, world_from_camera: Rig
         r = probs[k].residual(x)
         q = np.concatenate([[heading], angles[k, 1:]])
         out[i] = KinematicFit(q, heading, 0.0, pos, kw, cam_from_world.apply(kw),
-                              float(np.sqrt(np.mean(r**2))), bool(sol.status >= 0))  # 0: evaluations used up
+                              float(np.sqrt(np.mean(r**2))), bool(sol.status >= 0),  # 0: evaluations used up
+                              None if sol.status >= 0 else f"the sequence fit did not converge: {sol.message}")
     return out
 
 

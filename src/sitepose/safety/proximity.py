@@ -1,4 +1,4 @@
-"""Worker-to-machine proximity: the excavator as capsules (arm links) and boxes (house, tracks).
+"""Worker-to-machine proximity: the excavator as capsules (arm links) and boxes (house, tracks, cab).
 
 The machine is the shared kinematic model posed by joint angles (from markers, images or LiDAR); the worker is
 the shared 18-joint skeleton (from the ergonomics stage). Point-to-capsule and point-to-box distances are closed
@@ -12,18 +12,19 @@ from dataclasses import dataclass
 import numpy as np
 
 from sitepose.core.kinematics import MachineGeometry, forward_kinematics
+from sitepose.core.shapes import body_boxes
 from sitepose.core.skeleton import JOINTS
 from sitepose.core.transforms import RigidTransform
 from sitepose.errors import InputError
 
 __all__ = ["MachineShape", "ProximityResult", "machine_shape", "proximity", "zone_for"]
 
-PARTS = ("boom", "stick", "bucket", "house", "tracks")
+PARTS = ("boom", "stick", "bucket", "house", "tracks", "cab")
 
 
 @dataclass(frozen=True)
 class MachineShape:
-    """Capsules (segment ends (3, 2, 3) and radii (3,)) for boom, stick, bucket; boxes for house and tracks.
+    """Capsules (segment ends (3, 2, 3) and radii (3,)) for boom, stick, bucket; boxes for house, tracks and cab.
 
     Boxes are (centre (3,), axes (3, 3) as columns, half sizes (3,)) in the world frame.
     """
@@ -34,20 +35,20 @@ class MachineShape:
 
 
 def machine_shape(geometry: MachineGeometry, q, world_from_machine: RigidTransform | None = None) -> MachineShape:
-    """Collision shape of a machine at joint angles ``q`` (4,) rad, in the world frame."""
+    """Collision shape of a machine at joint angles ``q`` (4,) rad, in the world frame.
+
+    Built on the machine's boxes (:func:`sitepose.core.shapes.body_boxes`): house, tracks and cab are those boxes;
+    each link is the capsule along its box's pin-to-pin axis whose radius is half the larger side of the box's
+    cross-section, so the capsule spans the box's width and depth.
+    """
     w = world_from_machine or RigidTransform.identity("world")
     kp = w.apply(forward_kinematics(geometry, q))
-    body = geometry.body.to_dict()
+    boxes = {b.name: b for b in body_boxes(geometry, q)}
     segs = np.stack([kp[0:2], kp[1:3], kp[2:4]])
-    radii = np.array([body["link_width_m"] / 2, body["link_width_m"] / 2, body["bucket_width_m"] / 2])
-    c, s = np.cos(q[0]), np.sin(q[0])
-    house_axes = w.rotation @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
-    th, hh = body["track_height_m"], body["house_height_m"]
-    house = (w.apply([0, 0, th + hh / 2]), house_axes,
-             np.array([body["house_length_m"] / 2, body["house_width_m"] / 2, hh / 2]))
-    tracks = (w.apply([0, 0, th / 2]), w.rotation, np.array([body["track_length_m"] / 2, body["track_width_m"] / 2,
-                                                              th / 2]))
-    return MachineShape(segs, radii, (house, tracks))
+    radii = np.array([boxes[n].half_m[1:].max() for n in PARTS[:3]])
+    world = tuple((w.apply(boxes[n].center_m), w.rotation @ boxes[n].axes, boxes[n].half_m)
+                  for n in ("house", "track", "cab"))
+    return MachineShape(segs, radii, world)
 
 
 def _point_segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -13,7 +13,7 @@ swing axis at ground level.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import lru_cache
 
 import numpy as np
@@ -21,6 +21,7 @@ import trimesh
 
 from sitepose.core.kinematics import MachineGeometry, absolute_from_relative, forward_kinematics
 from sitepose.core.rotations import rot_y, rot_z
+from sitepose.core.shapes import cab_size_m
 from sitepose.errors import InputError
 
 __all__ = [
@@ -59,13 +60,16 @@ class Part:
     """One mesh to draw: cache key of its shape, RGB colour (0-1), pose (may include scale), owner instance id.
 
     ``instance`` is the 1-based index of the machine the part belongs to, 0 for the scene (ground, piles), and a
-    negative number for workers.
+    negative number for workers. ``role`` names the machine part it belongs to (``track``, ``house``, ``cab``,
+    ``boom``, ``stick``, ``bucket``: the boxes of :func:`sitepose.core.shapes.body_boxes`; ``ring``, ``pin``,
+    ``ram``, ``bracket``: hardware between them), empty for the scene.
     """
 
     mesh_key: str
     color: tuple[float, float, float]
     world_from_mesh: np.ndarray
     instance: int = 0
+    role: str = ""
 
 
 @dataclass(frozen=True)
@@ -257,6 +261,12 @@ def machine_parts(machine: MachineInstance) -> list[Part]:
     link_w = b.link_width_m
     parts: list[Part] = []
     kuka = look.style == "kuka"
+    start = 0
+
+    def tag(role: str) -> None:  # the parts appended since the last tag belong to ``role``
+        nonlocal start
+        parts[start:] = [replace(p, role=role) for p in parts[start:]]
+        start = len(parts)
 
     # Undercarriage (does not swing).
     th, tl, tw = b.track_height_m, b.track_length_m, b.track_width_m
@@ -276,6 +286,7 @@ def machine_parts(machine: MachineInstance) -> list[Part]:
             for x in (-(tl - th) / 2, (tl - th) / 2):
                 parts.append(_cyl_y(w, [x, y, th / 2], th / 2, shoe, DARK, inst))
         parts.append(box_part(w, [0, 0, th * 0.55], [tl * 0.5, tw - 2 * shoe, th * 0.5], STEEL, inst))
+    tag("track")
 
     # Upper structure (swings with the house frame).
     hh, hl, hw = b.house_height_m, b.house_length_m, b.house_width_m
@@ -291,13 +302,13 @@ def machine_parts(machine: MachineInstance) -> list[Part]:
     else:
         parts.append(Part("cyl", DARK, house_frame @ _pose(np.eye(3), [0, 0, th + ring / 2])
                           @ np.diag([0.7 * tw, 0.7 * tw, ring, 1.0]), inst))
+        tag("ring")
         parts.append(box_part(house_frame, [front - hl / 2, 0, z0 + hh / 2], [hl, hw, hh], body, inst))
         parts.append(box_part(house_frame, [front - hl + 0.2 * hl / 2 - 0.05, 0, z0 + hh * 0.55],
                               [0.2 * hl, hw * 0.98, hh * 1.1], body, inst))  # counterweight
-        cab_h = b.cab_height_m
+        tag("house")
+        cab_l, cab_w, cab_h = cab_size_m(g)
         if cab_h > 0:
-            cab_w = min(0.38 * hw, 1.0)
-            cab_l = min(0.55 * hl, 1.7)
             cy = hw / 2 - cab_w / 2
             cx = front - cab_l / 2 + 0.05
             parts.append(box_part(house_frame, [cx, cy, z0 + hh + cab_h / 2], [cab_l, cab_w, cab_h], GLASS, inst))
@@ -305,9 +316,11 @@ def machine_parts(machine: MachineInstance) -> list[Part]:
                                   [cab_l * 1.02, cab_w * 1.04, cab_h * 0.08], body, inst))
             parts.append(box_part(house_frame, [cx - cab_l * 0.3, cy, z0 + hh + cab_h * 0.45],
                                   [cab_l * 0.42, cab_w * 1.02, cab_h * 0.9], body, inst))
+        tag("cab")
         # Boom-foot bracket.
         parts.append(box_part(house_frame, [g.boom_foot_x_m - 0.1, 0, (z0 + hh + g.boom_foot_z_m) / 2],
                               [0.5, link_w + 0.3, max(g.boom_foot_z_m - z0 - hh, 0.0) + 0.6], body, inst))
+    tag("house" if kuka else "bracket")
 
     # Boom.
     boom_h = _link_height(g, "boom")
@@ -322,9 +335,11 @@ def machine_parts(machine: MachineInstance) -> list[Part]:
             parts.append(box_part(m, [0, 0, 0], [np.linalg.norm(seg) + boom_h * 0.7, link_w, boom_h], body, inst))
     else:
         parts.append(box_part(f["boom"], [L / 2, 0, 0], [L + boom_h * 0.6, link_w, boom_h], body, inst))
+    tag("boom")
     for k, frame in ((0, f["boom"]), (1, f["stick"])):
         parts.append(_cyl_y(frame, [0, 0, 0], 0.45 * (boom_h if k == 0 else _link_height(g, "stick")),
                             link_w + 0.12, STEEL if not kuka else DARK, inst))
+    tag("pin")
 
     # Stick.
     stick_h = _link_height(g, "stick")
@@ -332,7 +347,9 @@ def machine_parts(machine: MachineInstance) -> list[Part]:
     tail = 0.18 * S if not kuka else 0.05 * S
     parts.append(box_part(f["stick"], [(S - tail) / 2, 0, 0], [S + tail, 0.85 * link_w, stick_h],
                           body if kuka or look.body_color != "white" else BODY_COLOURS["volvo-grey"], inst))
+    tag("stick")
     parts.append(_cyl_y(f["bucket"], [0, 0, 0], 0.4 * stick_h, b.bucket_width_m * 0.9, STEEL, inst))
+    tag("pin")
 
     # Hydraulic rams (excavators only): boom, stick and bucket cylinders.
     if not kuka:
@@ -346,6 +363,7 @@ def machine_parts(machine: MachineInstance) -> list[Part]:
         a = f["stick"] @ np.array([0.15 * S, 0, 0.55 * stick_h, 1.0])
         c = f["bucket"] @ np.array([0.12 * g.bucket_m, 0, 0.35 * g.bucket_m, 1.0])
         parts.append(segment_part(a[:3], c[:3], ram_r * 0.8, CHROME, inst))
+        tag("ram")
 
     # End effector.
     bw = b.bucket_width_m
@@ -365,4 +383,5 @@ def machine_parts(machine: MachineInstance) -> list[Part]:
             for y in np.linspace(-0.42 * bw, 0.42 * bw, n_teeth):
                 parts.append(box_part(f["bucket"], [0.93 * L3, y, 0.0], [0.14 * L3, 0.07 * bw, 0.06 * L3], DARK,
                                       inst))
+    tag("bucket")
     return parts
