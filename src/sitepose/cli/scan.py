@@ -87,7 +87,7 @@ def process(
     write_json_atomic(out, {"updates": updates})
     if snapshot is not None and last_good is not None:
         from sitepose.io.report import save_figure
-        from sitepose.lidar.plots import snapshot_figure
+        from sitepose.viz.lidar import snapshot_figure
 
         save_figure(snapshot_figure(np.asarray(last_good[0])[:, :3], last_good[1]), snapshot)
     n_exc = sum(len(u.get("excavators", [])) for u in updates)

@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 
 from sitepose.io.report import Section, save_figure, table_html
-from sitepose.lidar.plots import snapshot_figure
 from sitepose.lidar.workspace import process_update
+from sitepose.viz.lidar import snapshot_figure
 
 
 def demo_section(out_dir: Path, rng: np.random.Generator) -> Section:
