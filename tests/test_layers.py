@@ -101,6 +101,10 @@ def check_module(module: str, source: str, is_package: bool = False) -> list[str
                 where = "at module level" if at_top else "in a function"
                 problems.append(f"{module}:{line}: imports {name} {where}; core imports only NumPy/SciPy "
                                 f"(and {', '.join(sorted(CORE_LAZY))} inside a function)")
+    for node in ast.walk(ast.parse(source)):  # a string import would bypass the table
+        if isinstance(node, ast.Call) and getattr(node.func, "attr", getattr(node.func, "id", "")) in (
+                "import_module", "__import__"):
+            problems.append(f"{module}:{node.lineno}: imports a module by name at run time; import it instead")
     return problems
 
 
@@ -132,6 +136,7 @@ def test_every_module_keeps_to_its_layer():
     ("sitepose.io.new", "from sitepose.markers.rig import Rig\n", "layer markers"),
     ("sitepose.studies.new", "from sitepose.cli.main import app\n", "layer cli"),
     ("sitepose.newpkg.mod", "import numpy\n", "in no layer"),
+    ("sitepose.cli.new", "import importlib\nimportlib.import_module('sitepose.demo.lidar')\n", "by name at run time"),
 ])
 def test_checker_catches_a_planted_forbidden_import(module, source, expected):
     problems = check_module(module, source)
