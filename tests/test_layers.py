@@ -35,8 +35,7 @@ LAYERS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
 CORE_THIRD_PARTY = {"numpy", "scipy"}
 CORE_LAZY = {"cv2"}  # distortion (core.camera)
 # Known exception, removed at merge: YAML/pydantic loading moves from core into io on the `reliability` branch.
-CORE_EXCEPTIONS = {"sitepose.core.config": {"yaml", "pydantic", "typing_extensions"},
-                   "sitepose.core.machines": {"yaml", "pydantic"}}
+CORE_EXCEPTIONS = {"sitepose.core.config": {"yaml", "pydantic"}, "sitepose.core.machines": {"yaml", "pydantic"}}
 
 
 def layer_of(module: str) -> str | None:
@@ -200,9 +199,17 @@ def test_core_imports_numpy_scipy_only():
     assert _loaded_after("import " + ", ".join(mods), HEAVY + ("yaml", "pydantic")) == []
 
 
-def test_core_machine_loading_stays_free_of_frameworks():
-    # core.machines/core.config still load YAML with pydantic (the known exception above), nothing heavier.
-    assert _loaded_after("import sitepose.core.machines, sitepose.core.config", HEAVY) == []
+def test_core_exceptions_are_still_needed():
+    # Each exception names a module that exists and still imports what it is excused for: once the loading has
+    # moved to io, this fails until the exception is removed.
+    modules = {m: (p, pkg) for m, p, pkg in all_modules()}
+    for module, excused in CORE_EXCEPTIONS.items():
+        assert module in modules, f"{module}: gone; remove it from CORE_EXCEPTIONS"
+        p, pkg = modules[module]
+        used = {name.partition(".")[0] for name, _, _ in imports_of(p.read_text(), module, pkg)}
+        assert used & excused, f"{module}: imports none of {sorted(excused)}; remove it from CORE_EXCEPTIONS"
+    # ...and loads nothing heavier than YAML and pydantic.
+    assert _loaded_after("import " + ", ".join(CORE_EXCEPTIONS), HEAVY) == []
 
 
 def test_score_reba_is_light():
