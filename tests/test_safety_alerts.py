@@ -31,11 +31,11 @@ def lidar_update(t, swing_deg=0.0, boom=0.0, stick_rel=0.0, bucket_rel=0.0, v1=T
     names = ("boom_deg", "arm_deg", "bucket_deg") if v1 else ("boom_abs_deg", "stick_rel_deg", "bucket_rel_deg")
     e = {"id": 0, "base_m": list(base), "track_yaw_deg": 0.0, "swing_deg": swing_deg,
          names[0]: boom, names[1]: stick_rel, names[2]: bucket_rel, "reason": None}
-    return {"update": int(round(t * HZ)), "t_s": t, "clock": "stream", "excavators": [e]}
+    return {"update": int(t * HZ + 0.5), "t_s": t, "clock": "stream", "excavators": [e]}
 
 
 def worker_rec(t, joints, person=0):
-    return {"frame": int(round(t * 30)), "t_s": t, "clock": "stream", "person": person, "status": "ok",
+    return {"frame": int(t * 30 + 0.5), "t_s": t, "clock": "stream", "person": person, "status": "ok",
             "xyz_m": joints.tolist()}
 
 

@@ -43,8 +43,9 @@ def alert_stream(machine_records: Iterable[dict], worker_records: Iterable[dict]
         t_s = states[0].t_s if states else rec.get("t_s")
         clock = rec.get("clock")
         if clock is not None and clocks - {None} and clock not in clocks:
-            raise InputError(f"machines: record {n}: clock {clock!r} differs from the workers' {sorted(clocks - {None})}"
-                             "; both streams need the same clock")
+            theirs = sorted(clocks - {None})
+            raise InputError(f"machines: record {n}: clock {clock!r} differs from the workers' {theirs}; "
+                             "both streams need the same clock")
         near = list(workers.nearest(t_s, th.join_tolerance_s)) if t_s is not None else []
         stats["joined"] += len(near)
         stats["unjoined"] += int(not near)
