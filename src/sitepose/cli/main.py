@@ -5,7 +5,7 @@ from __future__ import annotations
 import typer
 
 from sitepose import __version__
-from sitepose.cli import demo, ergo, keypoints, machine, markers, safety, scan, synth
+from sitepose.cli import demo, ergo, keypoints, machine, markers, safety, scan, synth, view
 from sitepose.cli._common import new_app
 
 app = new_app("Pose of excavators and workers on construction sites: markers, images, LiDAR, ergonomics.")
@@ -17,6 +17,7 @@ app.add_typer(synth.app, name="synth", help="Synthetic data with exact truth: im
 app.add_typer(machine.app, name="machine", help="The shared excavator model: presets, kinematics, error budget.")
 app.command("demo")(demo.demo)
 app.command("safety")(safety.safety)
+app.command("view")(view.view)
 
 
 def _version(value: bool) -> None:

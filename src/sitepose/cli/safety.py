@@ -10,19 +10,20 @@ from sitepose.errors import InputError
 
 
 def geometry_lookup(default: str | None = None):
-    """Machine name (preset or YAML; None: ``default``, else the stage's own default) -> geometry, cached."""
+    """(machine name or None, stage) -> geometry, cached: the name, else ``default``, else the stage's own default
+    (LiDAR: its shipped small excavator; markers and keypoints: midsize-20t)."""
     from functools import cache
 
     from sitepose.core.machines import load_machine
 
     @cache
-    def get(name: str | None):
+    def get(name: str | None, kind: str | None = None):
         name = name or default
-        if name is None:
+        if name is None and kind == "lidar":
             from sitepose.lidar.machine_model import default_machine
 
             return default_machine()
-        return load_machine(name)
+        return load_machine(name or "midsize-20t")
 
     return get
 
@@ -71,8 +72,6 @@ def safety(
     if wrec and not any("xyz_m" in r for r in wrec):
         raise InputError(f"{workers}: xyz_m: no worker joints in the stream (use ergo video's poses.jsonl)")
     default = machine or (s.machines[0].machine if kind == "markers" and s.machines else None)
-    if default is None and kind != "lidar":
-        default = "midsize-20t"
     stats: dict = {}
     counts: dict = {}
     with JsonlWriter(out, fsync=False) as w, progress(transient=True) as bar:

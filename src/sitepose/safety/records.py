@@ -158,7 +158,7 @@ def machine_states(rec: dict, warner: V1Warner, geometry_for, placements: dict |
     Parameters
     ----------
     rec : a record of ``markers track``, ``scan process`` (one update) or ``keypoints predict``.
-    geometry_for : callable machine name (or None: the stage's default) -> MachineGeometry.
+    geometry_for : callable (machine name or None, stage kind) -> MachineGeometry (None: the stage's default).
     placements : ``{id: MachinePlacement}`` for marker records (angles only); the first is used by default.
     world_from_source : 4x4 applied to LiDAR and keypoint positions (identity when None).
     """
@@ -175,7 +175,7 @@ def machine_states(rec: dict, warner: V1Warner, geometry_for, placements: dict |
         r = warner.v2(rec, "markers")
         places = placements or {}
         pl = next(iter(places.values()), None)
-        geom = geometry_for(pl.machine if pl else None)
+        geom = geometry_for(pl.machine if pl else None, "markers")
         base = np.asarray(pl.base_m if pl else [0.0, 0, 0], float)
         yaw = np.radians(pl.heading_deg) if pl else 0.0
         swing = np.radians(pl.swing_deg) if pl else 0.0
@@ -197,7 +197,7 @@ def machine_states(rec: dict, warner: V1Warner, geometry_for, placements: dict |
             base = e2.get("base_m")
             reason = e2.get("reason") or (None if None not in vals and base and None not in base
                                           else "no pose in the record")
-            geom = geometry_for(e2.get("machine"))
+            geom = geometry_for(e2.get("machine"), "lidar")
             if reason:
                 out.append(MachineState("lidar", str(e2.get("id", len(out))), t_s, clock, geom, np.zeros(3), 0.0,
                                         None, rec, reason))
@@ -210,7 +210,7 @@ def machine_states(rec: dict, warner: V1Warner, geometry_for, placements: dict |
             fit = warner.v2(m.get("fit") or {}, "keypoints")
             vals = [_num(fit.get(k)) for k in ("heading_deg", "boom_abs_deg", "stick_rel_deg", "bucket_rel_deg")]
             pos = fit.get("position_m")
-            geom = geometry_for(None)
+            geom = geometry_for(None, "keypoints")
             if fit.get("reason") or None in vals or not pos or fit.get("success") is False:
                 out.append(MachineState("keypoints", str(i), t_s, clock, geom, np.zeros(3), 0.0, None, rec,
                                         fit.get("reason") or "no 3D fit (keypoints predict --camera)"))
