@@ -13,7 +13,7 @@ from sitepose.errors import InputError
 from sitepose.safety.site import SiteFile
 from sitepose.view.hub import Hub
 from sitepose.view.server import make_app
-from sitepose.view.sources import Feed, SourceSpec  # noqa: F401  (SourceSpec: the runner's input)
+from sitepose.view.sources import Feed, SourceSpec
 
 __all__ = ["ViewRunner", "is_loopback", "needs_token"]
 

@@ -28,7 +28,7 @@ def worst_part(side: dict, maxima: dict) -> dict | None:
     parts = [(side[k] / m, k) for k, m in maxima.items() if isinstance(side.get(k), int | float)]
     if not parts:
         return None
-    share, name = max(parts, key=lambda p: p[0])
+    _, name = max(parts, key=lambda p: p[0])
     return {"part": name, "score": side[name], "max": maxima[name]}
 
 

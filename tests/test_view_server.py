@@ -1,0 +1,336 @@
+"""The view's server: token, paths, socket messages, followers, messages from the stages' records."""
+
+import asyncio
+import base64
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from aiohttp import WSMsgType
+from aiohttp.test_utils import TestClient, TestServer
+
+from sitepose.cli.safety import geometry_lookup
+from sitepose.errors import InputError
+from sitepose.safety.records import V1Warner
+from sitepose.safety.site import SiteFile
+from sitepose.view.app import ViewRunner, needs_token
+from sitepose.view.follow import FolderFollower, JsonDocFollower, JsonlFollower
+from sitepose.view.hub import Hub
+from sitepose.view.messages import decimate, messages_for, points_message, worst_part
+from sitepose.view.server import make_app
+from sitepose.view.sources import Feed, SourceSpec, read_cloud
+
+TOKEN = "t0ken-for-the-tests-1234"
+GEOM = geometry_lookup("midsize-20t")
+REAL_PLY = Path("/work/shared/data/icp_pair/target.ply")
+
+
+def run(coro):
+    return asyncio.run(coro)
+
+
+async def _client(token=TOKEN, feed=None, sources=None):
+    hub = Hub()
+    client = TestClient(TestServer(make_app(hub, feed, token, sources)))
+    await client.start_server()
+    return hub, client
+
+
+def test_without_the_token_everything_is_401():
+    async def go():
+        _, c = await _client()
+        try:
+            for path in ("/", "/static/view.js", "/static/index.html", "/api/state", "/ws", "/frame/x",
+                         "/?token=wrong-token-of-the-same-len"):
+                r = await c.get(path)
+                assert r.status == 401, path
+                assert "token" in await r.text()
+            r = await c.get("/?token=" + TOKEN)
+            assert r.status == 200 and "sitepose view" in await r.text()
+            # the page's cookie then carries the token for its own files and socket
+            assert (await c.get("/static/view.js")).status == 200
+            ws = await c.ws_connect("/ws")
+            hello = json.loads((await ws.receive()).data)
+            assert hello["type"] == "hello"
+            await ws.close()
+        finally:
+            await c.close()
+        _, c = await _client()
+        try:
+            r = await c.get("/api/state", headers={"Authorization": f"Bearer {TOKEN}"})
+            assert r.status == 200
+            r = await c.get("/static/view.js", headers={"Authorization": "Bearer nope"})
+            assert r.status == 401
+        finally:
+            await c.close()
+
+    run(go())
+
+
+@pytest.mark.parametrize("path", ["/static/../../../etc/passwd", "/static/%2e%2e%2f%2e%2e%2fetc%2fpasswd",
+                                  "/static/..%2fserver.py", "/static/server.py", "/static/%2fetc%2fpasswd",
+                                  "/frame/..%2f..%2fetc%2fpasswd", "/frame/nosuch", "/etc/passwd",
+                                  "/static/", "/../pyproject.toml"])
+def test_nothing_outside_its_own_files(path):
+    async def go():
+        _, c = await _client(token=None, sources={"cam": SourceSpec("cam", None)})
+        try:
+            r = await c.get(path, params={"token": TOKEN})
+            assert r.status == 404, (path, r.status)
+            assert "root:" not in await r.text()
+        finally:
+            await c.close()
+
+    run(go())
+
+
+def test_malformed_socket_messages_get_an_error_and_the_socket_lives():
+    async def go():
+        hub, c = await _client(token=None)
+        try:
+            ws = await c.ws_connect("/ws")
+            assert json.loads((await ws.receive()).data)["type"] == "hello"
+            for bad in ("not json", json.dumps([1, 2]), json.dumps({"op": "rm -rf /"}), json.dumps({"x": 1})):
+                await ws.send_str(bad)
+                reply = json.loads((await ws.receive()).data)
+                assert reply["type"] == "error" and "malformed" in reply["error"]
+            await ws.send_bytes(b"\x00\x01")
+            assert json.loads((await ws.receive()).data)["error"] == "expected a JSON text message"
+            await ws.send_str(json.dumps({"op": "ping"}))
+            assert json.loads((await ws.receive()).data) == {"type": "ack", "op": "ping"}
+            hub.publish({"type": "arm", "source": "s", "machine": "0", "t_s": 1.0, "boom_abs_deg": 12.5})
+            m = json.loads((await ws.receive()).data)
+            assert m["type"] == "arm" and m["boom_abs_deg"] == 12.5
+            await ws.send_str("x" * 10000)  # over the message size limit: the server closes this socket only
+            msg = await ws.receive()
+            assert msg.type in (WSMsgType.CLOSE, WSMsgType.CLOSED, WSMsgType.CLOSING)
+            ws2 = await c.ws_connect("/ws")
+            assert json.loads((await ws2.receive()).data)["type"] == "hello"
+            await ws2.close()
+        finally:
+            await c.close()
+
+    run(go())
+
+
+def test_socket_from_another_origin_is_refused():
+    async def go():
+        _, c = await _client(token=None)
+        try:
+            r = await c.get("/ws", headers={"Origin": "http://evil.example", "Connection": "Upgrade",
+                                            "Upgrade": "websocket", "Sec-WebSocket-Version": "13",
+                                            "Sec-WebSocket-Key": base64.b64encode(b"0123456789abcdef").decode()})
+            assert r.status == 403
+        finally:
+            await c.close()
+
+    run(go())
+
+
+def test_token_rules():
+    assert needs_token("127.0.0.1", None) is None
+    assert needs_token("::1", None) is None
+    tok = needs_token("0.0.0.0", None)
+    assert tok and len(tok) >= 16 and needs_token("0.0.0.0", None) != tok
+    assert needs_token("192.168.1.5", TOKEN) == TOKEN
+    with pytest.raises(InputError, match="at least 16 characters"):
+        needs_token("0.0.0.0", "short")
+
+
+def test_non_loopback_bind_without_token_serves_only_401(tmp_path):
+    async def go():
+        tok = needs_token("0.0.0.0", None)
+        r = ViewRunner([SourceSpec("a", str(tmp_path / "a.jsonl"))], SiteFile(), GEOM, host="0.0.0.0", port=0,
+                       token=tok)
+        port = await r.start()
+        from aiohttp import ClientSession
+
+        try:
+            async with ClientSession() as s:
+                for path in ("/", "/static/view.js", "/ws", "/api/state"):
+                    async with s.get(f"http://127.0.0.1:{port}{path}") as resp:
+                        assert resp.status == 401
+                async with s.get(f"http://127.0.0.1:{port}/api/state?token={tok}") as resp:
+                    assert resp.status == 200
+        finally:
+            await r.stop()
+
+    run(go())
+
+
+def test_jsonl_follower_waits_for_whole_lines_and_restarts_on_truncation(tmp_path):
+    p = tmp_path / "s.jsonl"
+    f = JsonlFollower(p)
+    assert f.poll() == []
+    p.write_text('{"a": 1}\n{"a": 2')
+    assert f.poll() == [{"a": 1}]
+    with open(p, "a") as fh:
+        fh.write('}\nnot json\n{"a": 3}\n')
+    assert f.poll() == [{"a": 2}, {"a": 3}]
+    assert len(f.errors) == 1 and "line 3" in f.errors[0]
+    p.write_text('{"a": 9}\n')  # rewritten shorter: start over
+    assert f.poll() == [{"a": 9}]
+
+
+def test_json_doc_follower_gives_only_new_updates(tmp_path):
+    p = tmp_path / "scan.json"
+    f = JsonDocFollower(p)
+    p.write_text(json.dumps({"updates": [{"update": 0}]}))
+    assert f.poll() == [{"update": 0}]
+    assert f.poll() == []
+    p.write_text(json.dumps({"updates": [{"update": 0}, {"update": 1}, {"update": 2}]}))
+    assert f.poll() == [{"update": 1}, {"update": 2}]
+    p.write_text("{torn")
+    assert f.poll() == [] and f.errors
+
+
+def test_folder_follower_newest_complete_file(tmp_path):
+    f = FolderFollower(tmp_path, (".png",))
+    assert f.poll() == []
+    (tmp_path / "000001.png").write_bytes(b"1")
+    (tmp_path / ".000002.png.tmp").write_bytes(b"partial")
+    (tmp_path / "000000.png").write_bytes(b"0")
+    assert [p.name for p in f.poll()] == ["000001.png"]
+    assert f.poll() == []
+    (tmp_path / "000002.png").write_bytes(b"2")
+    assert [p.name for p in f.poll()] == ["000002.png"]
+
+
+def test_v1_and_v2_lidar_records_give_the_same_arm():
+    e = {"id": 0, "base_m": [1.0, 2.0, 0.0], "track_yaw_deg": 10.0, "swing_deg": 40.0, "reason": None}
+    v1 = {"update": 0, "excavators": [{**e, "boom_deg": 30.0, "arm_deg": -80.0, "bucket_deg": -40.0,
+                                       "end_effector_m": [0, 0, 0]}]}
+    v2 = {"update": 0, "t_s": 5.0, "clock": "epoch",
+          "excavators": [{**e, "boom_abs_deg": 30.0, "stick_rel_deg": -80.0, "bucket_rel_deg": -40.0}]}
+    warnings = []
+    w1 = V1Warner("scan.json", warnings)
+    a1 = messages_for(v1, "scan", w1, GEOM)[0]
+    a1b = messages_for(v1, "scan", w1, GEOM)[0]
+    a2 = messages_for(v2, "scan", V1Warner("scan2.jsonl", warnings), GEOM)[0]
+    assert len(warnings) == 4  # four v1 names, once per file however many records; none for v2
+    for k in ("swing_deg", "boom_abs_deg", "stick_abs_deg", "bucket_abs_deg", "stick_rel_deg", "tip_m"):
+        assert a1[k] == a2[k] == a1b[k]
+    assert a2["stick_abs_deg"] == pytest.approx(-50.0) and a2["bucket_abs_deg"] == pytest.approx(-90.0)
+    assert a2["swing_deg"] == pytest.approx(40.0)
+
+
+def test_markers_record_v1_and_v2():
+    warn = []
+    v1 = {"frame": 3, "t_s": 0.1, "boom_deg": 20.0, "stick_deg": -40.0, "bucket_deg": -100.0, "quality": "good",
+          "tip_height_m": 1.234, "tip_depth_m": -0.5}
+    m = messages_for(v1, "arm", V1Warner("t.jsonl", warn), GEOM)[0]
+    assert m["boom_abs_deg"] == 20.0 and m["stick_rel_deg"] == pytest.approx(-60.0)
+    assert m["tip_height_m"] == 1.234 and m["tip_depth_m"] == -0.5 and len(warn) == 3
+    bad = {"frame": 4, "t_s": 0.2, "boom_abs_deg": None, "stick_abs_deg": -40.0, "bucket_abs_deg": None}
+    m = messages_for(bad, "arm", V1Warner("t.jsonl", warn), GEOM)[0]
+    assert m["reason"] == "no angle for boom, bucket" and "boom_abs_deg" not in m
+
+
+def test_worst_part_is_the_largest_share_of_its_maximum():
+    reba = {"trunk": 4, "neck": 2, "legs": 2, "upper_arm": 3, "lower_arm": 1, "wrist": 3}
+    from sitepose.view.messages import REBA_PARTS
+
+    assert worst_part(reba, REBA_PARTS) == {"part": "wrist", "score": 3, "max": 3}
+    assert worst_part({}, REBA_PARTS) is None
+
+
+def test_decimation_and_points_message_roundtrip():
+    rng = np.random.default_rng(0)
+    p = rng.normal(size=(300_000, 3)).astype(np.float32)
+    p[5] = np.nan
+    d, _ = decimate(p, 20000)
+    assert len(d) == 20000 and np.isfinite(d).all()
+    assert np.array_equal(d, decimate(p, 20000)[0])
+    m = points_message("s", 1.0, p, 20000)
+    xyz = np.frombuffer(base64.b64decode(m["xyz"]), "<f4").reshape(-1, 3)
+    rgb = np.frombuffer(base64.b64decode(m["rgb"]), np.uint8).reshape(-1, 3)
+    assert m["n_total"] == 300_000 and m["n"] == 20000 and np.array_equal(xyz, d) and len(rgb) == 20000
+
+
+@pytest.mark.skipif(not REAL_PLY.exists(), reason="the shared real 32-beam scan is not on this machine")
+def test_real_scan_cloud_through_the_view():
+    # a real outdoor 32-beam scan (small_gicp's test data) read by the view's cloud path and decimated
+    p, c = read_cloud(REAL_PLY)
+    assert p.shape[1] == 3 and len(p) > 60000 and c is None
+    m = points_message("lidar", None, p, 10000)
+    xyz = np.frombuffer(base64.b64decode(m["xyz"]), "<f4").reshape(-1, 3)
+    fin = p[np.isfinite(p).all(1)]
+    # an even stride keeps the cloud's extent (within 2 % of its size) and median
+    span = fin.max(0) - fin.min(0)
+    assert np.all(np.abs(xyz.min(0) - fin.min(0)) < 0.02 * span + 0.5)
+    assert np.all(np.abs(np.median(xyz, 0) - np.median(fin, 0)) < 0.02 * span)
+
+
+def test_segmented_ply_read_with_its_colours(tmp_path):
+    from sitepose.lidar.io import SEGMENT_COLOURS, write_segmented_ply
+
+    pts = np.arange(30, dtype=float).reshape(10, 3)
+    seg = np.arange(10) % 5
+    write_segmented_ply(tmp_path / "u.ply", pts, seg)
+    p, c = read_cloud(tmp_path / "u.ply")
+    assert np.allclose(p, pts) and np.array_equal(c, SEGMENT_COLOURS[seg])
+
+
+def test_live_follow_pushes_an_appended_record(tmp_path):
+    out = tmp_path / "track.jsonl"
+    out.write_text(json.dumps({"frame": 0, "t_s": 0.0, "boom_abs_deg": 10.0, "stick_abs_deg": -30.0,
+                               "bucket_abs_deg": -90.0}) + "\n")
+
+    async def go():
+        r = ViewRunner([SourceSpec("arm", str(out))], SiteFile(), GEOM, port=0)
+        port = await r.start()
+        from aiohttp import ClientSession
+
+        try:
+            async with ClientSession() as s, s.ws_connect(f"http://127.0.0.1:{port}/ws") as ws:
+                seen = []
+                with open(out, "a") as fh:
+                    fh.write(json.dumps({"frame": 1, "t_s": 0.1, "boom_abs_deg": 11.5, "stick_abs_deg": -31.0,
+                                         "bucket_abs_deg": -91.0}) + "\n")
+                while not any(m.get("type") == "arm" and m.get("boom_abs_deg") == 11.5 for m in seen):
+                    seen.append(json.loads((await asyncio.wait_for(ws.receive(), 10)).data))
+                arm = next(m for m in seen if m.get("boom_abs_deg") == 11.5)
+                assert arm["stick_rel_deg"] == pytest.approx(-42.5) and arm["source"] == "arm"
+                hello = next(m for m in seen if m["type"] == "hello")
+                assert hello["sources"][0]["name"] == "arm"
+        finally:
+            await r.stop()
+
+    run(go())
+
+
+def test_stepped_replay_emits_one_record_per_step(tmp_path):
+    out = tmp_path / "track.jsonl"
+    out.write_text("".join(json.dumps({"frame": i, "t_s": i / 30, "boom_abs_deg": float(i), "stick_abs_deg": -30.0,
+                                       "bucket_abs_deg": -90.0}) + "\n" for i in range(3)))
+
+    async def go():
+        hub = Hub()
+        feed = Feed(hub, SiteFile(), GEOM)
+        task = asyncio.create_task(feed.replay(SourceSpec("arm", str(out)), 1.0, stepped=True))
+        await asyncio.sleep(0.05)
+        assert hub.published == 0
+        for i in range(3):
+            feed.step_event.set()
+            await asyncio.sleep(0.05)
+            assert json.loads(hub.latest[("arm", "arm", "machine", None)])["boom_abs_deg"] == i
+        await asyncio.wait_for(task, 5)
+
+    run(go())
+
+
+def test_site_command_failure_is_the_sources_health(tmp_path):
+    async def go():
+        hub = Hub()
+        feed = Feed(hub, SiteFile(), GEOM)
+        spec = SourceSpec("bad", str(tmp_path / "x.jsonl"),
+                          command=["python3", "-c", "import sys; print('boom: no camera'); sys.exit(3)"])
+        await asyncio.wait_for(feed.run_command(spec, tmp_path / "logs"), 20)
+        h = hub.health["bad"].to_dict()
+        assert h["process"] == "exited 3" and h["last_reason"] == "command exited with 3: boom: no camera"
+        spec = SourceSpec("missing", None, command=["/nonexistent/sitepose-stage"])
+        await feed.run_command(spec, tmp_path / "logs")
+        assert hub.health["missing"].process == "failed to start"
+
+    run(go())
