@@ -69,7 +69,7 @@ class ViewRunner:
         for s in self.specs:
             if s.command:
                 self._tasks.append(asyncio.create_task(self.feed.run_command(s, self.log_dir)))
-            if self.replay and s.out:
+            if (self.replay if s.replay is None else s.replay) and s.out:
                 self._tasks.append(asyncio.create_task(self.feed.replay(s, self.speed, self.stepped)))
                 if s.points or s.frames:
                     self._tasks.append(asyncio.create_task(self.feed.follow(s, records=False)))

@@ -35,6 +35,7 @@ class SourceSpec:
     frames: str | None = None
     command: list[str] | None = None
     machine: str | None = None
+    replay: bool | None = None  # None: as the runner says
     frame_path: Path | None = field(default=None, repr=False)
 
 
