@@ -102,6 +102,10 @@ def test_malformed_socket_messages_get_an_error_and_the_socket_lives():
             hub.publish({"type": "arm", "source": "s", "machine": "0", "t_s": 1.0, "boom_abs_deg": 12.5})
             m = json.loads((await ws.receive()).data)
             assert m["type"] == "arm" and m["boom_abs_deg"] == 12.5
+            hub.publish_points(*points_message("s", None, np.ones((10, 3)), 100))
+            m = json.loads((await ws.receive()).data)
+            b = await ws.receive()
+            assert m["type"] == "points" and b.type == WSMsgType.BINARY and len(b.data) == m["bytes"] == 150
             await ws.send_str("x" * 10000)  # over the message size limit: the server closes this socket only
             msg = await ws.receive()
             assert msg.type in (WSMsgType.CLOSE, WSMsgType.CLOSED, WSMsgType.CLOSING)
@@ -242,10 +246,11 @@ def test_decimation_and_points_message_roundtrip():
     d, _ = decimate(p, 20000)
     assert len(d) == 20000 and np.isfinite(d).all()
     assert np.array_equal(d, decimate(p, 20000)[0])
-    m = points_message("s", 1.0, p, 20000)
-    xyz = np.frombuffer(base64.b64decode(m["xyz"]), "<f4").reshape(-1, 3)
-    rgb = np.frombuffer(base64.b64decode(m["rgb"]), np.uint8).reshape(-1, 3)
-    assert m["n_total"] == 300_000 and m["n"] == 20000 and np.array_equal(xyz, d) and len(rgb) == 20000
+    m, payload = points_message("s", 1.0, p, 20000)
+    xyz = np.frombuffer(payload[:12 * 20000], "<f4").reshape(-1, 3)
+    rgb = np.frombuffer(payload[12 * 20000:], np.uint8).reshape(-1, 3)
+    assert m["n_total"] == 300_000 and m["n"] == 20000 and m["bytes"] == len(payload) == 15 * 20000
+    assert np.array_equal(xyz, d) and len(rgb) == 20000
 
 
 @pytest.mark.skipif(not REAL_PLY.exists(), reason="the shared real 32-beam scan is not on this machine")
@@ -253,8 +258,8 @@ def test_real_scan_cloud_through_the_view():
     # a real outdoor 32-beam scan (small_gicp's test data) read by the view's cloud path and decimated
     p, c = read_cloud(REAL_PLY)
     assert p.shape[1] == 3 and len(p) > 60000 and c is None
-    m = points_message("lidar", None, p, 10000)
-    xyz = np.frombuffer(base64.b64decode(m["xyz"]), "<f4").reshape(-1, 3)
+    m, payload = points_message("lidar", None, p, 10000)
+    xyz = np.frombuffer(payload[:12 * m["n"]], "<f4").reshape(-1, 3)
     fin = p[np.isfinite(p).all(1)]
     # an even stride keeps the cloud's extent (within 2 % of its size) and median
     span = fin.max(0) - fin.min(0)
@@ -289,7 +294,11 @@ def test_live_follow_pushes_an_appended_record(tmp_path):
                     fh.write(json.dumps({"frame": 1, "t_s": 0.1, "boom_abs_deg": 11.5, "stick_abs_deg": -31.0,
                                          "bucket_abs_deg": -91.0}) + "\n")
                 while not any(m.get("type") == "arm" and m.get("boom_abs_deg") == 11.5 for m in seen):
-                    seen.append(json.loads((await asyncio.wait_for(ws.receive(), 10)).data))
+                    msg = await asyncio.wait_for(ws.receive(), 10)
+                    if msg.type != WSMsgType.TEXT:
+                        continue
+                    d = json.loads(msg.data)  # one message, or a batch of those queued meanwhile
+                    seen.extend(d if isinstance(d, list) else [d])
                 arm = next(m for m in seen if m.get("boom_abs_deg") == 11.5)
                 assert arm["stick_rel_deg"] == pytest.approx(-42.5) and arm["source"] == "arm"
                 hello = next(m for m in seen if m["type"] == "hello")

@@ -59,7 +59,7 @@ class Hub:
         self.site = site or {}
         self.queue_size = queue_size
         self.clients: set[asyncio.Queue] = set()
-        self.latest: dict[tuple, str] = {}
+        self.latest: dict[tuple, str | tuple[str, bytes]] = {}
         self.arm_history: dict[tuple, deque] = {}
         self.alerts: deque[str] = deque(maxlen=200)
         self.health: dict[str, Health] = {}
@@ -93,13 +93,20 @@ class Hub:
             t = msg.get("t_s")
             while h and isinstance(t, int | float) and h[0]["t_s"] is not None and t - h[0]["t_s"] > self.history_s:
                 h.popleft()
-        self._push(text, droppable=typ == "points")
+        self._push(text, droppable=False)
+
+    def publish_points(self, msg: dict, payload: bytes) -> None:
+        """A cloud: its message, then its payload as one binary frame (queued together, dropped together)."""
+        item = (json.dumps(jsonable({**msg, "sent_wall_s": time.time()}), allow_nan=False), payload)
+        self.published += 1
+        self.latest[self._key(msg)] = item
+        self._push(item, droppable=True)
 
     def publish_health(self) -> None:
         self._push(json.dumps({"type": "health", "sources": [h.to_dict() for h in self.health.values()],
                                "wall_s": time.time()}), droppable=True)
 
-    def _push(self, text: str, droppable: bool) -> None:
+    def _push(self, text, droppable: bool) -> None:
         for q in list(self.clients):
             if q.full():
                 if droppable:  # a slow client loses a cloud or a health line, never a record
@@ -112,7 +119,7 @@ class Hub:
                     pass
             q.put_nowait(text)
 
-    def snapshot(self) -> list[str]:
+    def snapshot(self) -> list:
         """Messages that bring a new client up to date: site, history, latest of each kind, recent alerts."""
         hello = {"type": "hello", "site": self.site, "history_s": self.history_s,
                  "history": [{"source": k[0], "machine": k[1], "rows": list(v)} for k, v in self.arm_history.items()],

@@ -1,14 +1,12 @@
 """Stage records -> the page's messages (pure functions on dicts and arrays).
 
 Message types: ``arm`` (one machine's contract-v2 angles and tip), ``scene`` (3D: machines' links, targets,
-d1/d2/d3 segments, workers' skeletons), ``points`` (a decimated cloud, base64 float32 xyz + uint8 rgb),
+d1/d2/d3 segments, workers' skeletons), ``points`` (a decimated cloud; its float32 xyz + uint8 rgb follow as a binary frame),
 ``worker`` (REBA/RULA band and worst body part), ``alert`` (a ``sitepose safety`` record) and ``camera``
 (the newest overlay image of a source). Records follow output contract v2; v1 names are read with one warning.
 """
 
 from __future__ import annotations
-
-import base64
 
 import numpy as np
 
@@ -135,8 +133,10 @@ def decimate(points_m, max_points: int, colours=None) -> tuple[np.ndarray, np.nd
     return p[keep], c
 
 
-def points_message(source: str, t_s, points_m, max_points: int, colours=None, segments=None) -> dict:
-    """A ``points`` message: the decimated cloud as base64 float32 xyz and uint8 rgb (by segment if given)."""
+def points_message(source: str, t_s, points_m, max_points: int, colours=None, segments=None) -> tuple[dict, bytes]:
+    """A ``points`` message and its binary payload: the decimated cloud as little-endian float32 xyz (n, 3)
+    followed by uint8 rgb (n, 3) (by segment if given, else by height). Sent as a binary WebSocket frame right
+    after the message: no base64 to decode in the page."""
     n_total = len(points_m)
     if colours is None and segments is not None:
         colours = SEGMENT_RGB[np.clip(np.asarray(segments, int), 0, len(SEGMENT_RGB) - 1)]
@@ -146,6 +146,6 @@ def points_message(source: str, t_s, points_m, max_points: int, colours=None, se
         lo, hi = (np.percentile(z, [2, 98]) if len(z) else (0.0, 1.0))
         f = np.clip((z - lo) / max(hi - lo, 1e-6), 0, 1)
         c = np.stack([60 + 195 * f, 120 + 80 * (1 - np.abs(2 * f - 1)), 255 - 195 * f], 1).astype(np.uint8)
+    payload = np.ascontiguousarray(p, "<f4").tobytes() + np.ascontiguousarray(c, np.uint8).tobytes()
     return {"type": "points", "source": source, "t_s": t_s, "n_total": int(n_total), "n": len(p),
-            "xyz": base64.b64encode(np.ascontiguousarray(p, "<f4").tobytes()).decode(),
-            "rgb": base64.b64encode(np.ascontiguousarray(c).tobytes()).decode()}
+            "bytes": len(payload)}, payload

@@ -27,6 +27,15 @@ _TYPES = {".html": "text/html", ".js": "text/javascript", ".css": "text/css", ".
 _OPS = ("step", "play", "pause", "ping")
 
 
+async def _send(ws: web.WebSocketResponse, item) -> None:
+    """A text message, or a (text, binary payload) pair sent as two frames in order."""
+    if isinstance(item, tuple):
+        await ws.send_str(item[0])
+        await ws.send_bytes(item[1])
+    else:
+        await ws.send_str(item)
+
+
 def _reply(q: asyncio.Queue, text: str) -> None:
     if not q.full():
         q.put_nowait(text)
@@ -96,13 +105,28 @@ def make_app(hub: Hub, feed=None, token: str | None = None, sources: dict | None
         ws = web.WebSocketResponse(heartbeat=20, max_msg_size=4096)
         await ws.prepare(request)
         q = hub.subscribe()
-        for text in hub.snapshot():
-            await ws.send_str(text)
+        for item in hub.snapshot():
+            await _send(ws, item)
         # from here on only the pump writes to the socket; replies go through the client's queue
 
         async def pump():
+            # everything queued while the last send was in flight goes out together: text messages as one JSON
+            # array frame (joined, not re-serialised), each cloud as its message then its binary frame
             while True:
-                await ws.send_str(await q.get())
+                items = [await q.get()]
+                while not q.empty() and len(items) < 500:
+                    items.append(q.get_nowait())
+                texts = []
+                for item in items:
+                    if isinstance(item, tuple):
+                        if texts:
+                            await ws.send_str("[" + ",".join(texts) + "]")
+                            texts = []
+                        await _send(ws, item)
+                    else:
+                        texts.append(item)
+                if texts:
+                    await ws.send_str(texts[0] if len(texts) == 1 else "[" + ",".join(texts) + "]")
 
         sender = asyncio.create_task(pump())
         try:

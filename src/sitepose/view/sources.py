@@ -60,8 +60,9 @@ def read_cloud(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
     return np.asarray(read_points(path))[:, :3], None
 
 
-def read_mcap(path: Path, source: str, max_points: int) -> list[dict]:
-    """Messages of a sitepose MCAP recording (``scan process --record``): its clouds and scene entities."""
+def read_mcap(path: Path, source: str, max_points: int) -> list:
+    """Messages of a sitepose MCAP recording (``scan process --record``): its clouds (message, payload pairs)
+    and scene entities."""
     import base64
 
     try:
@@ -128,6 +129,21 @@ class Feed:
         self._trackers: dict[str, AlertTracker] = {}
         self.step_event = asyncio.Event()
         self.paused = False
+        self._busy: dict[str, bool] = {}
+        self._bg: set[asyncio.Task] = set()
+
+    def _spawn(self, coro, busy_key: str | None = None) -> None:
+        if busy_key is not None:
+            self._busy[busy_key] = True
+        task = asyncio.create_task(coro)
+        self._bg.add(task)
+
+        def done(t):
+            self._bg.discard(t)
+            if busy_key is not None:
+                self._busy[busy_key] = False
+
+        task.add_done_callback(done)
 
     def warner(self, name: str) -> V1Warner:
         if name not in self._warners:
@@ -172,13 +188,19 @@ class Feed:
         except (InputError, ValueError) as exc:
             self.hub.source(spec.name).fail(f"safety: {exc}")
 
-    def cloud(self, spec: SourceSpec, path: Path) -> None:
+    def _cloud_message(self, spec: SourceSpec, path: Path):
+        p, c = read_cloud(path)
+        return points_message(spec.name, None, p, self.max_points, colours=c)
+
+    async def cloud(self, spec: SourceSpec, path: Path) -> None:
+        """Read, decimate and publish one cloud; the reading runs in a worker thread (numpy releases the GIL),
+        so records of the other sources keep flowing while a large cloud is read."""
         try:
-            p, c = read_cloud(path)
+            msg, payload = await asyncio.to_thread(self._cloud_message, spec, path)
         except (InputError, OSError, ValueError) as exc:
             self.hub.source(spec.name).fail(f"{path.name}: {exc}")
             return
-        self.hub.publish({**points_message(spec.name, None, p, self.max_points, colours=c), "file": path.name})
+        self.hub.publish_points({**msg, "file": path.name}, payload)
 
     def frame(self, spec: SourceSpec, path: Path, n: int) -> None:
         spec.frame_path = path
@@ -202,16 +224,16 @@ class Feed:
                             n_frames += 1
                             self.frame(spec, p, n_frames)
                         else:
-                            self.cloud(spec, p)
+                            self._spawn(self.cloud(spec, p))
                 else:
                     for rec in stream.poll():
                         self.record(spec, rec)
                 for e in stream.errors[n_err:]:
                     self.hub.source(spec.name).fail(e)
                 n_err = len(stream.errors)
-            if clouds is not None:
-                for p in clouds.poll():
-                    self.cloud(spec, p)
+            if clouds is not None and not self._busy.get(spec.name):
+                for p in clouds.poll():  # at most one cloud in flight per source: a slow read skips to the newest
+                    self._spawn(self.cloud(spec, p), spec.name)
             if frames is not None:
                 for p in frames.poll():
                     n_frames += 1
@@ -228,7 +250,8 @@ class Feed:
             items = [("rec", r) for r in read_records(path)]
         t_prev, wall_prev = None, time.monotonic()
         for what, item in items:
-            t = item.get("t_s", item.get("t_start_s"))
+            head = item[0] if isinstance(item, tuple) else item
+            t = head.get("t_s", head.get("t_start_s"))
             if stepped:
                 await self.step_event.wait()
                 self.step_event.clear()
@@ -242,6 +265,8 @@ class Feed:
                 t_prev, wall_prev = t, time.monotonic()
             if what == "rec":
                 self.record(spec, item)
+            elif isinstance(item, tuple):
+                self.hub.publish_points(*item)
             else:
                 self.hub.source(spec.name, "lidar").seen(item.get("t_s"))
                 self.hub.publish(item)

@@ -17,7 +17,7 @@ const S = {
   cam: { az: -2.2, el: 0.5, dist: 40, target: [0, 0, 0], fitted: false },
 };
 // exposed for tests and the load benchmark: counts and record-to-page latencies (epoch-clock records)
-window.__view = { messages: 0, arm: 0, points: 0, latencies: [], errors: [], frames: 0 };
+window.__view = { messages: 0, arm: 0, points: 0, latencies: [], draw_ms: [], decode_ms: [], errors: [], frames: 0 };
 
 function fmt(v, nd) { return (v === null || v === undefined || Number.isNaN(v)) ? "—" : Number(v).toFixed(nd); }
 function esc(s) { return String(s).replace(/[&<>"]/g, (c) => ({ "&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;" })[c]); }
@@ -29,7 +29,7 @@ function el(tag, attrs, text) {
 }
 
 // ---------- socket ----------
-let ws = null;
+let ws = null, pendingPoints = null;   // a "points" message is followed by its binary payload
 function connect() {
   const proto = location.protocol === "https:" ? "wss:" : "ws:";
   ws = new WebSocket(`${proto}//${location.host}/ws${location.search}`);
@@ -38,7 +38,14 @@ function connect() {
     $("#conn").textContent = "disconnected"; $("#conn").className = "badge off";
     setTimeout(connect, 1000);
   };
-  ws.onmessage = (ev) => { handle(JSON.parse(ev.data)); };
+  ws.binaryType = "arraybuffer";
+  ws.onmessage = (ev) => {
+    if (typeof ev.data === "string") {
+      const d = JSON.parse(ev.data);
+      if (Array.isArray(d)) d.forEach(handle); else handle(d);
+    }
+    else if (pendingPoints) { onPoints(pendingPoints, ev.data); pendingPoints = null; }
+  };
 }
 function send(op) { if (ws && ws.readyState === 1) ws.send(JSON.stringify({ op })); }
 $("#btn-step").onclick = () => send("step");
@@ -51,7 +58,7 @@ function handle(m) {
     case "hello": onHello(m); break;
     case "arm": onArm(m); break;
     case "scene": onScene(m); break;
-    case "points": onPoints(m); break;
+    case "points": pendingPoints = m; break;
     case "skeleton": S.skeletons.set(`${m.source}:${m.person}`, m); dirty3d(); break;
     case "worker": onWorker(m); break;
     case "alert": onAlert(m); break;
@@ -72,9 +79,43 @@ function onHello(m) {
 // ---------- arm ----------
 const ARM_KEYS = [["swing_deg", 1], ["boom_abs_deg", 2], ["stick_abs_deg", 2], ["bucket_abs_deg", 2],
   ["stick_rel_deg", 2], ["bucket_rel_deg", 2], ["tip_height_m", 3], ["tip_depth_m", 3]];
+// arm rows are written once per animation frame with the newest message of each machine (a burst of records
+// costs one DOM update); every message still goes into the plot history
+const armPending = new Map(), latPending = [];
+let armFrame = false;
 function onArm(m) {
   const key = `${m.source}:${m.machine}`;
   S.arms.set(key, m);
+  armPending.set(key, m);
+  if (!armFrame) { armFrame = true; requestAnimationFrame(flushArms); }
+  if (m.boom_abs_deg !== undefined && m.t_s !== null) {
+    if (!S.history.has(key)) S.history.set(key, []);
+    const h = S.history.get(key);
+    h.push({ t_s: m.t_s, boom_abs_deg: m.boom_abs_deg, stick_abs_deg: m.stick_abs_deg,
+      bucket_abs_deg: m.bucket_abs_deg, tip_height_m: m.tip_height_m });
+    while (h.length && m.t_s - h[0].t_s > S.historyS) h.shift();
+    dirtyPlot();
+  }
+  window.__view.arm++;
+  if (m.clock === "epoch" && typeof m.t_s === "number") {
+    // record-to-page latency: when the DOM holds the value (next flush), and when that frame is painted
+    const L = window.__view.latencies;
+    const e = [m.source, null, null, m.t_s];
+    L.push(e); if (L.length > 5000) L.shift();
+    latPending.push(e);
+  }
+}
+function flushArms() {
+  armFrame = false;
+  const now = Date.now() / 1000;
+  for (const m of armPending.values()) writeArm(m);
+  const done = latPending.splice(0);
+  for (const e of done) e[1] = now - e[3];
+  armPending.clear();
+  requestAnimationFrame(() => { const t = Date.now() / 1000; for (const e of done) e[2] = t - e[3]; });
+}
+function writeArm(m) {
+  const key = `${m.source}:${m.machine}`;
   let row = document.querySelector(`#arm tr[data-arm="${CSS.escape(key)}"]`);
   if (!row) {
     row = el("tr", { "data-arm": key });
@@ -86,19 +127,6 @@ function onArm(m) {
   for (const [k, nd] of ARM_KEYS) row.querySelector(`[data-k="${k}"]`).textContent = fmt(m[k], nd);
   row.querySelector('[data-k="t_s"]').textContent = m.reason ? m.reason : fmt(m.t_s, 2);
   row.title = m.reason || "";
-  if (m.boom_abs_deg !== undefined && m.t_s !== null) {
-    if (!S.history.has(key)) S.history.set(key, []);
-    const h = S.history.get(key);
-    h.push({ t_s: m.t_s, boom_abs_deg: m.boom_abs_deg, stick_abs_deg: m.stick_abs_deg,
-      bucket_abs_deg: m.bucket_abs_deg, tip_height_m: m.tip_height_m });
-    while (h.length && m.t_s - h[0].t_s > S.historyS) h.shift();
-    dirtyPlot();
-  }
-  window.__view.arm++;
-  if (m.clock === "epoch" && typeof m.t_s === "number") {
-    const lat = Date.now() / 1000 - m.t_s;
-    const L = window.__view.latencies; L.push(lat); if (L.length > 5000) L.shift();
-  }
 }
 
 // ---------- plot ----------
@@ -211,13 +239,16 @@ function onCamera(m) {
 }
 
 // ---------- 3D ----------
-function onPoints(m) {
-  const xb = Uint8Array.from(atob(m.xyz), (c) => c.charCodeAt(0));
-  S.points = new Float32Array(xb.buffer);
-  S.rgb = Uint8Array.from(atob(m.rgb), (c) => c.charCodeAt(0));
-  S.nPoints = m.n; S.nTotal = m.n_total;
+function onPoints(m, buf) {
+  const t0 = performance.now();
+  if (buf.byteLength !== m.n * 15) { window.__view.errors.push(`points: ${buf.byteLength} bytes for ${m.n} points`); return; }
+  S.points = new Float32Array(buf, 0, 3 * m.n);
+  const rgb = new Uint8Array(buf, 12 * m.n, 3 * m.n), packed = new Uint32Array(m.n);
+  for (let i = 0; i < m.n; i++) packed[i] = 0xff000000 | (rgb[3 * i + 2] << 16) | (rgb[3 * i + 1] << 8) | rgb[3 * i];
+  S.rgb = packed; S.nPoints = m.n; S.nTotal = m.n_total;
   $("#pts-info").textContent = `${m.source}: ${m.n} of ${m.n_total} points`;
   window.__view.points++;
+  window.__view.decode_ms.push(performance.now() - t0);
   if (!S.cam.fitted) fit();
   dirty3d();
 }
@@ -261,9 +292,14 @@ function viewBasis() {
   return { fwd, right, up, eye };
 }
 
-let sceneDirty = false;
+let sceneDirty = false, imgCache = null;
 function dirty3d() { if (!sceneDirty) { sceneDirty = true; requestAnimationFrame(draw3d); } }
 function draw3d() {
+  const t0 = performance.now();
+  draw3dInner();
+  const D = window.__view.draw_ms; D.push(performance.now() - t0); if (D.length > 2000) D.shift();
+}
+function draw3dInner() {
   sceneDirty = false;
   const c = $("#scene"), g = c.getContext("2d"), W = c.width, H = c.height;
   const { fwd, right, up, eye } = viewBasis();
@@ -275,18 +311,20 @@ function draw3d() {
     return [W / 2 + f * (d0 * right[0] + d1 * right[1] + d2 * right[2]) / z,
       H / 2 - f * (d0 * up[0] + d1 * up[1] + d2 * up[2]) / z, z];
   };
-  const img = g.createImageData(W, H), buf = img.data;
-  for (let i = 0; i < buf.length; i += 4) { buf[i] = 11; buf[i + 1] = 13; buf[i + 2] = 16; buf[i + 3] = 255; }
+  if (!imgCache || imgCache.width !== W || imgCache.height !== H) imgCache = g.createImageData(W, H);
+  const img = imgCache, px = new Uint32Array(img.data.buffer);
+  px.fill(0xff100d0b);   // background rgb(11, 13, 16), little-endian ABGR
   if (S.points) {
     const P = S.points, C = S.rgb, n = S.nPoints;
     const fx = fwd[0], fy = fwd[1], fz = fwd[2], rx = right[0], ry = right[1], rz = right[2], ux = up[0], uy = up[1], uz = up[2];
+    const ex = eye[0], ey = eye[1], ez = eye[2], cx = W / 2, cy = H / 2;
     for (let i = 0; i < n; i++) {
-      const d0 = P[3 * i] - eye[0], d1 = P[3 * i + 1] - eye[1], d2 = P[3 * i + 2] - eye[2];
+      const d0 = P[3 * i] - ex, d1 = P[3 * i + 1] - ey, d2 = P[3 * i + 2] - ez;
       const z = d0 * fx + d1 * fy + d2 * fz; if (z < 0.1) continue;
-      const x = (W / 2 + f * (d0 * rx + d1 * ry + d2 * rz) / z) | 0, y = (H / 2 - f * (d0 * ux + d1 * uy + d2 * uz) / z) | 0;
+      const x = (cx + f * (d0 * rx + d1 * ry + d2 * rz) / z) | 0, y = (cy - f * (d0 * ux + d1 * uy + d2 * uz) / z) | 0;
       if (x < 0 || y < 0 || x >= W - 1 || y >= H - 1) continue;
-      const r = C[3 * i], gg = C[3 * i + 1], b = C[3 * i + 2];
-      for (const o of [0, 4, 4 * W, 4 * W + 4]) { const k = 4 * (y * W + x) + o; buf[k] = r; buf[k + 1] = gg; buf[k + 2] = b; }
+      const k = y * W + x, c = C[i];
+      px[k] = c; px[k + 1] = c; px[k + W] = c; px[k + W + 1] = c;
     }
   }
   g.putImageData(img, 0, 0);
