@@ -102,8 +102,8 @@ async def ws_baseline(port: int, seconds: float, publish: list) -> list[float]:
                 if msg.type in (WSMsgType.CLOSE, WSMsgType.CLOSED, WSMsgType.ERROR):
                     break
                 continue
-            m = json.loads(msg.data)
-            for m in m if isinstance(m, list) else [m]:
+            data = json.loads(msg.data)
+            for m in data if isinstance(data, list) else [data]:
                 if m.get("type") == "arm" and m.get("clock") == "epoch":
                     lat.append(time.time() - m["t_s"])
                     publish.append(m["sent_wall_s"] - m["t_s"])
@@ -119,6 +119,9 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--clients", type=int, default=3)
     ap.add_argument("--max-points", type=int, default=30000)
+    ap.add_argument("--nice", type=int, default=None,
+                    help="Run the server, the browser and the writers at this nice level (e.g. -10 as root), "
+                         "to stand for a machine that runs only the view.")
     a = ap.parse_args()
     import psutil
     from playwright.sync_api import sync_playwright
@@ -131,7 +134,8 @@ def main() -> None:
         (tmp / f).write_text("")
     port = free_port()
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    server = subprocess.Popen([sys.executable, "-c", "from sitepose.cli.main import main; main()", "view", f"arm={tmp / 'track.jsonl'}",
+    cli = [sys.executable, "-c", "from sitepose.cli.main import main; main()"]
+    server = subprocess.Popen([*cli, "view", f"arm={tmp / 'track.jsonl'}",
                                f"scan={tmp / 'scan.jsonl'}", "--points", f"scan={tmp / 'ply'}", "--port", str(port),
                                "--max-points", str(a.max_points), "--no-safety"],
                               env=env, stderr=subprocess.PIPE, text=True)
@@ -150,10 +154,16 @@ def main() -> None:
                 page.goto(f"http://127.0.0.1:{port}/")
                 page.evaluate(LAG_PROBE)
                 pages.append(page)
+            if a.nice is not None:
+                for pr in [psutil.Process(), *psutil.Process().children(recursive=True)]:
+                    try:
+                        pr.nice(a.nice)
+                    except psutil.Error:
+                        pass
             base_lat: list[float] = []
             publish: list[float] = []
-            bt = threading.Thread(target=lambda: base_lat.extend(asyncio.run(ws_baseline(port, a.seconds, publish))),
-                                  daemon=True)
+            bt = threading.Thread(
+                target=lambda: base_lat.extend(asyncio.run(ws_baseline(port, a.seconds, publish))), daemon=True)
             cpu0, wall0 = proc.cpu_times(), time.time()
             for c in proc.children(recursive=True):
                 c.cpu_percent()
@@ -194,7 +204,7 @@ def main() -> None:
     decode = [x for s in stats for x in s["decode"]]
     lag = [x for s in stats for x in s["lag"]]
     result = {
-        "seconds": round(wall, 1), "clients": a.clients, "cpu_cores": os.cpu_count(),
+        "seconds": round(wall, 1), "clients": a.clients, "cpu_cores": os.cpu_count(), "nice": a.nice,
         "load_average_1min_before_after": [round(load0, 1), round(os.getloadavg()[0], 1)],
         "written": counts, "points_per_update": 300_000, "points_sent_per_update": a.max_points,
         "record_to_page_ms": {"median": q(all_dom, 50), "p95": q(all_dom, 95), "n": len(all_dom),
@@ -216,7 +226,14 @@ def main() -> None:
                 "all run on it",
     }
     OUT.parent.mkdir(parents=True, exist_ok=True)
-    OUT.write_text(json.dumps(result, indent=1) + "\n")
+    runs = {}
+    if OUT.exists():
+        try:
+            runs = json.loads(OUT.read_text()).get("runs", {})
+        except (json.JSONDecodeError, AttributeError):
+            runs = {}
+    runs["default_priority" if a.nice is None else f"nice_{a.nice}"] = result
+    OUT.write_text(json.dumps({"runs": runs}, indent=1) + "\n")
     print(json.dumps(result, indent=1))
     shutil.rmtree(tmp, ignore_errors=True)
 

@@ -95,7 +95,7 @@ def test_page_in_headless_chromium(tmp_path):
     from sitepose.view.app import ViewRunner
     from sitepose.view.sources import SourceSpec
 
-    track, scan = _records(tmp_path)
+    track, _ = _records(tmp_path)
     live = tmp_path / "live.jsonl"
     live.write_text(json.dumps({**track[0], "frame": 100, "boom_abs_deg": 5.0}) + "\n")
     site = SiteFile.model_validate({"utilities": [{"name": "gas", "line_m": [[-10, -5, -1], [10, -5, -1]]}]})

@@ -84,8 +84,7 @@ def view(
                     raise InputError(f"{p}: a folder cannot be replayed; give it with --points or --frames")
                 read_records(p)  # a missing or malformed file fails here, as one line
     tok = needs_token(host, token)
-    default = machine or (s.machines[0].machine if s.machines else None)
-    runner = ViewRunner(specs, s, geometry_lookup(default), host=host, port=port, token=tok, replay=replay,
+    runner = ViewRunner(specs, s, geometry_lookup(machine), host=host, port=port, token=tok, replay=replay,
                         speed=speed, stepped=step, max_points=max_points, history_s=history_s,
                         live_safety=not no_safety)
 

@@ -1,7 +1,8 @@
 """Stage records -> the page's messages (pure functions on dicts and arrays).
 
 Message types: ``arm`` (one machine's contract-v2 angles and tip), ``scene`` (3D: machines' links, targets,
-d1/d2/d3 segments, workers' skeletons), ``points`` (a decimated cloud; its float32 xyz + uint8 rgb follow as a binary frame),
+d1/d2/d3 segments, workers' skeletons), ``points`` (a decimated cloud; its float32 xyz and uint8 rgb
+follow as a binary frame),
 ``worker`` (REBA/RULA band and worst body part), ``alert`` (a ``sitepose safety`` record) and ``camera``
 (the newest overlay image of a source). Records follow output contract v2; v1 names are read with one warning.
 """

@@ -14,7 +14,7 @@ const S = {
   workers: new Map(),       // source:person -> msg
   alerts: [], active: new Map(),
   site: {}, historyS: 300,
-  cam: { az: -2.2, el: 0.5, dist: 40, target: [0, 0, 0], fitted: false },
+  cam: { az: -2.2, el: 0.5, dist: 40, target: [0, 0, 0], fitted: false, user: false },  // fitted to the content until moved
 };
 // exposed for tests and the load benchmark: counts and record-to-page latencies (epoch-clock records)
 window.__view = { messages: 0, arm: 0, points: 0, latencies: [], draw_ms: [], decode_ms: [], errors: [], frames: 0 };
@@ -130,8 +130,14 @@ function writeArm(m) {
 }
 
 // ---------- plot ----------
-let plotDirty = false;
-function dirtyPlot() { if (!plotDirty) { plotDirty = true; requestAnimationFrame(drawPlot); } }
+// the plot of the last minutes is redrawn at most 5 times a second (a 30 Hz stream would redraw it 30 times)
+let plotDirty = false, plotLast = 0;
+function dirtyPlot() {
+  if (plotDirty) return;
+  plotDirty = true;
+  setTimeout(() => requestAnimationFrame(() => { plotLast = performance.now(); drawPlot(); }),
+    Math.max(0, 200 - (performance.now() - plotLast)));
+}
 const SERIES = [["boom_abs_deg", "#4da3ff", "boom"], ["stick_abs_deg", "#ffb84d", "stick"],
   ["bucket_abs_deg", "#9be37b", "bucket"], ["tip_height_m", "#f279ff", "tip height (m, right)"]];
 for (const [, c, n] of SERIES) { const s = el("span", {}, `— ${n}`); s.style.color = c; $("#legend").appendChild(s); }
@@ -197,7 +203,7 @@ function alertKey(a) { return [a.source, a.machine, a.alert, a.worker, a.utility
 function onAlert(a) {
   const key = alertKey(a);
   if (a.event === "end") S.active.delete(key); else S.active.set(key, a);
-  if (a.event === "continue") { const li = document.querySelector(`#alerts li[data-key="${CSS.escape(key)}"]`); if (li) { li.textContent = alertText(a); return; } }
+  if (a.event === "continue") { const li = document.querySelector(`#alerts li[data-key="${CSS.escape(key)}"]`); if (li) { li.textContent = alertText(a); li.className = `sev-${a.severity}`; return; } }
   const li = el("li", { "data-key": a.event === "end" ? "" : key, class: `sev-${a.severity}` }, alertText(a));
   const ul = $("#alerts"); ul.insertBefore(li, ul.firstChild);
   while (ul.children.length > 100) ul.removeChild(ul.lastChild);
@@ -249,7 +255,7 @@ function onPoints(m, buf) {
   $("#pts-info").textContent = `${m.source}: ${m.n} of ${m.n_total} points`;
   window.__view.points++;
   window.__view.decode_ms.push(performance.now() - t0);
-  if (!S.cam.fitted) fit();
+  if (!S.cam.user) fit();
   dirty3d();
 }
 function onScene(m) {
@@ -262,24 +268,29 @@ function onScene(m) {
     d.push(`${esc(src)} machine ${esc(x.excavator ?? "")} → target ${esc(x.target ?? "—")}: d1 ${fmt(x.d1_m, 2)} m, d2 ${fmt(x.d2_m, 2)} m, d3 ${fmt(x.d3_m, 2)} m`);
   }
   $("#dists").innerHTML = d.join("<br>");
-  if (!S.cam.fitted) fit();
+  if (!S.cam.user) fit();
   dirty3d();
 }
 
 function bounds() {
-  const lo = [Infinity, Infinity, Infinity], hi = [-Infinity, -Infinity, -Infinity];
-  const add = (p) => { for (let k = 0; k < 3; k++) { lo[k] = Math.min(lo[k], p[k]); hi[k] = Math.max(hi[k], p[k]); } };
-  if (S.points) for (let i = 0; i < S.nPoints; i += 7) add([S.points[3 * i], S.points[3 * i + 1], S.points[3 * i + 2]]);
+  // 2nd to 98th percentile of every drawn thing's coordinates: a few far returns do not shrink the scene
+  const xs = [[], [], []];
+  const add = (p) => { for (let k = 0; k < 3; k++) xs[k].push(p[k]); };
+  // the machines, targets and workers when there are any (the cloud's far returns are not the work), else the cloud
   for (const m of S.machines.values()) for (const p of m.links_m || []) add(p);
   for (const ts of S.targets.values()) for (const t of ts) if (t.centroid_m) add(t.centroid_m);
   for (const s of S.skeletons.values()) for (const p of s.joints_m) if (p) add(p);
-  return lo[0] === Infinity ? null : [lo, hi];
+  if (!xs[0].length && S.points) { const st = Math.max(1, Math.floor(S.nPoints / 4000)); for (let i = 0; i < S.nPoints; i += st) add([S.points[3 * i], S.points[3 * i + 1], S.points[3 * i + 2]]); }
+  if (!xs[0].length) return null;
+  const q = (a, f) => a[Math.min(a.length - 1, Math.floor(f * a.length))];
+  xs.forEach((a) => a.sort((u, v) => u - v));
+  return [xs.map((a) => q(a, 0.02)), xs.map((a) => q(a, 0.98))];
 }
 function fit() {
   const b = bounds(); if (!b) return;
   const [lo, hi] = b;
   S.cam.target = [0, 1, 2].map((k) => (lo[k] + hi[k]) / 2);
-  S.cam.dist = Math.max(8, 1.6 * Math.hypot(hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]));
+  S.cam.dist = Math.max(12, 1.4 * Math.hypot(hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]));
   S.cam.fitted = true;
 }
 
@@ -387,7 +398,7 @@ function boxEdges(lo, hi, yaw, centre) {
 // orbit / pan / zoom
 (function controls() {
   const c = $("#scene"); let drag = null;
-  c.addEventListener("mousedown", (e) => { drag = { x: e.clientX, y: e.clientY, pan: e.shiftKey }; });
+  c.addEventListener("mousedown", (e) => { drag = { x: e.clientX, y: e.clientY, pan: e.shiftKey }; S.cam.user = true; });
   window.addEventListener("mouseup", () => { drag = null; });
   window.addEventListener("mousemove", (e) => {
     if (!drag) return;
@@ -398,8 +409,8 @@ function boxEdges(lo, hi, yaw, centre) {
     } else { S.cam.az -= dx * 0.01; S.cam.el = Math.max(-0.2, Math.min(1.5, S.cam.el + dy * 0.01)); }
     dirty3d();
   });
-  c.addEventListener("wheel", (e) => { e.preventDefault(); S.cam.dist *= Math.exp(e.deltaY * 0.001); dirty3d(); }, { passive: false });
-  c.addEventListener("dblclick", () => { fit(); dirty3d(); });
+  c.addEventListener("wheel", (e) => { e.preventDefault(); S.cam.user = true; S.cam.dist *= Math.exp(e.deltaY * 0.001); dirty3d(); }, { passive: false });
+  c.addEventListener("dblclick", () => { S.cam.user = false; fit(); dirty3d(); });
 })();
 
 setInterval(() => { $("#clock").textContent = new Date().toLocaleTimeString(); }, 1000);
