@@ -343,3 +343,22 @@ def test_site_command_failure_is_the_sources_health(tmp_path):
         assert hub.health["missing"].process == "failed to start"
 
     run(go())
+
+
+@pytest.mark.parametrize("args, match", [
+    (["nosuch.jsonl", "--replay"], "nosuch.jsonl: no such file"),
+    (["a.jsonl", "--points", "other=ply"], "--points: 'other=ply': expected NAME=FOLDER"),
+    (["a.jsonl", "--speed", "0"], "--speed: must be > 0"),
+    (["a.jsonl", "--host", "0.0.0.0", "--token", "short"], "--token: must be at least 16 characters"),
+    ([], "give at least one output"),
+])
+def test_view_cli_bad_input_is_one_line_and_exit_2(tmp_path, monkeypatch, args, match):
+    from typer.testing import CliRunner
+
+    from sitepose.cli.main import app
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "a.jsonl").write_text("")
+    r = CliRunner().invoke(app, ["view", *args])
+    assert r.exit_code == 2 and r.output.startswith("error: ") and match in r.output, r.output
+    assert "Traceback" not in r.output
