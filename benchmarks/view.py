@@ -118,6 +118,8 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--clients", type=int, default=3)
+    ap.add_argument("--warmup-s", type=float, default=3.0,
+                    help="Records of the first seconds are left out of the steady-state figures.")
     ap.add_argument("--max-points", type=int, default=30000)
     ap.add_argument("--nice", type=int, default=None,
                     help="Run the server, the browser and the writers at this nice level (e.g. -10 as root), "
@@ -165,6 +167,7 @@ def main() -> None:
             bt = threading.Thread(
                 target=lambda: base_lat.extend(asyncio.run(ws_baseline(port, a.seconds, publish))), daemon=True)
             cpu0, wall0 = proc.cpu_times(), time.time()
+            t_steady = wall0 + a.warmup_s
             for c in proc.children(recursive=True):
                 c.cpu_percent()
             ths = writers(tmp, a.seconds, stop, counts)
@@ -198,6 +201,14 @@ def main() -> None:
             dom.setdefault(src, []).append(d)
             if pt is not None:
                 paint.setdefault(src, []).append(pt)
+    thirds = []  # is the latency steady (a fixed cost) or growing (a backlog)?
+    for s in stats:
+        d = [x[1] for x in s["lat"] if x[1] is not None]
+        k = len(d) // 3
+        if k:
+            thirds.append([q(d[:k], 50), q(d[k:2 * k], 50), q(d[2 * k:], 50)])
+    steady = [x[1] for s in stats for x in s["lat"] if x[1] is not None and x[3] >= t_steady]
+    steady_paint = [x[2] for s in stats for x in s["lat"] if x[2] is not None and x[3] >= t_steady]
     all_dom = dom["arm"] + dom["scan"]
     all_paint = paint["arm"] + paint["scan"]
     draw = [x for s in stats for x in s["draw"]]
@@ -209,6 +220,10 @@ def main() -> None:
         "written": counts, "points_per_update": 300_000, "points_sent_per_update": a.max_points,
         "record_to_page_ms": {"median": q(all_dom, 50), "p95": q(all_dom, 95), "n": len(all_dom),
                               "markers_median": q(dom["arm"], 50), "lidar_median": q(dom["scan"], 50)},
+        "record_to_page_median_ms_by_third_per_client": thirds,
+        "steady_state_after_s": a.warmup_s,
+        "steady_record_to_page_ms": {"median": q(steady, 50), "p95": q(steady, 95), "n": len(steady)},
+        "steady_record_to_paint_ms": {"median": q(steady_paint, 50), "p95": q(steady_paint, 95)},
         "record_to_paint_ms": {"median": q(all_paint, 50), "p95": q(all_paint, 95), "n": len(all_paint)},
         "baseline_record_to_python_socket_ms": {"median": q(base_lat, 50), "p95": q(base_lat, 95),
                                                 "n": len(base_lat)},
@@ -232,7 +247,7 @@ def main() -> None:
             runs = json.loads(OUT.read_text()).get("runs", {})
         except (json.JSONDecodeError, AttributeError):
             runs = {}
-    runs["default_priority" if a.nice is None else f"nice_{a.nice}"] = result
+    runs[f"clients_{a.clients}" + ("" if a.nice is None else f"_nice_{a.nice}")] = result
     OUT.write_text(json.dumps({"runs": runs}, indent=1) + "\n")
     print(json.dumps(result, indent=1))
     shutil.rmtree(tmp, ignore_errors=True)

@@ -134,8 +134,12 @@ class MachineState:
         return RigidTransform(_rz(self.track_yaw_rad), np.asarray(self.base_m, float), "world", "machine")
 
     def keypoints_m(self) -> np.ndarray:
-        """Boom foot, boom-stick, stick-bucket pins and bucket tip (4, 3), world frame."""
-        return self.world_from_machine.apply(forward_kinematics(self.geometry, self.q))
+        """Boom foot, boom-stick, stick-bucket pins and bucket tip (4, 3), world frame (computed once)."""
+        kp = self.__dict__.get("_kp")
+        if kp is None:  # the rotation is built here, not through RigidTransform's checks: this runs per record
+            kp = forward_kinematics(self.geometry, self.q) @ _rz(self.track_yaw_rad).T + np.asarray(self.base_m, float)
+            object.__setattr__(self, "_kp", kp)
+        return kp
 
     def angles_deg(self) -> dict:
         """Contract-v2 arm angles of this state."""

@@ -60,6 +60,9 @@ class ViewRunner:
 
     async def start(self) -> int:
         """Start; returns the bound port (useful with port 0)."""
+        # load the machine models (and the modules behind them) before serving: done on the first record, this
+        # would hold the event loop, and every other source's records, for as long as the imports take
+        await asyncio.to_thread(self._warm)
         app = make_app(self.hub, self.feed, self.token, {s.name: s for s in self.specs})
         self._runner = web.AppRunner(app, access_log=None)
         await self._runner.setup()
@@ -77,6 +80,16 @@ class ViewRunner:
                 self._tasks.append(asyncio.create_task(self.feed.follow(s)))
         self._tasks.append(asyncio.create_task(self._health()))
         return self.port
+
+    def _warm(self) -> None:
+        kinds = {s.kind for s in self.specs} - {None}
+        for kind in kinds or {"markers", "lidar", "keypoints"}:
+            if kind in ("markers", "lidar", "keypoints"):
+                self.feed.geometry_for(None, kind)
+        for p in self.feed.placements.values():
+            self.feed.geometry_for(p.machine, "markers")
+        if any(s.points for s in self.specs):
+            import sitepose.view.sources  # noqa: F401  (the cloud reader's numpy paths)
 
     async def _health(self) -> None:
         while True:
