@@ -362,3 +362,63 @@ def test_view_cli_bad_input_is_one_line_and_exit_2(tmp_path, monkeypatch, args, 
     r = CliRunner().invoke(app, ["view", *args])
     assert r.exit_code == 2 and r.output.startswith("error: ") and match in r.output, r.output
     assert "Traceback" not in r.output
+
+
+def test_live_safety_join_in_the_view():
+    async def go():
+        hub = Hub()
+        site = SiteFile.model_validate({"thresholds": {"clearance_m": 2.0, "danger_m": 0.5}})
+        feed = Feed(hub, site, GEOM)
+        feed.warnings = []
+        workers, scan = SourceSpec("ergo", None), SourceSpec("scan", None)
+        pole = [[6.0, 0.3, z] for z in np.linspace(0.1, 1.7, 18)]  # under the straight arm along +x
+        feed.record(workers, {"frame": 0, "t_s": 1.0, "clock": "stream", "person": 0, "status": "ok", "xyz_m": pole})
+        feed.record(scan, {"update": 0, "t_s": 1.1, "clock": "stream", "excavators": [
+            {"id": 0, "base_m": [0, 0, 0], "track_yaw_deg": 0, "swing_deg": 0, "boom_abs_deg": 0,
+             "stick_rel_deg": 0, "bucket_rel_deg": 0, "reason": None}]})
+        alerts = [json.loads(t) for t in hub.alerts]
+        kinds = {(a["alert"], a["event"], a["source"]) for a in alerts}
+        assert ("swing_radius", "start", "scan (live)") in kinds and ("clearance", "start", "scan (live)") in kinds
+        assert next(a for a in alerts if a["alert"] == "clearance")["severity"] == "danger"
+
+    run(go())
+
+
+def test_mcap_replay_reads_foxglove_clouds_and_scene(tmp_path):
+    # an MCAP written with the mcap library in Foxglove's JSON schemas (PointCloud, SceneUpdate), as Foxglove
+    # Studio reads them: the view's reader must give the same points, machine polyline and target box back
+    from mcap.writer import Writer
+
+    pts = np.array([[1, 2, 3, 0], [4, 5, 6, 3]], "<f4")
+    links = [[0, 0, 1], [2, 0, 3], [4, 0, 2], [4.5, 0, 0.5]]
+    path = tmp_path / "rec.mcap"
+    with open(path, "wb") as fh:
+        w = Writer(fh)
+        w.start(profile="", library="test")
+        obj = json.dumps({"type": "object"}).encode()
+        ch = {}
+        for topic, schema in (("/lidar/points", "foxglove.PointCloud"), ("/lidar/scene", "foxglove.SceneUpdate")):
+            sid = w.register_schema(name=schema, encoding="jsonschema", data=obj)
+            ch[topic] = w.register_channel(topic=topic, message_encoding="json", schema_id=sid)
+        w.add_message(ch["/lidar/points"], log_time=2_000_000_000, publish_time=2_000_000_000, data=json.dumps(
+            {"point_stride": 16, "data": base64.b64encode(pts.tobytes()).decode()}).encode())
+        yaw = np.radians(30) / 2
+        scene = {"entities": [
+            {"id": "excavator_0", "lines": [{"points": [dict(zip("xyz", p)) for p in links]}]},
+            {"id": "target_1", "cubes": [{"pose": {"position": {"x": 7, "y": 1, "z": 0.3},
+                                                   "orientation": {"x": 0, "y": 0, "z": np.sin(yaw), "w": np.cos(yaw)}},
+                                          "size": {"x": 1.2, "y": 0.6, "z": 0.6}}]}]}
+        w.add_message(ch["/lidar/scene"], log_time=2_000_000_000, publish_time=2_000_000_000,
+                      data=json.dumps(scene).encode())
+        w.finish()
+    from sitepose.view.sources import read_mcap
+
+    items = read_mcap(path, "rec", 100)
+    (meta, payload), sc = items
+    assert meta["n"] == 2 and meta["t_s"] == 2.0
+    assert np.array_equal(np.frombuffer(payload[:24], "<f4").reshape(2, 3), pts[:, :3])
+    assert sc["machines"] == [{"id": "rec:0", "links_m": links}]
+    assert sc["targets"][0]["yaw_deg"] == pytest.approx(30.0) and sc["targets"][0]["size_m"] == [1.2, 0.6, 0.6]
+    (tmp_path / "bad.mcap").write_bytes(b"not an mcap")
+    with pytest.raises(InputError, match="cannot read as MCAP"):
+        read_mcap(tmp_path / "bad.mcap", "x", 100)

@@ -76,9 +76,6 @@ def messages_for(rec: dict, source: str, warner: V1Warner, geometry_for, placeme
             scene["distances"] = _distances(rec, states)
         if kind != "markers" or machines:
             out.append(scene)
-        if kind == "keypoints":
-            out.append({"type": "camera_keypoints", "source": source, "t_s": t_s,
-                        "machines": [m.get("keypoints_px") for m in rec.get("machines") or []]})
         return out
     if kind == "workers":
         out = []

@@ -122,7 +122,7 @@ class Feed:
         self.geometry_for = geometry_for
         self.max_points = max_points
         self.placements = {p.id: p for p in site.machines}
-        self.warnings: list[str] = []
+        self.warnings: list[str] | None = None  # None: to stderr
         self._warners: dict[str, V1Warner] = {}
         self.live_safety = live_safety
         self._workers = WorkerIndex([])
@@ -146,6 +146,7 @@ class Feed:
         task.add_done_callback(done)
 
     def warner(self, name: str) -> V1Warner:
+        """One v1-name warner per source: each v1 name warns once on stderr (``warnings`` in tests)."""
         if name not in self._warners:
             self._warners[name] = V1Warner(name, self.warnings)
         return self._warners[name]
