@@ -422,3 +422,26 @@ def test_mcap_replay_reads_foxglove_clouds_and_scene(tmp_path):
     (tmp_path / "bad.mcap").write_bytes(b"not an mcap")
     with pytest.raises(InputError, match="cannot read as MCAP"):
         read_mcap(tmp_path / "bad.mcap", "x", 100)
+
+
+def test_keypoints_record_with_its_kinematic_fit():
+    # keypoints predict --camera: the fit's world keypoints must equal the ones the view rebuilds from its angles
+    from sitepose.core.kinematics import forward_kinematics
+
+    geom = GEOM(None, "keypoints")
+    q = np.radians([25.0, 35.0, -80.0, -50.0])
+    pos = np.array([3.0, -2.0, 0.0])
+    kw = forward_kinematics(geom, q) + pos
+    rec = {"frame": 7, "t_s": 0.7, "name": "f7.png", "machines": [
+        {"bbox_px": [0, 0, 10, 10], "score": 0.9, "keypoints_px": {},
+         "fit": {"swing_deg": 25.0, "boom_deg": 35.0, "stick_deg": -80.0, "bucket_deg": -50.0, "heading_deg": 25.0,
+                 "position_m": pos.tolist(), "joints_world_m": kw.tolist(), "success": True, "reason": None}},
+        {"bbox_px": [0, 0, 10, 10], "score": 0.5, "keypoints_px": {}}]}
+    warn = []
+    msgs = messages_for(rec, "kp", V1Warner("kp.jsonl", warn), GEOM)
+    arms = [m for m in msgs if m["type"] == "arm"]
+    assert arms[0]["stick_abs_deg"] == pytest.approx(-45.0) and arms[0]["swing_deg"] == pytest.approx(25.0)
+    assert arms[1]["reason"].startswith("no 3D fit")
+    scene = next(m for m in msgs if m["type"] == "scene")
+    assert np.allclose(scene["machines"][0]["links_m"], kw, atol=1e-3)
+    assert len(warn) == 3
