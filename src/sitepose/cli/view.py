@@ -16,7 +16,8 @@ STREAM_HELP = ("Outputs to show, NAME=PATH or PATH (name from the file): markers
 def _specs(streams: list[str], points: list[str], frames: list[str], site) -> list:
     from sitepose.view.sources import SourceSpec
 
-    specs = [SourceSpec(s.name, s.out, s.kind, s.points, s.frames, s.command, s.machine) for s in site.sources]
+    specs = [SourceSpec(s.name, s.out, s.kind, s.points, s.frames, s.command, s.machine, cwd=s.cwd)
+             for s in site.sources]
     names = {s.name for s in specs}
     for item in streams:
         name, _, path = item.rpartition("=") if "=" in item else ("", "", item)

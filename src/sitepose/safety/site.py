@@ -116,6 +116,7 @@ class Source(_Strict):
     points: str | None = None
     frames: str | None = None
     machine: str | None = None
+    cwd: str | None = None  # where the command runs; default: the site file's folder
 
 
 class SiteFile(_Strict):
@@ -152,6 +153,7 @@ def load_site(path: str | Path | None) -> SiteFile:
     def rel(p: str | None) -> str | None:
         return None if p is None else str(p if Path(p).is_absolute() else root / p)
 
-    sources = [s.model_copy(update={"out": rel(s.out), "points": rel(s.points), "frames": rel(s.frames)})
+    sources = [s.model_copy(update={"out": rel(s.out), "points": rel(s.points), "frames": rel(s.frames),
+                                    "cwd": rel(s.cwd) if s.cwd else str(root)})
                for s in site.sources]
     return site.model_copy(update={"sources": sources})

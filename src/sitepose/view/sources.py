@@ -36,6 +36,7 @@ class SourceSpec:
     command: list[str] | None = None
     machine: str | None = None
     replay: bool | None = None  # None: as the runner says
+    cwd: str | None = None  # the command's working folder
     frame_path: Path | None = field(default=None, repr=False)
 
 
@@ -281,7 +282,7 @@ class Feed:
         with open(log, "wb") as fh:
             try:
                 proc = await asyncio.create_subprocess_exec(*spec.command, stdout=fh, stderr=asyncio.subprocess.STDOUT,
-                                                            stdin=asyncio.subprocess.DEVNULL)
+                                                            stdin=asyncio.subprocess.DEVNULL, cwd=spec.cwd)
             except OSError as exc:
                 h.process = "failed to start"
                 h.fail(f"command {spec.command[0]!r}: {exc.strerror or exc}")
