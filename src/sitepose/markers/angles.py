@@ -30,7 +30,7 @@ from sitepose.markers.detect import TagDetection
 from sitepose.markers.rig import Rig
 
 __all__ = ["FrameAngles", "LinkAngle", "TagPose", "choose_poses", "measure_links", "planar_pair_angle",
-           "planar_single_angle", "pnp_link_angle", "tag_pose_candidates"]
+           "planar_single_angle", "pnp_link_angle", "resolve_pair", "tag_pose_candidates"]
 
 METHODS = ("planar", "pnp")
 
@@ -49,11 +49,16 @@ class LinkAngle:
     tags: tuple[int, ...] = ()
     spread_rad: float = 0.0
     reason: str = ""
+    margin_min: float = 0.0
+    reproj_px: float | None = None
+    agreement_rad: float | None = None
 
     def to_dict(self) -> dict:
         return {"link": self.link, "angle_deg": None if self.angle_rad is None else float(np.degrees(self.angle_rad)),
                 "quality": self.quality, "tags": list(self.tags), "spread_deg": float(np.degrees(self.spread_rad)),
-                "reason": self.reason}
+                "reason": self.reason or None, "decision_margin_min": round(self.margin_min, 1),
+                "reproj_px": None if self.reproj_px is None else round(self.reproj_px, 4),
+                "agreement_deg": None if self.agreement_rad is None else float(np.degrees(self.agreement_rad))}
 
 
 @dataclass(frozen=True)
@@ -107,55 +112,115 @@ def planar_single_angle(corners_px, up_px=(0.0, -1.0), forward_px=(1.0, 0.0)) ->
     return _circular_mean(np.arctan2(d @ np.asarray(up_px, float), d @ np.asarray(forward_px, float)))[0]
 
 
-def tag_pose_candidates(corners_px, camera, tag_size_m: float, tag_id: int = -1) -> list[TagPose]:
-    """Both IPPE-square poses of a tag (best reprojection first); an empty list when OpenCV finds none."""
+def _tag_object_points(tag_size_m: float) -> np.ndarray:
     h = tag_size_m / 2
-    obj = np.array([[-h, h, 0], [h, h, 0], [h, -h, 0], [-h, -h, 0]], np.float64)
+    return np.array([[-h, h, 0], [h, h, 0], [h, -h, 0], [-h, -h, 0]], np.float64)
+
+
+def tag_pose_candidates(corners_px, camera, tag_size_m: float, tag_id: int = -1, refine: bool = True) -> list[TagPose]:
+    """Both IPPE-square poses of a tag, each refined by Levenberg-Marquardt (best reprojection first).
+
+    ``reproj_px`` is the RMS distance (px) of the four corners to the refined pose's projection. An empty list
+    when OpenCV finds none.
+    """
+    obj = _tag_object_points(tag_size_m)
     img = np.asarray(corners_px, np.float64).reshape(4, 1, 2)
+    K, dist = camera.K, camera.dist_array
     try:
-        n, rvecs, tvecs, errs = cv2.solvePnPGeneric(obj, img, camera.K, camera.dist_array,
-                                                    flags=cv2.SOLVEPNP_IPPE_SQUARE)
+        n, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj, img, K, dist, flags=cv2.SOLVEPNP_IPPE_SQUARE)
     except cv2.error:
         return []
     out = []
     for i in range(n):
-        rot = cv2.Rodrigues(rvecs[i])[0]
-        out.append(TagPose(tag_id, rot, tvecs[i].reshape(3), float(np.ravel(errs)[i])))
+        rvec, tvec = rvecs[i].copy(), tvecs[i].copy()
+        if refine:
+            # OpenCV's LM polish of the closed-form IPPE pose (it stays in the solution's own basin).
+            rvec, tvec = cv2.solvePnPRefineLM(obj, img, K, dist, rvec, tvec)
+        proj = cv2.projectPoints(obj, rvec, tvec, K, dist)[0].reshape(4, 2)
+        err = float(np.sqrt(np.mean(np.sum((proj - img.reshape(4, 2)) ** 2, axis=1))))
+        out.append(TagPose(tag_id, cv2.Rodrigues(rvec)[0], tvec.reshape(3), err))
     return sorted(out, key=lambda p: p.reproj_px)
 
 
-def choose_poses(candidates: dict, up_cam=None, prior_normal=None) -> tuple[dict, np.ndarray | None]:
-    """Resolve each tag's two-fold ambiguity by the consensus normal of all tags (parallel planes).
+def _ang(u, v) -> float:
+    return float(np.arccos(np.clip(np.dot(u, v) / (np.linalg.norm(u) * np.linalg.norm(v)), -1.0, 1.0)))
 
-    A candidate normal scores the sum over tags of the angle to that tag's nearest solution, plus, when ``up_cam``
-    is known, its tilt out of the vertical, plus its angle to ``prior_normal`` (the previous frame's plane).
-    Returns (id to chosen TagPose, the consensus unit normal or None).
+
+def _pair_cost(a: TagPose, b: TagPose) -> float:
+    """How badly two poses of a rigid pair disagree (rad): their planes, and the pair's axis out of the plane."""
+    n = a.normal + b.normal
+    axis = b.translation_m - a.translation_m
+    out_of_plane = abs(np.pi / 2 - _ang(n, axis)) if np.linalg.norm(axis) > 1e-9 else 0.0
+    return _ang(a.normal, b.normal) + 0.5 * out_of_plane
+
+
+def resolve_pair(cands_a: list[TagPose], cands_b: list[TagPose]) -> tuple[tuple[TagPose, TagPose], float, list]:
+    """The IPPE solutions of a link's two tags that agree best (parallel planes, the axis in the plane).
+
+    Returns ((pose a, pose b), the margin (rad) of the best combination over the next, every combination sorted
+    by cost as ``(cost, pose a, pose b)``).
+    """
+    combos = sorted(((_pair_cost(a, b) + 0.002 * (a.reproj_px + b.reproj_px), k, a, b)
+                     for k, (a, b) in enumerate((a, b) for a in cands_a for b in cands_b)), key=lambda c: c[:2])
+    margin = combos[1][0] - combos[0][0] if len(combos) > 1 else np.inf
+    return (combos[0][2], combos[0][3]), float(margin), [(c[0], c[2], c[3]) for c in combos]
+
+
+TIE_RAD = np.radians(2.0)
+
+
+def choose_poses(candidates: dict, up_cam=None, prior_normal=None, links=None) -> tuple[dict, np.ndarray | None]:
+    """Resolve each tag's two-fold IPPE ambiguity.
+
+    First by the other tag of the same link (``links``: name to tag ids; a rigid pair shares its plane and its
+    axis, :func:`resolve_pair`); the arm-plane normal from the pairs so resolved then settles single tags and pairs
+    whose combinations tie (margin under ``TIE_RAD``): all tags of the arm lie in parallel planes. Only when no
+    pair settled it do the vertical arm plane (``up_cam``, gravity known) and the previous frame's normal
+    (``prior_normal``) break the tie; else the lower reprojection error. Returns (id to chosen TagPose, the unit
+    consensus normal, pointing away from the camera, or None).
     """
     cands = {k: v for k, v in candidates.items() if v}
     if not cands:
         return {}, None
-    tags = list(cands.values())
-    sols = [p for v in tags for p in v]
-    owner = np.repeat(np.arange(len(tags)), [len(v) for v in tags])
-    normals = np.array([p.normal for p in sols])
-    reproj = np.array([p.reproj_px for p in sols])
-    options = normals if prior_normal is None else np.vstack([normals, np.asarray(prior_normal, float)])
-    # cost[o, s]: angle between option o and solution s, plus a little of the solution's reprojection error.
-    cost = np.arccos(np.clip(options @ normals.T, -1, 1)) + 0.01 * reproj
-    per_tag = np.full((len(options), len(tags)), np.inf)
-    np.minimum.at(per_tag.T, owner, cost.T)
-    score = per_tag.sum(1)
-    if up_cam is not None:
-        score = score + 2.0 * np.abs(options @ np.asarray(up_cam, float))
-    if prior_normal is not None:
-        score = score + 0.5 * np.arccos(np.clip(options @ np.asarray(prior_normal, float), -1, 1))
-    best = int(np.argmin(score))
-    chosen = {}
-    for k, (tag_id, v) in enumerate(cands.items()):
-        idx = np.flatnonzero(owner == k)
-        chosen[tag_id] = v[int(np.argmin(cost[best, idx]))]
+    links = links if links is not None else {}
+    chosen: dict = {}
+    ties: list = []
+    for ids in links.values():
+        if len(ids) == 2 and all(t in cands for t in ids):
+            (pa, pb), margin, combos = resolve_pair(cands[ids[0]], cands[ids[1]])
+            if margin >= TIE_RAD:
+                chosen[ids[0]], chosen[ids[1]] = pa, pb
+            else:
+                ties.append((ids, combos))
+    ref = None
+    if chosen:
+        ref = np.mean([p.normal for p in chosen.values()], axis=0)
+    elif prior_normal is not None:
+        ref = np.asarray(prior_normal, float)
+
+    def score(poses) -> float:
+        s = 0.002 * sum(p.reproj_px for p in poses)
+        for p in poses:
+            if ref is not None:
+                s += _ang(p.normal, ref)
+            if up_cam is not None:
+                s += abs(float(p.normal @ np.asarray(up_cam, float)))
+        return s
+
+    for ids, combos in ties:
+        close = [c for c in combos if c[0] - combos[0][0] < TIE_RAD]
+        best = min(close, key=lambda c: score((c[1], c[2])))
+        chosen[ids[0]], chosen[ids[1]] = best[1], best[2]
+    if ref is None and chosen:
+        ref = np.mean([p.normal for p in chosen.values()], axis=0)
+    for t, v in cands.items():
+        if t not in chosen:
+            chosen[t] = min(v, key=lambda p: score((p,)))
     normal = np.mean([p.normal for p in chosen.values()], axis=0)
-    return chosen, normal / np.linalg.norm(normal)
+    normal /= np.linalg.norm(normal)
+    if normal @ np.mean([p.translation_m for p in chosen.values()], axis=0) < 0:
+        normal = -normal
+    return chosen, normal
 
 
 def _inclination(d, up, forward) -> float:
@@ -165,18 +230,25 @@ def _inclination(d, up, forward) -> float:
     return float(np.arctan2(vert, horiz if d @ forward >= 0 else -horiz))
 
 
-def pnp_link_angle(poses: list[TagPose], centers_px: list, camera, normal, up, forward) -> float:
-    """Inclination (rad) of a link from its tags' poses, in the camera frame.
+def pnp_link_angle(poses: list[TagPose], centers_px: list, camera, normal, up, forward) -> float | None:
+    """Inclination (rad) of a link from its tags' poses, in the camera frame; None when the geometry fails.
 
     Two tags: their centre rays meet the plane through the tags' mean position with the arm normal; the line
-    between the two points is the marker line. One tag: its own x axis (the bottom edge, mounted along the link),
-    projected into the arm plane.
+    from the first tag's point to the second's is the marker line (the rig's tag order fixes its direction, so
+    the angle cannot turn by 180 deg). None when a ray meets the plane behind the camera (a normal seen edge-on).
+    One tag: its own x axis (the bottom edge, mounted along the link), projected into the arm plane.
     """
     n = np.asarray(normal, float)
     if len(poses) == 2:
         p0 = np.mean([p.translation_m for p in poses], axis=0)
         rays = camera.unproject(np.asarray(centers_px, float).reshape(2, 2), 1.0)
-        pts = rays * ((n @ p0) / (rays @ n))[:, None]  # ray-plane intersection
+        denom = rays @ n
+        if np.any(np.abs(denom) < 1e-9):
+            return None
+        depth = (n @ p0) / denom
+        if np.any(depth <= 0):
+            return None
+        pts = rays * depth[:, None]  # ray-plane intersection
         d = pts[1] - pts[0]
     elif len(poses) == 1:
         x = poses[0].rotation[:, 0]
@@ -243,15 +315,21 @@ def measure_links(detections: list[TagDetection], rig: Rig, method: str = "plana
         up, fwd, horizon = _image_frame(rig, by_id)
         for name, ids in rig.links.items():
             seen = tuple(t for t in ids if t in by_id)
+            if not seen:
+                links[name] = LinkAngle(name, None, "none", (), 0.0, "no tag of the link in view")
+                continue
+            margin = min(by_id[t].decision_margin for t in seen)
             if len(ids) == 2 and len(seen) == 2:
                 a, s = planar_pair_angle(by_id[ids[0]].corners_px, by_id[ids[1]].corners_px, up, fwd)
-                links[name] = LinkAngle(name, a, "pair", seen, s)
-            elif seen:
-                links[name] = LinkAngle(name, planar_single_angle(by_id[seen[0]].corners_px, up, fwd), "single",
-                                        seen[:1])
+                links[name] = LinkAngle(name, a, "pair", seen, s, "", margin)
             else:
-                links[name] = LinkAngle(name, None, "none", (), 0.0, "no tag of the link in view")
-        return FrameAngles(links, horizon)
+                links[name] = LinkAngle(name, planar_single_angle(by_id[seen[0]].corners_px, up, fwd), "single",
+                                        seen[:1], 0.0, "", margin)
+        poses = {}
+        if cam is not None:  # each tag's pose only for its reprojection error (the planar angle needs none)
+            poses = {t: c[0] for t, d in by_id.items() if (c := tag_pose_candidates(d.corners_px, cam,
+                                                                                    rig.tag_size_m, t))}
+        return FrameAngles(links, horizon, poses)
 
     cands = {t: tag_pose_candidates(d.corners_px, cam, rig.tag_size_m, t) for t, d in by_id.items()}
     up, horizon = np.array([0.0, -1.0, 0.0]), "level"
@@ -261,11 +339,12 @@ def measure_links(detections: list[TagDetection], rig: Rig, method: str = "plana
     elif rig.gravity_camera is not None:
         up, horizon = -rig.gravity_camera, "gravity"
     arm = {t: v for t, v in cands.items() if t != rig.reference_tag}
-    chosen, normal = choose_poses(arm, None if ref_pose is not None else up, prior_normal)
+    chosen, normal = choose_poses(arm, None if ref_pose is not None else up, prior_normal, rig.links)
     if ref_pose is not None:
         # Resolve the reference tag's ambiguity with the arm's plane when there is one (parallel faces).
         if normal is not None:
             ref_pose = min(cands[rig.reference_tag], key=lambda p: -abs(float(p.normal @ normal)))
+        chosen[rig.reference_tag] = ref_pose
         t = rig.reference_tilt_rad
         up = ref_pose.rotation @ np.array([np.sin(t), -np.cos(t), 0.0])
         horizon = "reference"
@@ -279,10 +358,17 @@ def measure_links(detections: list[TagDetection], rig: Rig, method: str = "plana
         if normal is None or not seen:
             links[name] = LinkAngle(name, None, "none", (), 0.0, "no tag of the link in view")
             continue
+        margin = min(by_id[t].decision_margin for t in seen)
+        reproj = max(chosen[t].reproj_px for t in seen)
         if len(ids) == 2 and len(seen) == 2:
             a = pnp_link_angle([chosen[t] for t in ids], [by_id[t].center_px for t in ids], cam, normal, up, forward)
-            links[name] = LinkAngle(name, a, "pair", seen)
+            if a is None:
+                links[name] = LinkAngle(name, None, "none", seen, 0.0, "the tags' rays meet the arm plane behind "
+                                        "the camera", margin, reproj)
+                continue
+            links[name] = LinkAngle(name, a, "pair", seen, 0.0, "", margin, reproj,
+                                    _ang(chosen[ids[0]].normal, chosen[ids[1]].normal))
         else:
             a = pnp_link_angle([chosen[seen[0]]], [by_id[seen[0]].center_px], cam, normal, up, forward)
-            links[name] = LinkAngle(name, a, "single", seen[:1])
+            links[name] = LinkAngle(name, a, "single", seen[:1], 0.0, "", margin, reproj)
     return FrameAngles(links, horizon, {"normal": normal, **chosen})
