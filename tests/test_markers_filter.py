@@ -32,7 +32,8 @@ def test_outlier_rejected_then_reset_when_persistent():
     z[20:] = 1.2  # a real jump (the arm moved while occluded)
     steps = _run(AngleFilter(reset_after=3), t, z, np.radians(0.2))
     assert steps[10].status == "outlier" and abs(steps[10].angle_rad - 0.5) < 1e-3
-    assert [s.status for s in steps[20:23]] == ["outlier", "outlier", "reset"]
+    # Two consecutive measurements that agree re-acquire at once (not after reset_after rejections).
+    assert [s.status for s in steps[20:22]] == ["outlier", "reacquired"]
     assert abs(steps[-1].angle_rad - 1.2) < 1e-3
 
 

@@ -36,7 +36,7 @@ def test_rig_picks_the_backend():
     ({"links": {"boom": {"tags": [0, 0]}}}, "links.boom.tags"),
     ({"links": {"boom": {"tags": [0, 1]}, "stick": {"tags": [1, 2]}}}, "used twice"),
     ({"forward": "up"}, "forward"),
-    ({"camera": {"fx": -1, "fy": 1, "cx": 0, "cy": 0}}, "camera.fx"),
+    ({"camera": {"fx_px": -1, "fy_px": 1, "cx_px": 0, "cy_px": 0}}, "camera.fx_px"),
     ({"detector": {"quad_decimate": 0.5}}, "quad_decimate"),
     ({"machine": "no-such-machine"}, "no-such-machine"),
     ({"family": "tag99h1"}, "family"),

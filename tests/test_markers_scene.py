@@ -57,6 +57,6 @@ def test_rig_dict_describes_scene():
     scene = make_marker_scene(rng=0, layout=MarkerLayout(reference_id=9))
     rig = scene_rig_dict(scene)
     assert rig["links"] == {"boom": {"tags": [0, 1]}, "stick": {"tags": [2, 3]}}
-    assert rig["reference"] == {"tag": 9} and rig["camera"]["fx"] == pytest.approx(scene.camera.fx)
+    assert rig["reference"] == {"tag": 9} and rig["camera"]["fx_px"] == pytest.approx(scene.camera.fx)
     with pytest.raises(InputError, match="spacing_m"):
         MarkerLayout(spacing_m=0.1)

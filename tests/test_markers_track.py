@@ -48,20 +48,26 @@ def test_tracker_records_and_nulls(scene):
     images[5] = np.full_like(images[0], 128)  # a frame without tags
     tracker = MarkerTracker(rig_from_dict(scene_rig_dict(scene)), "pnp")
     recs = [tracker.process(f) for f in ListSource(images)]
-    assert recs[3]["boom_deg"] is None and recs[3]["quality"] == "none" and recs[3]["error"]
-    assert recs[5]["boom_deg"] is None and recs[5]["links"]["boom"]["status"] == "predicted"
+    # An unreadable frame and a frame without tags: the best value available is the prediction, so marked.
+    assert recs[3]["boom_status"] == "predicted" and recs[3]["quality"] == "none" and recs[3]["error"]
+    assert recs[3]["reason"] and abs(recs[3]["boom_abs_deg"] - truth[3, 0]) < 1.0
+    assert recs[5]["boom_status"] == "predicted" and recs[5]["links"]["boom"]["filter"] == "predicted"
     assert recs[5]["pins_m"] is not None  # the prediction carries the pins through the dropout
     for i in (0, 1, 2, 4, 6, 7):
         r = recs[i]
         assert r["quality"] == "good"
         for k, name in enumerate(("boom", "stick", "bucket")):
-            assert abs(r[f"{name}_deg"] - truth[i, k]) < 0.3
+            assert abs(r[f"{name}_abs_deg"] - truth[i, k]) < 0.3 and r[f"{name}_status"] == "measured"
+        assert r["stick_rel_deg"] == pytest.approx(r["stick_abs_deg"] - r["boom_abs_deg"]) and r["reason"] is None
+        assert r["tip_m"] == r["pins_m"]["bucket_tip"] and r["clock"] == "stream"
+        assert all(t["reproj_px"] < 0.5 for t in r["tags"])
         assert abs(r["pins_m"]["bucket_tip"][2] - _tip_z(truth[i])) < 0.05
         assert r["tip_point"] == "bucket_tip" and {t["id"] for t in r["tags"]} == set(range(6))
     json.dumps(recs, allow_nan=False)
     s = tracker.summary.to_dict(tracker.rig)
     assert s["frames"] == 8 and s["frames_with_image"] == 7
     assert s["detection_rate"]["boom"] == pytest.approx(6 / 7) and s["tags_never_seen"] == {}
+    assert s["reported_rate"]["boom"] == 1.0 and s["status_counts"]["boom"] == {"measured": 6, "predicted": 2}
     assert s["detector"]["backend"] == "apriltag" and s["detector"]["package"] == "apriltag-python"
 
 
@@ -102,8 +108,8 @@ def test_cli_track_folder_with_overlay(folder):
     assert res.exit_code == 0, res.output
     assert "6 frames" in res.output and "unreadable" in res.output
     recs = read_jsonl(out)
-    assert len(recs) == 6 and recs[2]["boom_deg"] is None and "cannot decode" in recs[2]["error"]
-    assert abs(recs[4]["stick_deg"] - truth[4, 1]) < 0.3
+    assert len(recs) == 6 and recs[2]["boom_status"] == "predicted" and "cannot decode" in recs[2]["error"]
+    assert abs(recs[4]["stick_abs_deg"] - truth[4, 1]) < 0.3
     summary = json.loads((root / "out.summary.json").read_text())
     assert summary["frames"] == 6 and summary["detection_rate"]["stick"] == 1.0
     cap = cv2.VideoCapture(str(root / "ov.mp4"))
@@ -119,7 +125,7 @@ def test_cli_track_video_file(folder):
     recs = read_jsonl(out)
     assert [r["frame"] for r in recs] == [0, 1, 2, 3]
     assert recs[1]["t_s"] == pytest.approx(1 / 30)
-    assert all(abs(r["boom_deg"] - truth[r["frame"], 0]) < 0.3 for r in recs)
+    assert all(abs(r["boom_abs_deg"] - truth[r["frame"], 0]) < 0.3 for r in recs)
     # The rig file picks the binding; the summary names it.
     rig = yaml.safe_load((root / "rig.yaml").read_text())
     rig["detector"] = {**rig.get("detector", {}), "backend": "pupil"}
@@ -128,7 +134,7 @@ def test_cli_track_video_file(folder):
                               "--out", str(root / "pupil.jsonl"), "--max-frames", "4"])
     assert res.exit_code == 0, res.output
     pupil = read_jsonl(root / "pupil.jsonl")
-    assert all(abs(a["boom_deg"] - b["boom_deg"]) < 0.1 for a, b in zip(recs, pupil, strict=True))
+    assert all(abs(a["boom_abs_deg"] - b["boom_abs_deg"]) < 0.1 for a, b in zip(recs, pupil, strict=True))
     summary = json.loads((root / "pupil.summary.json").read_text())
     assert summary["detector"]["backend"] == "pupil" and summary["detector"]["package"] == "pupil-apriltags"
 
@@ -192,9 +198,9 @@ def test_kinematic_equivalency_offset_applied():
     plain = MarkerTracker(rig_from_dict(rig), "pnp").process(next(iter(ListSource([image]))))
     rig["links"]["boom"]["offset_deg"] = -5.0
     fixed = MarkerTracker(rig_from_dict(rig), "pnp").process(next(iter(ListSource([image]))))
-    assert plain["boom_deg"] == pytest.approx(35.0, abs=0.2)
-    assert fixed["boom_deg"] == pytest.approx(30.0, abs=0.2)
-    assert fixed["links"]["boom"]["raw_deg"] == pytest.approx(fixed["boom_deg"], abs=0.2)
+    assert plain["boom_abs_deg"] == pytest.approx(35.0, abs=0.2)
+    assert fixed["boom_abs_deg"] == pytest.approx(30.0, abs=0.2)
+    assert fixed["links"]["boom"]["raw_deg"] == pytest.approx(fixed["boom_abs_deg"], abs=0.2)
     q = np.radians([0.0, 30.0, -90.0, 0.0])
     np.testing.assert_allclose(fixed["pins_m"]["stick_bucket"], forward_kinematics(load_machine("midsize-20t"), q)[2],
                                atol=0.03)

@@ -62,7 +62,7 @@ def demo_section(out_dir: Path, rng: np.random.Generator) -> Section:
         results[method] = recs
         row = {"method": method, "frames/s": fps}
         for j, name in enumerate(LINKS):
-            est = np.array([np.nan if r[f"{name}_deg"] is None else r[f"{name}_deg"] for r in recs])
+            est = np.array([np.nan if r[f"{name}_abs_deg"] is None else r[f"{name}_abs_deg"] for r in recs])
             ok = np.isfinite(est)
             row[f"{name} mean error (deg)"] = float(np.mean(np.abs(est[ok] - truth[ok, j]))) if ok.any() else None
             row[f"{name} measured (%)"] = 100.0 * ok.mean()
@@ -72,7 +72,7 @@ def demo_section(out_dir: Path, rng: np.random.Generator) -> Section:
     for j, (ax, name) in enumerate(zip(axes, LINKS, strict=True)):
         ax.plot(t, truth[:, j], "k-", lw=2.5, alpha=0.35, label="truth")
         for method, style in (("planar", "C1."), ("pnp", "C0.")):
-            est = [np.nan if r[f"{name}_deg"] is None else r[f"{name}_deg"] for r in results[method]]
+            est = [np.nan if r[f"{name}_abs_deg"] is None else r[f"{name}_abs_deg"] for r in results[method]]
             ax.plot(t, est, style, ms=4, label=method)
         if name == "boom":
             ax.axvspan(25 / 30, 35 / 30, color="grey", alpha=0.15, label="tag 1 hidden")

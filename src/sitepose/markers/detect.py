@@ -41,6 +41,13 @@ __all__ = ["APRILTAG_TO_OPENCV_PX", "BACKENDS", "DEFAULT_BACKEND", "DetectorConf
 
 APRILTAG_TO_OPENCV_PX = -0.5
 AUTO_DECIMATE_WIDTH_PX = 1000
+# Option bounds, checked before the C library sees them: beyond these it misbehaves or crashes (a decimation
+# larger than the image, a blur kernel wider than it, more threads than any machine has).
+MAX_DECIMATE = 64.0
+MAX_SIGMA_PX = 20.0
+MAX_THREADS = 256
+MIN_IMAGE_PX = 8
+MAX_IMAGE_PX = 1 << 15
 BACKENDS = ("apriltag", "pupil")
 DEFAULT_BACKEND = "apriltag"
 _PACKAGES = {"apriltag": "apriltag-python", "pupil": "pupil-apriltags"}
@@ -78,16 +85,19 @@ class DetectorConfig:
             raise InputError(f"family: must be one of {', '.join(_FAMILIES)}, got {self.family!r}")
         if self.backend not in BACKENDS:
             raise InputError(f"backend: must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
-        if not (self.quad_decimate >= 1.0 or self.quad_decimate == 0.0):
-            raise InputError(f"quad_decimate: must be >= 1 (or 0: automatic), got {self.quad_decimate}")
-        if self.quad_sigma < 0:
-            raise InputError(f"quad_sigma: must be >= 0, got {self.quad_sigma}")
-        if int(self.nthreads) < 1:
-            raise InputError(f"nthreads: must be >= 1, got {self.nthreads}")
-        if self.min_decision_margin < 0:
+        if not (1.0 <= self.quad_decimate <= MAX_DECIMATE or self.quad_decimate == 0.0):
+            raise InputError(f"quad_decimate: must be in [1, {MAX_DECIMATE:g}] (or 0: automatic), "
+                             f"got {self.quad_decimate}")
+        if not 0 <= self.quad_sigma <= MAX_SIGMA_PX:
+            raise InputError(f"quad_sigma_px: must be in [0, {MAX_SIGMA_PX:g}], got {self.quad_sigma}")
+        if not 1 <= int(self.nthreads) <= MAX_THREADS:
+            raise InputError(f"nthreads: must be in [1, {MAX_THREADS}], got {self.nthreads}")
+        if not 0 <= self.decode_sharpening <= 10:
+            raise InputError(f"decode_sharpening: must be in [0, 10], got {self.decode_sharpening}")
+        if not np.isfinite(self.min_decision_margin) or self.min_decision_margin < 0:
             raise InputError(f"min_decision_margin: must be >= 0, got {self.min_decision_margin}")
-        if self.max_hamming < 0:
-            raise InputError(f"max_hamming: must be >= 0, got {self.max_hamming}")
+        if not 0 <= self.max_hamming <= 3:
+            raise InputError(f"max_hamming: must be in [0, 3], got {self.max_hamming}")
         if self.backend == "apriltag":
             if self.decode_sharpening != _LIBRARY_SHARPENING:
                 raise InputError(f"decode_sharpening: the apriltag backend keeps libapriltag's "
@@ -248,14 +258,36 @@ class TagDetector:
             return float(self.config.quad_decimate)
         return 1.0 if width_px <= AUTO_DECIMATE_WIDTH_PX else 2.0
 
+    def image_problem(self, shape) -> str | None:
+        """Why an image of ``shape`` cannot go to the C library (None: it can).
+
+        libapriltag segfaults or hangs on images under about 2 px a side after decimation (1x1, 1x8000, 16x16 at
+        decimate 8 all crash it); no tag is readable under ``MIN_IMAGE_PX`` a side anyway, so those are refused
+        here, before the call, as are sides over ``MAX_IMAGE_PX``.
+        """
+        h, w = int(shape[0]), int(shape[1])
+        dec = self.decimate_for(w)
+        if min(h, w) / dec < MIN_IMAGE_PX:
+            return (f"image {w}x{h} px is too small for the detector: under {MIN_IMAGE_PX} px a side after "
+                    f"decimation by {dec:g}")
+        if max(h, w) > MAX_IMAGE_PX:
+            return f"image {w}x{h} px is too large for the detector: over {MAX_IMAGE_PX} px a side"
+        return None
+
     def detect_raw(self, gray: np.ndarray):
         """The binding's own call on a gray uint8 image, its own result objects (for benchmarks)."""
+        problem = self.image_problem(gray.shape)
+        if problem:
+            raise InputError(problem)
         return self._impl.raw(gray, self.decimate_for(gray.shape[1]))
 
     def detect(self, image: np.ndarray) -> list[TagDetection]:
+        """Detections sorted by id; none in an image the library cannot take (see :meth:`image_problem`)."""
         gray = to_gray(image)
         c = self.config
         out = []
+        if self.image_problem(gray.shape):
+            return out
         for tag_id, corners, center, margin, hamming in self._impl.detect(gray, self.decimate_for(gray.shape[1])):
             if margin < c.min_decision_margin or hamming > c.max_hamming:
                 continue

@@ -1,10 +1,14 @@
-"""Constant-velocity Kalman filter for one link angle, with dropout handling and outlier gating.
+"""Constant-velocity Kalman filter for one link angle: measurement first, with dropout handling and gating.
 
 Written by hand (a 2-state filter is a few lines; filterpy and friends add nothing here). The state is
-(angle rad, rate rad/s), the process noise a white acceleration of ``accel_sigma`` (rad/s^2); an innovation beyond
-``max(gate_sigma * sqrt(S), gate_min)`` is rejected as an outlier, and ``reset_after`` rejections in a row
-re-start the filter at the measurement (the arm really moved). With no measurement for ``max_gap_s`` the link is
-lost and the next measurement starts afresh.
+(angle rad, rate rad/s), the process noise a white acceleration of ``accel_sigma`` (rad/s^2). The gate weighs the
+measurement's own quality against the prediction: the innovation is compared with
+``max(gate_sigma * sqrt(P + r), gate_min)``, ``r`` the measurement's own variance. A measurement outside the gate
+that is *precise* (the caller says so: both tags of the pair, strong decodes, small spread and reprojection) is
+never replaced by the prediction: the filter re-acquires at it (``reacquired``; the motion model was wrong, as
+after dropped frames or in a time-lapse). A weak one outside the gate is an ``outlier``, unless it agrees with the
+previous rejected measurement (two in a row that agree: re-acquire at once) or ``reset_after`` were rejected in a
+row. With no accepted measurement for ``max_gap_s`` the link is lost and the next measurement starts afresh.
 
 References
 ----------
@@ -28,7 +32,9 @@ class FilterStep:
     """One step: the estimate (rad; None when lost), its rate (rad/s) and std (rad), and what happened.
 
     ``status``: ``measured`` (measurement accepted), ``predicted`` (no measurement, within the gap),
-    ``outlier`` (measurement rejected), ``reset`` (re-started at the measurement), ``lost`` (no estimate).
+    ``outlier`` (a weak measurement rejected; the estimate is the prediction), ``reacquired`` (re-started at a
+    precise measurement, or at two consecutive ones that agree), ``reset`` (re-started after ``reset_after``
+    rejections), ``lost`` (no estimate).
     """
 
     angle_rad: float | None
@@ -53,16 +59,25 @@ class AngleFilter:
         self.t_last: float | None = None
         self.t_meas: float | None = None
         self.rejected = 0
+        self._last_rejected: tuple[float, float, float] | None = None  # (t_s, z, r) of the last rejected
 
     def _start(self, t_s: float, z: float, r: float) -> FilterStep:
         self.x = np.array([z, 0.0])
         self.P = np.diag([r, np.radians(30.0) ** 2])
         self.t_last = self.t_meas = t_s
         self.rejected = 0
+        self._last_rejected = None
         return FilterStep(z, 0.0, float(np.sqrt(r)), "measured")
 
-    def step(self, t_s: float, z_rad: float | None, sigma_rad: float) -> FilterStep:
-        """Advance to ``t_s`` and fold in measurement ``z_rad`` (None: not measured) of std ``sigma_rad``."""
+    def _restart(self, t_s: float, z: float, r: float, status: str) -> FilterStep:
+        step = self._start(t_s, z, r)
+        return FilterStep(step.angle_rad, step.rate_rad_s, step.sigma_rad, status)
+
+    def step(self, t_s: float, z_rad: float | None, sigma_rad: float, precise: bool = False) -> FilterStep:
+        """Advance to ``t_s`` and fold in measurement ``z_rad`` (None: not measured) of std ``sigma_rad``.
+
+        ``precise``: the measurement's own quality is high enough that no prediction may overrule it.
+        """
         r = float(sigma_rad) ** 2
         if not self.enabled:
             return FilterStep(z_rad, None, None if z_rad is None else float(sigma_rad),
@@ -83,12 +98,21 @@ class AngleFilter:
         innov = float(np.angle(np.exp(1j * (z_rad - self.x[0]))))
         S = self.P[0, 0] + r
         if abs(innov) > max(self.gate_sigma * np.sqrt(S), self.gate_min):
+            if precise:
+                return self._restart(t_s, z_rad, r, "reacquired")
+            prev = self._last_rejected
+            if prev is not None and self.t_last is not None:
+                # The previous frame's measurement was rejected too: if the two agree, the prediction is wrong.
+                dz = abs(float(np.angle(np.exp(1j * (z_rad - prev[1])))))
+                if dz <= max(self.gate_sigma * np.sqrt(r + prev[2]), self.gate_min):
+                    return self._restart(t_s, z_rad, r, "reacquired")
             self.rejected += 1
+            self._last_rejected = (t_s, float(z_rad), r)
             if self.rejected >= self.reset_after:
-                step = self._start(t_s, z_rad, r)
-                return FilterStep(step.angle_rad, step.rate_rad_s, step.sigma_rad, "reset")
+                return self._restart(t_s, z_rad, r, "reset")
             return FilterStep(float(self.x[0]), float(self.x[1]), float(np.sqrt(self.P[0, 0])), "outlier")
         self.rejected = 0
+        self._last_rejected = None
         K = self.P[:, 0] / S
         self.x = self.x + K * innov
         self.P = self.P - np.outer(K, self.P[0, :])

@@ -34,9 +34,9 @@ def draw_overlay(image: np.ndarray, detections: list[TagDetection], rig: Rig, re
             cv2.line(out, a, b, _LINK_COLOURS.get(name, (255, 255, 255)), 2, cv2.LINE_AA, 2)
     lines = []
     for name in rig.links:
-        v = record.get(f"{name}_deg")
-        lk = record.get("links", {}).get(name, {})
-        lines.append((f"{name}: {'--' if v is None else f'{v:6.2f} deg'} ({lk.get('measured', 'none')})",
+        v = record.get(f"{name}_abs_deg", record.get(f"{name}_deg"))
+        status = record.get(f"{name}_status") or record.get("links", {}).get(name, {}).get("measured", "none")
+        lines.append((f"{name}: {'--' if v is None else f'{v:6.2f} deg'} ({status})",
                       _LINK_COLOURS.get(name, (255, 255, 255))))
     if record.get("tip_depth_m") is not None:
         lines.append((f"{record['tip_point']}: height {record['tip_height_m']:.2f} m, "

@@ -367,7 +367,7 @@ def scene_rig_dict(scene: MarkerScene, *, camera: bool = True, machine: str | No
                  "forward": "right" if lay.face_y_m < 0 else "left"}
     if camera:
         c = scene.camera
-        rig["camera"] = {"fx": float(c.fx), "fy": float(c.fy), "cx": float(c.cx), "cy": float(c.cy),
+        rig["camera"] = {"fx_px": float(c.fx), "fy_px": float(c.fy), "cx_px": float(c.cx), "cy_px": float(c.cy),
                          "width_px": int(c.width_px), "height_px": int(c.height_px)}
         if c.distorted:
             rig["camera"]["dist"] = [float(v) for v in c.dist]
