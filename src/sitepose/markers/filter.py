@@ -24,7 +24,11 @@ import numpy as np
 
 from sitepose.errors import InputError
 
-__all__ = ["AngleFilter", "FilterStep"]
+__all__ = ["PRECISE_GATE_SIGMA", "AngleFilter", "FilterStep"]
+
+# A precise measurement farther than this many standard deviations of the innovation from the prediction
+# re-acquires (no floor: its own sigma says how far it may be); within it, it is folded in as usual.
+PRECISE_GATE_SIGMA = 3.0
 
 
 @dataclass(frozen=True)
@@ -97,9 +101,10 @@ class AngleFilter:
             return FilterStep(float(self.x[0]), float(self.x[1]), float(np.sqrt(self.P[0, 0])), "predicted")
         innov = float(np.angle(np.exp(1j * (z_rad - self.x[0]))))
         S = self.P[0, 0] + r
+        if precise and abs(innov) > PRECISE_GATE_SIGMA * np.sqrt(S):
+            # A precise measurement that the motion model did not expect: the model is wrong, not the tags.
+            return self._restart(t_s, z_rad, r, "reacquired")
         if abs(innov) > max(self.gate_sigma * np.sqrt(S), self.gate_min):
-            if precise:
-                return self._restart(t_s, z_rad, r, "reacquired")
             prev = self._last_rejected
             if prev is not None and self.t_last is not None:
                 # The previous frame's measurement was rejected too: if the two agree, the prediction is wrong.

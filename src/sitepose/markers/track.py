@@ -167,15 +167,20 @@ class MarkerTracker:
         """The measurement's own std (rad) and whether it is precise (see ``filter.precise_*`` in the rig).
 
         A pair's std is the rig's ``pair_sigma_deg`` combined with half its corner-line spread (planar) or a
-        quarter of its two tags' normal disagreement (pnp), scaled up when a decode is weaker than
-        ``precise_margin``; a single tag's is ``single_sigma_deg``, likewise scaled. Only pairs can be precise.
+        tenth of its two tags' normal disagreement (pnp), scaled up when a decode is weaker than
+        ``precise_margin``; a single tag's is ``single_sigma_deg``, likewise scaled (precise on margin and
+        reprojection alone).
         """
         f = self.rig.filter
         weak = max(1.0, f.precise_margin / max(la.margin_min, 1e-3))
+        if la.quality == "none":
+            return np.radians(f.single_sigma_deg), False
         if la.quality != "pair":
-            return np.radians(f.single_sigma_deg) * weak, False
+            # One tag: precise when strongly decoded and (pnp) reprojecting well; its larger sigma widens its gate.
+            precise = la.margin_min >= f.precise_margin and (la.reproj_px is None or la.reproj_px <= f.precise_reproj_px)
+            return np.radians(f.single_sigma_deg) * weak, bool(precise)
         agree = la.agreement_rad or 0.0
-        sigma = np.sqrt(np.radians(f.pair_sigma_deg) ** 2 + (la.spread_rad / 2) ** 2 + (agree / 4) ** 2) * weak
+        sigma = np.sqrt(np.radians(f.pair_sigma_deg) ** 2 + (la.spread_rad / 2) ** 2 + (agree / 10) ** 2) * weak
         precise = (la.margin_min >= f.precise_margin and la.spread_rad <= np.radians(f.precise_spread_deg)
                    and (la.reproj_px is None or la.reproj_px <= f.precise_reproj_px)
                    and agree <= np.radians(f.precise_agreement_deg))
