@@ -1,0 +1,161 @@
+"""Real-footage cases on scenes from the independent generator (tests/marker_world.py): irregular motion, jumps,
+dropped frames, a restart after the arm was hidden, a 1 fps time-lapse folder, flips and the IPPE ambiguity."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import cv2
+import numpy as np
+import pytest
+import yaml
+from typer.testing import CliRunner
+
+import marker_world as mw
+from sitepose.cli.main import app
+from sitepose.core.camera import PinholeCamera
+from sitepose.io.results import read_jsonl
+from sitepose.io.video import Frame
+from sitepose.markers.angles import pnp_link_angle, resolve_pair, tag_pose_candidates
+from sitepose.markers.rig import rig_from_dict
+from sitepose.markers.track import MarkerTracker
+
+runner = CliRunner()
+
+
+def _track(world, poses, method, times=None, hidden=None, filter_kind=None):
+    tracker = MarkerTracker(rig_from_dict(world.rig()), method, filter_kind=filter_kind)
+    recs = []
+    for i, a in enumerate(poses):
+        t = i / 30.0 if times is None else times[i]
+        if a is None:
+            recs.append(tracker.process(Frame(i, t, None, error="dropped")))
+            continue
+        img, _ = mw.render(world, a, i, hidden=(hidden or {}).get(i, ()))
+        recs.append(tracker.process(Frame(i, t, img)))
+    return recs, tracker
+
+
+def _errors(recs, poses):
+    return np.array([[abs(r[f"{n}_abs_deg"] - a[k]) if r[f"{n}_abs_deg"] is not None else np.inf
+                      for k, n in enumerate(mw.LINKS)] for r, a in zip(recs, poses, strict=True) if a is not None])
+
+
+@pytest.mark.parametrize(("off_normal_deg", "method", "tol_deg"), [(0.0, "planar", 0.3), (20.0, "pnp", 1.0)])
+def test_irregular_motion_every_frame_measured(off_normal_deg, method, tol_deg):
+    world = mw.make_world(off_normal_deg, seed=3)
+    poses = mw.random_poses(world, 10, 7)  # an independent pose every frame at 30 fps
+    recs, tracker = _track(world, poses, method)
+    err = _errors(recs, poses)
+    assert np.all(err < tol_deg), err
+    for r in recs:
+        assert all(r[f"{n}_status"] in ("measured", "reacquired", "single") for n in mw.LINKS), r
+    s = tracker.summary.to_dict()
+    assert all(v == 1.0 for v in s["reported_rate"].values())
+    json.dumps(recs, allow_nan=False)
+
+
+def test_jumps_of_30_deg_between_frames_are_kept():
+    world = mw.make_world(0.0, seed=4)
+    cands = mw.random_poses(world, 60, 2)
+    low, high = next((a, b) for a in cands for b in cands if np.all(np.abs(a - b) >= (15.0, 30.0, 30.0)))
+    poses = [low, high] * 4  # every frame: at least 30 deg on the stick and the bucket, 15 on the boom
+    recs, _ = _track(world, poses, "planar")
+    assert np.all(_errors(recs, poses) < 0.3)
+    assert recs[1]["boom_status"] == "reacquired" and recs[1]["links"]["boom"]["precise"]
+
+
+def test_dropped_frames_then_measurement_not_prediction():
+    world = mw.make_world(0.0, seed=5)
+    poses = list(mw.random_poses(world, 6, 11))
+    poses[2] = poses[3] = None  # two dropped frames (no image), the arm moved meanwhile
+    times = [0.0, 0.1, 0.2, 0.3, 0.4, 0.5]
+    recs, tracker = _track(world, poses, "planar", times)
+    assert recs[2]["boom_status"] == "predicted" and recs[2]["reason"] == "dropped"
+    assert np.all(_errors(recs, poses) < 0.3)  # frames 4 and 5 are measured, whatever the prediction said
+    assert recs[4]["boom_status"] in ("measured", "reacquired")
+    assert tracker.summary.bad_frames == [2, 3]
+
+
+def test_restart_after_the_arm_was_hidden():
+    world = mw.make_world(0.0, seed=6)
+    a, b = mw.random_poses(world, 2, 9)
+    all_ids = tuple(t for ids in mw.IDS.values() for t in ids)
+    poses = [a] * 3 + [a] * 20 + [b] * 2
+    hidden = {i: all_ids for i in range(3, 23)}  # 20 frames (0.67 s > max_gap_s) without a tag
+    recs, _ = _track(world, poses, "planar", hidden=hidden)
+    assert recs[5]["boom_status"] == "predicted" and recs[22]["boom_status"] == "lost"
+    assert recs[22]["boom_abs_deg"] is None and "no tag" in recs[22]["reason"]
+    assert recs[23]["boom_status"] == "measured" and abs(recs[23]["boom_abs_deg"] - b[0]) < 0.3
+
+
+def test_time_lapse_folder_at_1_fps(tmp_path):
+    world = mw.make_world(0.0, seed=8)
+    poses = mw.random_poses(world, 5, 13)
+    folder = tmp_path / "lapse"
+    folder.mkdir()
+    for i, a in enumerate(poses):
+        cv2.imwrite(str(folder / f"img_{i:04d}.png"), mw.render(world, a, i)[0])
+    rig = tmp_path / "rig.yaml"
+    rig.write_text(yaml.safe_dump(world.rig(camera=False)))
+    out = tmp_path / "lapse.jsonl"
+    res = runner.invoke(app, ["markers", "track", str(folder), "--rig", str(rig), "--out", str(out), "--fps", "1"])
+    assert res.exit_code == 0, res.output
+    assert "link reported: boom 100.0 %, stick 100.0 %, bucket 100.0 %" in res.output
+    recs = read_jsonl(out)
+    assert [r["t_s"] for r in recs] == pytest.approx([0.0, 1.0, 2.0, 3.0, 4.0])
+    assert np.all(_errors(recs, poses) < 0.3)
+    rows = list(csv.DictReader((tmp_path / "lapse.csv").open()))
+    assert len(rows) == 5 and float(rows[3]["stick_abs_deg"]) == pytest.approx(recs[3]["stick_abs_deg"], abs=1e-4)
+    assert rows[0]["clock"] == "stream" and rows[0]["reason"] == ""
+    # --filter none: the measurements themselves.
+    res = runner.invoke(app, ["markers", "track", str(folder), "--rig", str(rig), "--out", str(out), "--fps", "1",
+                              "--filter", "none"])
+    assert res.exit_code == 0, res.output
+    raw = read_jsonl(out)
+    assert all(r["boom_abs_deg"] == r["links"]["boom"]["raw_deg"] for r in raw)
+    res = runner.invoke(app, ["markers", "track", str(folder), "--rig", str(rig), "--out", str(out),
+                              "--filter", "median"])
+    assert res.exit_code == 2 and "--filter" in res.output
+
+
+def test_link_direction_is_the_tag_order_and_edge_on_planes_give_none():
+    cam = PinholeCamera(1000.0, 1000.0, 640.0, 360.0, 1280, 720)
+    h = 0.08
+    pose_a = tag_pose_candidates(cam.project(np.array([[-1 - h, h, 6], [-1 + h, h, 6], [-1 + h, -h, 6],
+                                                       [-1 - h, -h, 6]])), cam, 2 * h)[0]
+    pose_b = tag_pose_candidates(cam.project(np.array([[1 - h, -1 + h, 6], [1 + h, -1 + h, 6], [1 + h, -1 - h, 6],
+                                                       [1 - h, -1 - h, 6]])), cam, 2 * h)[0]
+    centres = [cam.project(np.array([-1.0, 0, 6])), cam.project(np.array([1.0, -1.0, 6]))]
+    up, fwd, n = np.array([0.0, -1, 0]), np.array([1.0, 0, 0]), np.array([0.0, 0, 1])
+    ab = pnp_link_angle([pose_a, pose_b], centres, cam, n, up, fwd)
+    ba = pnp_link_angle([pose_b, pose_a], centres[::-1], cam, n, up, fwd)
+    assert np.degrees(ab) == pytest.approx(np.degrees(np.arctan2(1, 2)), abs=0.01)
+    assert np.degrees(ba) == pytest.approx(np.degrees(ab) - 180.0, abs=0.01)  # the other order: the other way
+    # A normal lying in the image plane: the rays meet the plane behind the camera or never; no angle.
+    assert pnp_link_angle([pose_a, pose_b], centres, cam, np.array([1.0, 0, 0]), up, fwd) is None
+
+
+def test_ippe_ambiguity_resolved_by_the_pair():
+    """Long lens (a near-affine view, the worst case), tags tilted 20 deg, 0.25 px corner noise: the
+    lower-reprojection IPPE solution of a single tag is the wrong one for about a third of the tags; the pair's
+    shared plane and axis pick the right one for all but a few in a hundred."""
+    cam = PinholeCamera(4000.0, 4000.0, 640.0, 360.0, 1280, 720)
+    rot = cv2.Rodrigues(np.array([0.15, np.radians(20.0), 0.0]))[0]
+    true_n = rot[:, 2]
+    h = 0.08
+    local = np.array([[-h, h, 0], [h, h, 0], [h, -h, 0], [-h, -h, 0]])
+    centres = [np.array([-0.5, 0.0, 20.0])]
+    centres.append(centres[0] + rot @ np.array([1.0, -0.1, 0.0]))  # the pair's second tag, in the same plane
+    rng = np.random.default_rng(0)
+    naive_wrong = ours_wrong = 0
+    for _ in range(60):
+        cands = []
+        for c in centres:
+            px = cam.project(local @ rot.T + c)
+            cands.append(tag_pose_candidates(px + rng.normal(0, 0.25, px.shape), cam, 2 * h))
+        naive_wrong += sum(np.degrees(np.arccos(np.clip(c[0].normal @ true_n, -1, 1))) > 10 for c in cands)
+        (pa, pb), _, _ = resolve_pair(*cands)
+        ours_wrong += sum(np.degrees(np.arccos(np.clip(p.normal @ true_n, -1, 1))) > 10 for p in (pa, pb))
+    assert naive_wrong >= 30 and ours_wrong <= 3
