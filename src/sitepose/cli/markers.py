@@ -162,3 +162,131 @@ def sensitivity_cmd(
         task = bar.add_task("sensitivity", total=sum(len(t.cells) for t in grid))
         md = run_study(out, grid, frames=frames, rng=seed, on_cell=lambda: bar.advance(task))
     typer.echo(f"wrote {md}")
+
+
+_BOARD = typer.Option("7x5:0.04:0.03:5x5_100", "--board",
+                      help="ChArUco board: COLSxROWS:SQUARE_M:MARKER_M[:DICT], or the board.yaml written by "
+                           "'markers board'.")
+
+
+@app.command("board")
+def board_cmd(
+    out: Path = typer.Option(..., "--out", help="board.png or board.pdf (a board.yaml beside it describes it)."),
+    board: str = _BOARD,
+    dpi: float = typer.Option(300.0, "--dpi", help="Resolution of the PNG (and of the PDF's image)."),
+) -> None:
+    """Write a ChArUco calibration board to print at 100 % (its stated size), and its description."""
+    import cv2
+    import yaml
+
+    from sitepose.markers.calibrate import board_image, parse_board
+
+    spec = parse_board(board)
+    if out.suffix.lower() not in (".png", ".pdf"):
+        raise fail(f"{out}: --out: must end in .png or .pdf")
+    img = board_image(spec, dpi)
+    if out.suffix.lower() == ".png":
+        ok, buf = cv2.imencode(".png", img)
+        if not ok:
+            raise fail(f"{out}: cannot encode the board image")
+        from sitepose.io.results import write_bytes_atomic
+
+        write_bytes_atomic(out, buf.tobytes())
+    else:
+        import io
+
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        from sitepose.io.results import write_bytes_atomic
+
+        h_in, w_in = (v / dpi for v in img.shape)
+        fig = plt.figure(figsize=(w_in, h_in), dpi=dpi)
+        ax = fig.add_axes((0, 0, 1, 1))
+        ax.imshow(img, cmap="gray", vmin=0, vmax=255, interpolation="nearest")
+        ax.set_axis_off()
+        buf = io.BytesIO()
+        fig.savefig(buf, format="pdf", dpi=dpi)
+        plt.close(fig)
+        write_bytes_atomic(out, buf.getvalue())
+    write_text_atomic(out.with_suffix(".yaml"), yaml.safe_dump({"board": spec.to_dict()}, sort_keys=False))
+    w_mm, h_mm = (1000 * v for v in spec.size_m)
+    typer.echo(f"wrote {out} and {out.with_suffix('.yaml').name}: {spec.squares_x}x{spec.squares_y} squares of "
+               f"{1000 * spec.square_m:.1f} mm ({w_mm:.0f} x {h_mm:.0f} mm board); print at 100 % and check one "
+               f"square with a ruler")
+
+
+def _views(source: str, every: int, max_views: int):
+    src = open_source(source, 0.0)
+    for frame in src:
+        if frame.image is None or frame.index % every:
+            continue
+        yield frame.name or f"frame {frame.index}", frame.image
+        max_views -= 1
+        if max_views <= 0:
+            break
+
+
+@app.command("calibrate")
+def calibrate_cmd(
+    source: str = typer.Argument(..., help="Image folder, image or video of the board in many poses."),
+    out: Path = typer.Option(..., "--out", help="Camera file to write (YAML)."),
+    board: str = _BOARD,
+    every: int = typer.Option(1, "--every", min=1, max=100000, help="Use every Nth frame (videos)."),
+    max_views: int = typer.Option(60, "--max-views", min=1, max=1000, help="At most this many views."),
+) -> None:
+    """Camera intrinsics and distortion from views of a ChArUco board; per-view and overall RMS."""
+    import yaml
+
+    from sitepose.markers.calibrate import calibrate_views, parse_board
+
+    spec = parse_board(board)
+    with progress(transient=True) as bar:
+        task = bar.add_task("calibrating", total=None)
+
+        def views():
+            for v in _views(source, every, max_views):
+                bar.advance(task)
+                yield v
+
+        cal = calibrate_views(views(), spec)
+    data = cal.to_dict()
+    data["calibration"]["source"] = str(source)
+    write_text_atomic(out, yaml.safe_dump(data, sort_keys=False))
+    c = cal.camera
+    worst = max(zip(cal.per_view_rms_px, cal.views, strict=True))
+    typer.echo(f"fx {c.fx:.1f} fy {c.fy:.1f} cx {c.cx:.1f} cy {c.cy:.1f} px, dist "
+               f"{', '.join(f'{v:.4f}' for v in c.dist)}; RMS {cal.rms_px:.3f} px over {len(cal.views)} views "
+               f"(worst {worst[0]:.3f} px: {worst[1]}); wrote {out}")
+    for name, why in list(cal.skipped.items())[:10]:
+        typer.echo(f"warning: {name}: skipped: {why}", err=True)
+
+
+@app.command("ground-pose")
+def ground_pose_cmd(
+    image: Path = typer.Argument(..., help="One image of the board lying flat on the ground."),
+    camera: Path = typer.Option(..., "--camera", help="Camera file from 'markers calibrate'; updated in place."),
+    board: str = _BOARD,
+    thickness_m: float = typer.Option(0.0, "--board-thickness-m", min=0.0, max=0.5,
+                                      help="Height of the board's face above the ground."),
+) -> None:
+    """Write the camera's pose over the ground (world_from_camera: height, pitch, roll) into the camera file."""
+    import yaml
+
+    from sitepose.core.camera import PinholeCamera
+    from sitepose.io.video import read_image
+    from sitepose.markers.calibrate import ground_pose, parse_board
+    from sitepose.markers.rig import load_camera_file
+
+    spec = parse_board(board)
+    cam_spec, _ = load_camera_file(camera)
+    cam = PinholeCamera(cam_spec.fx_px, cam_spec.fy_px, cam_spec.cx_px, cam_spec.cy_px, cam_spec.width_px,
+                        cam_spec.height_px, tuple(cam_spec.dist))
+    gp = ground_pose(read_image(image), cam, spec, thickness_m)
+    data = yaml.safe_load(camera.read_text())
+    data["world_from_camera"] = {**gp.to_dict(), "source": str(image)}
+    write_text_atomic(camera, yaml.safe_dump(data, sort_keys=False))
+    typer.echo(f"camera {gp.height_m:.3f} m over the ground, pitch {gp.pitch_deg:.2f} deg, roll {gp.roll_deg:.2f} "
+               f"deg (board RMS {gp.rms_px:.3f} px, {gp.corners} corners); wrote world_from_camera into {camera}")
