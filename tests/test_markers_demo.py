@@ -18,6 +18,7 @@ def test_demo_section(tmp_path):
     assert (tmp_path / "markers_overlay.png").stat().st_size > 10_000
     assert (tmp_path / "markers_traces.png").stat().st_size > 10_000
     assert s.metrics["pnp_boom_err_deg"] < 0.5 and s.metrics["planar_boom_err_deg"] > 1.0
+    assert s.metrics["timelapse_boom_measured_pct"] == 100.0 and s.metrics["timelapse_boom_err_deg"] < 0.5
 
 
 def test_roi_detection_matches_full_frame():

@@ -67,6 +67,19 @@ def demo_section(out_dir: Path, rng: np.random.Generator) -> Section:
             row[f"{name} mean error (deg)"] = float(np.mean(np.abs(est[ok] - truth[ok, j]))) if ok.any() else None
             row[f"{name} measured (%)"] = 100.0 * ok.mean()
         rows.append(row)
+    # A 1 fps time-lapse: an independent pose every frame (what a folder of site photos looks like to the filter).
+    lapse_rng = np.random.default_rng(7)
+    lapse_truth = np.array([30.0, -60.0, -40.0]) + lapse_rng.uniform(-12, 12, (10, 3))
+    tracker = MarkerTracker(rig_from_dict(rig_dict), "pnp")
+    lapse = [tracker.process(Frame(i, float(i), render_marker_frame(scene, a, rng=lapse_rng).image))
+             for i, a in enumerate(lapse_truth)]
+    row = {"method": "pnp, 1 fps time-lapse", "frames/s": None}
+    for j, name in enumerate(LINKS):
+        est = np.array([np.nan if r[f"{name}_abs_deg"] is None else r[f"{name}_abs_deg"] for r in lapse])
+        ok = np.isfinite(est)
+        row[f"{name} mean error (deg)"] = float(np.mean(np.abs(est[ok] - lapse_truth[ok, j]))) if ok.any() else None
+        row[f"{name} measured (%)"] = 100.0 * ok.mean()
+    rows.append(row)
     fig, axes = plt.subplots(3, 1, figsize=(8, 6.4), sharex=True)
     t = np.arange(len(frames)) / 30.0
     for j, (ax, name) in enumerate(zip(axes, LINKS, strict=True)):
@@ -91,6 +104,8 @@ def demo_section(out_dir: Path, rng: np.random.Generator) -> Section:
             '<img src="markers_overlay.png"><img src="markers_traces.png">' + table_html(rows))
     pnp = rows[1]
     metrics = {"pnp_boom_err_deg": pnp["boom mean error (deg)"], "pnp_stick_err_deg": pnp["stick mean error (deg)"],
-               "planar_boom_err_deg": rows[0]["boom mean error (deg)"], "pnp_fps": pnp["frames/s"]}
+               "planar_boom_err_deg": rows[0]["boom mean error (deg)"], "pnp_fps": pnp["frames/s"],
+               "timelapse_boom_measured_pct": rows[2]["boom measured (%)"],
+               "timelapse_boom_err_deg": rows[2]["boom mean error (deg)"]}
     ok = all(v is not None for v in metrics.values()) and pnp["boom mean error (deg)"] < 0.5
     return Section("Marker arm monitoring", body, metrics, ok)
