@@ -16,7 +16,6 @@ benchmarks/results/markers_irregular.json.
 from __future__ import annotations
 
 import os
-import re
 import sys
 import time
 from pathlib import Path
@@ -30,7 +29,6 @@ ROOT = Path(__file__).parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
 import marker_world as mw  # noqa: E402
-
 from sitepose.core.camera import PinholeCamera  # noqa: E402
 from sitepose.io.results import write_json_atomic  # noqa: E402
 from sitepose.io.video import Frame  # noqa: E402

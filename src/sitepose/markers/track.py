@@ -177,7 +177,8 @@ class MarkerTracker:
             return np.radians(f.single_sigma_deg), False
         if la.quality != "pair":
             # One tag: precise when strongly decoded and (pnp) reprojecting well; its larger sigma widens its gate.
-            precise = la.margin_min >= f.precise_margin and (la.reproj_px is None or la.reproj_px <= f.precise_reproj_px)
+            precise = la.margin_min >= f.precise_margin and (
+                la.reproj_px is None or la.reproj_px <= f.precise_reproj_px)
             return np.radians(f.single_sigma_deg) * weak, bool(precise)
         agree = la.agreement_rad or 0.0
         sigma = np.sqrt(np.radians(f.pair_sigma_deg) ** 2 + (la.spread_rad / 2) ** 2 + (agree / 10) ** 2) * weak
