@@ -20,6 +20,7 @@ issue 3). Collins T., Bartoli A. (2014), Infinitesimal plane-based pose estimati
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import cv2
@@ -30,7 +31,7 @@ from sitepose.markers.detect import TagDetection
 from sitepose.markers.rig import Rig
 
 __all__ = ["FrameAngles", "LinkAngle", "TagPose", "choose_poses", "measure_links", "planar_pair_angle",
-           "planar_single_angle", "pnp_link_angle", "resolve_pair", "tag_pose_candidates"]
+           "planar_single_angle", "pnp_link_angle", "refine_pose", "resolve_pair", "tag_pose_candidates"]
 
 METHODS = ("planar", "pnp")
 
@@ -117,40 +118,55 @@ def _tag_object_points(tag_size_m: float) -> np.ndarray:
     return np.array([[-h, h, 0], [h, h, 0], [h, -h, 0], [-h, -h, 0]], np.float64)
 
 
-def tag_pose_candidates(corners_px, camera, tag_size_m: float, tag_id: int = -1, refine: bool = True) -> list[TagPose]:
-    """Both IPPE-square poses of a tag, each refined by Levenberg-Marquardt (best reprojection first).
+def tag_pose_candidates(corners_px, camera, tag_size_m: float, tag_id: int = -1, refine: bool = False
+                        ) -> list[TagPose]:
+    """Both IPPE-square poses of a tag (best reprojection first); an empty list when OpenCV finds none.
 
-    ``reproj_px`` is the RMS distance (px) of the four corners to the refined pose's projection. An empty list
-    when OpenCV finds none.
+    ``reproj_px`` is the RMS distance (px) of the four corners to the pose's projection. ``refine``: polish each
+    by Levenberg-Marquardt (:func:`refine_pose`; the tracker refines only the solution it chose).
     """
     obj = _tag_object_points(tag_size_m)
     img = np.asarray(corners_px, np.float64).reshape(4, 1, 2)
-    K, dist = camera.K, camera.dist_array
     try:
-        n, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj, img, K, dist, flags=cv2.SOLVEPNP_IPPE_SQUARE)
+        n, rvecs, tvecs, errs = cv2.solvePnPGeneric(obj, img, camera.K, camera.dist_array,
+                                                    flags=cv2.SOLVEPNP_IPPE_SQUARE)
     except cv2.error:
         return []
-    out = []
-    for i in range(n):
-        rvec, tvec = rvecs[i].copy(), tvecs[i].copy()
-        if refine:
-            # OpenCV's LM polish of the closed-form IPPE pose (it stays in the solution's own basin).
-            rvec, tvec = cv2.solvePnPRefineLM(obj, img, K, dist, rvec, tvec)
-        proj = cv2.projectPoints(obj, rvec, tvec, K, dist)[0].reshape(4, 2)
-        err = float(np.sqrt(np.mean(np.sum((proj - img.reshape(4, 2)) ** 2, axis=1))))
-        out.append(TagPose(tag_id, cv2.Rodrigues(rvec)[0], tvec.reshape(3), err))
+    out = [TagPose(tag_id, cv2.Rodrigues(rvecs[i])[0], tvecs[i].reshape(3), float(np.ravel(errs)[i]))
+           for i in range(n)]
+    if refine:
+        out = [refine_pose(p, corners_px, camera, tag_size_m) for p in out]
     return sorted(out, key=lambda p: p.reproj_px)
 
 
+def refine_pose(pose: TagPose, corners_px, camera, tag_size_m: float) -> TagPose:
+    """The pose polished by OpenCV's Levenberg-Marquardt (``cv2.solvePnPRefineLM``; it stays in the solution's
+    own basin), with its RMS corner reprojection error (px)."""
+    obj = _tag_object_points(tag_size_m)
+    img = np.asarray(corners_px, np.float64).reshape(4, 1, 2)
+    K, dist = camera.K, camera.dist_array
+    rvec, tvec = cv2.solvePnPRefineLM(obj, img, K, dist, cv2.Rodrigues(pose.rotation)[0],
+                                      pose.translation_m.reshape(3, 1).copy())
+    proj = cv2.projectPoints(obj, rvec, tvec, K, dist)[0].reshape(4, 2)
+    err = float(np.sqrt(np.mean(np.sum((proj - img.reshape(4, 2)) ** 2, axis=1))))
+    return TagPose(pose.tag_id, cv2.Rodrigues(rvec)[0], tvec.reshape(3), err)
+
+
 def _ang(u, v) -> float:
-    return float(np.arccos(np.clip(np.dot(u, v) / (np.linalg.norm(u) * np.linalg.norm(v)), -1.0, 1.0)))
+    """Angle (rad) between two 3-vectors (scalar arithmetic: this runs a few hundred times a frame)."""
+    a0, a1, a2 = (float(x) for x in u)
+    b0, b1, b2 = (float(x) for x in v)
+    den = math.sqrt((a0 * a0 + a1 * a1 + a2 * a2) * (b0 * b0 + b1 * b1 + b2 * b2))
+    if den == 0.0:
+        return 0.0
+    return math.acos(max(-1.0, min(1.0, (a0 * b0 + a1 * b1 + a2 * b2) / den)))
 
 
 def _pair_cost(a: TagPose, b: TagPose) -> float:
     """How badly two poses of a rigid pair disagree (rad): their planes, and the pair's axis out of the plane."""
     n = a.normal + b.normal
     axis = b.translation_m - a.translation_m
-    out_of_plane = abs(np.pi / 2 - _ang(n, axis)) if np.linalg.norm(axis) > 1e-9 else 0.0
+    out_of_plane = abs(np.pi / 2 - _ang(n, axis))
     return _ang(a.normal, b.normal) + 0.5 * out_of_plane
 
 
@@ -326,7 +342,7 @@ def measure_links(detections: list[TagDetection], rig: Rig, method: str = "plana
                 links[name] = LinkAngle(name, planar_single_angle(by_id[seen[0]].corners_px, up, fwd), "single",
                                         seen[:1], 0.0, "", margin)
         poses = {}
-        if cam is not None:  # each tag's pose only for its reprojection error (the planar angle needs none)
+        if cam is not None:  # each tag's IPPE pose only for its reprojection error (the planar angle needs none)
             poses = {t: c[0] for t, d in by_id.items() if (c := tag_pose_candidates(d.corners_px, cam,
                                                                                     rig.tag_size_m, t))}
         return FrameAngles(links, horizon, poses)
@@ -340,10 +356,12 @@ def measure_links(detections: list[TagDetection], rig: Rig, method: str = "plana
         up, horizon = -rig.gravity_camera, "gravity"
     arm = {t: v for t, v in cands.items() if t != rig.reference_tag}
     chosen, normal = choose_poses(arm, None if ref_pose is not None else up, prior_normal, rig.links)
+    chosen = {t: refine_pose(p, by_id[t].corners_px, cam, rig.tag_size_m) for t, p in chosen.items()}
     if ref_pose is not None:
         # Resolve the reference tag's ambiguity with the arm's plane when there is one (parallel faces).
         if normal is not None:
             ref_pose = min(cands[rig.reference_tag], key=lambda p: -abs(float(p.normal @ normal)))
+        ref_pose = refine_pose(ref_pose, by_id[rig.reference_tag].corners_px, cam, rig.tag_size_m)
         chosen[rig.reference_tag] = ref_pose
         t = rig.reference_tilt_rad
         up = ref_pose.rotation @ np.array([np.sin(t), -np.cos(t), 0.0])
