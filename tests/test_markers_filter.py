@@ -52,3 +52,20 @@ def test_disabled_filter_passes_through():
     f = AngleFilter(enabled=False)
     assert f.step(0.0, 0.3, 0.01).angle_rad == 0.3
     assert f.step(0.1, None, 0.01).status == "lost"
+
+
+def test_precise_measurement_reacquires_at_once_weak_one_needs_a_second():
+    t = np.arange(12) / 30.0
+    f = AngleFilter()
+    for ti in t[:6]:
+        f.step(ti, 0.5, np.radians(0.15), precise=True)
+    # A precise measurement 0.1 rad (5.7 deg) away, as after dropped frames: taken, not the prediction.
+    s = f.step(t[6], 0.6, np.radians(0.15), precise=True)
+    assert s.status == "reacquired" and s.angle_rad == 0.6
+    # Weak ones far away: the first is an outlier, the second agreeing with it re-acquires.
+    assert f.step(t[7], 0.9, np.radians(0.6)).status == "outlier"
+    s = f.step(t[8], 0.905, np.radians(0.6))
+    assert s.status == "reacquired" and s.angle_rad == 0.905
+    # A precise measurement within 3 sigma of the prediction is folded in (smoothing kept on smooth motion).
+    s = f.step(t[9], 0.905 + 1e-4, np.radians(0.15), precise=True)
+    assert s.status == "measured"

@@ -10,6 +10,8 @@ import cv2
 import numpy as np
 import pytest
 import yaml
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
 from typer.testing import CliRunner
 
 import marker_world as mw
@@ -159,3 +161,25 @@ def test_ippe_ambiguity_resolved_by_the_pair():
         (pa, pb), _, _ = resolve_pair(*cands)
         ours_wrong += sum(np.degrees(np.arccos(np.clip(p.normal @ true_n, -1, 1))) > 10 for p in (pa, pb))
     assert naive_wrong >= 30 and ours_wrong <= 3
+
+
+@settings(max_examples=40)
+@given(yaw=st.floats(-50, 50), pitch=st.floats(-25, 25), dist=st.floats(3.0, 12.0), f=st.floats(600, 3000),
+       along=st.floats(0.6, 1.5), incl=st.floats(-80, 80))
+def test_pair_resolution_exact_corners_hypothesis(yaw, pitch, dist, f, along, incl):
+    """Exact corners of a coplanar pair, any tilt, any lens, any direction of the pair's axis: the pair's pick is
+    the true plane for both tags."""
+    cam = PinholeCamera(f, f, 640.0, 360.0, 1280, 720)
+    rot = cv2.Rodrigues(np.array([0.0, np.radians(yaw), 0.0]))[0] @ cv2.Rodrigues(
+        np.array([np.radians(pitch), 0.0, 0.0]))[0]
+    h = 0.08
+    local = np.array([[-h, h, 0], [h, h, 0], [h, -h, 0], [-h, -h, 0]])
+    a = np.radians(incl)
+    c0 = np.array([0.0, 0.0, dist]) - rot @ np.array([along / 2 * np.cos(a), -along / 2 * np.sin(a), 0.0])
+    c1 = c0 + rot @ np.array([along * np.cos(a), -along * np.sin(a), 0.0])
+    pts = [cam.project(local @ rot.T + c) for c in (c0, c1)]
+    assume(all(np.all((p > 0) & (p < [1280, 720])) for p in pts))
+    cands = [tag_pose_candidates(p, cam, 2 * h) for p in pts]
+    (pa, pb), _, _ = resolve_pair(*cands)
+    for p in (pa, pb):
+        assert np.degrees(np.arccos(np.clip(p.normal @ rot[:, 2], -1, 1))) < 1.0
