@@ -158,13 +158,43 @@ def test_cli_synth_scan_process_resolution(tmp_path):
     assert t2["machines_found"] == 2 and t2["methods"]["kinematic_fit"]["d1"]["n"] == 2
 
 
-def test_real_indoor_scan_has_no_excavator():
+@pytest.mark.parametrize("warm_start", [True, False])
+def test_real_indoor_scan_has_no_excavator_on_any_message(warm_start):
     from sitepose.lidar.io import read_updates
+    from sitepose.lidar.workspace import WorkspaceConfig
 
-    u = next(read_updates(DATA / "vlp16_nebula" / "1673400471837873222"))
-    r = process_update(u.points_m)
-    assert r.ground and not r.excavators and r.reason == "no excavator found"
-    assert all("rms" in c["reason"] or "points" in c["reason"] for c in r.rejected)
+    tracker = WorkspaceTracker(WorkspaceConfig(warm_start=warm_start))
+    ups = list(read_updates(DATA / "vlp16_nebula" / "1673400471837873222"))
+    assert len(ups) == 4
+    reasons = []
+    for u in ups:                                   # every message: issue #17 found a phantom on the second
+        r = tracker.step(u.points_m, u.index, u.t_s)
+        assert r.ground and not r.excavators and r.reason == "no excavator found", u.index
+        reasons += [c["reason"] for c in r.rejected]
+    assert reasons and all("rms" in c or "points" in c or c.startswith("shape:") for c in reasons)
+    assert any(c.startswith("shape:") for c in reasons)           # the rms alone would have let one through
+
+
+def test_shape_rules_reject_a_body_without_an_arm_and_an_arm_without_a_body(two_machines):
+    from sitepose.lidar.excavator import fit_pose
+    from sitepose.lidar.machine_model import machine_boxes
+    from sitepose.lidar.shape import machine_shape_reason
+
+    u = two_machines
+    tr = u.truth["excavators"][0]
+    pts = voxel_downsample(u.points_m[(u.labels == LABELS["excavator"]) & (u.instance == 0)], 0.1).points_m
+    e = estimate_excavator(pts, small_excavator(), rng=0)
+    base, psi, q = fit_pose(e.params)
+    boxes = machine_boxes(small_excavator(), base, psi, q, e.tool, e.params[7] if e.tool == "gripper" else 0.0)
+    assert machine_shape_reason(pts, boxes) == ""                  # scene ground at z = 0: ground frame
+    names = np.array(boxes.names)
+    near = np.abs(__import__("sitepose.lidar.machine_model", fromlist=["x"]).signed_distance_boxes(pts, boxes))
+    part = names[near.argmin(0)]
+    body_only = pts[np.isin(part, ["track", "house", "cab"])]
+    assert machine_shape_reason(body_only, boxes).startswith("shape: no arm")
+    lifted = pts[~np.isin(part, ["track"])] + [0, 0, 0.6]          # no tracks, nothing near the ground
+    assert machine_shape_reason(lifted, boxes).startswith("shape: nothing on the ground")
+    assert tr["tool"] == e.tool
 
 
 def test_nonflat_ground_in_the_pipeline_labels_the_slope(two_machines):

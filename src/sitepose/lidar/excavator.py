@@ -87,6 +87,11 @@ def _wrap(a):
     return np.arctan2(np.sin(a), np.cos(a))
 
 
+def fit_pose(params):
+    """(base (3,), track yaw rad, joint angles q (4,)) of a fit's parameter vector, ground frame."""
+    return _q(params)
+
+
 def _q(params):
     x, y, psi, theta, boom, stick, bucket = params[:7]
     return np.array([x, y, 0.0]), psi, np.array([_wrap(theta - psi), boom, stick, bucket])

@@ -20,10 +20,11 @@ from sitepose.core.poses import jsonable
 from sitepose.errors import InputError
 from sitepose.lidar.classify import CLASSES, cluster_descriptors, load_classifier
 from sitepose.lidar.clusters import ClusterTracker, euclidean_clusters
-from sitepose.lidar.excavator import ExcavatorEstimate, body_boxes, estimate_excavator
+from sitepose.lidar.excavator import ExcavatorEstimate, body_boxes, estimate_excavator, fit_pose, ground_frame
 from sitepose.lidar.gate import SmoothMotionGate
 from sitepose.lidar.ground import GroundModel, finite_rows, plane_fit, validate_points
-from sitepose.lidar.machine_model import default_machine, signed_distance_boxes
+from sitepose.lidar.machine_model import default_machine, machine_boxes, signed_distance_boxes
+from sitepose.lidar.shape import machine_shape_reason
 from sitepose.lidar.objects import estimate_target, point_to_points
 from sitepose.lidar.segment import segment_cloud
 
@@ -161,6 +162,8 @@ def process_update(points, config: WorkspaceConfig | None = None, *, update: int
                              "reason": f"machine model fits at {est.rms_m:.2f} m rms > {cfg.max_fit_rms_m} m"})
         elif not est:
             rejected.append({"centroid_m": pts.mean(0), "n_points": len(pts), "reason": est.reason})
+        elif why := _shape_reason(pts, est, cfg.geometry, normal, offset):
+            rejected.append({"centroid_m": pts.mean(0), "n_points": len(pts), "reason": why})
         else:
             excavators.append((est, normal, offset))
             bases.append(est.base_m)
@@ -202,6 +205,14 @@ def process_update(points, config: WorkspaceConfig | None = None, *, update: int
     return WorkspaceUpdate(update, ground, [(i, e) for i, (e, _, _) in enumerate(excavators)],
                            [(j, tg) for j, (tg, _) in enumerate(targets)], distances, timing, n, dropped, reason, seg,
                            rejected, clusters)
+
+
+def _shape_reason(points_m, est: ExcavatorEstimate, geometry, normal, offset) -> str:
+    """Why the fitted candidate is not a machine by its shape (:mod:`sitepose.lidar.shape`), "" if it is one."""
+    r_g, o_g = ground_frame(normal, offset)
+    base, psi, q = fit_pose(est.params)
+    boxes = machine_boxes(geometry, base, psi, q, est.tool, est.params[7] if est.tool == "gripper" else 0.0)
+    return machine_shape_reason((np.asarray(points_m, float) - o_g) @ r_g.T, boxes)
 
 
 def _nearest(estimates: list, xy, gate_m: float):
