@@ -177,7 +177,7 @@ def test_real_indoor_scan_has_no_excavator_on_any_message(warm_start):
 
 def test_shape_rules_reject_a_body_without_an_arm_and_an_arm_without_a_body(two_machines):
     from sitepose.lidar.excavator import fit_pose
-    from sitepose.lidar.machine_model import machine_boxes
+    from sitepose.lidar.machine_model import machine_boxes, signed_distance_boxes
     from sitepose.lidar.shape import machine_shape_reason
 
     u = two_machines
@@ -188,7 +188,7 @@ def test_shape_rules_reject_a_body_without_an_arm_and_an_arm_without_a_body(two_
     boxes = machine_boxes(small_excavator(), base, psi, q, e.tool, e.params[7] if e.tool == "gripper" else 0.0)
     assert machine_shape_reason(pts, boxes) == ""                  # scene ground at z = 0: ground frame
     names = np.array(boxes.names)
-    near = np.abs(__import__("sitepose.lidar.machine_model", fromlist=["x"]).signed_distance_boxes(pts, boxes))
+    near = np.abs(signed_distance_boxes(pts, boxes))
     part = names[near.argmin(0)]
     body_only = pts[np.isin(part, ["track", "house", "cab"])]
     assert machine_shape_reason(body_only, boxes).startswith("shape: no arm")

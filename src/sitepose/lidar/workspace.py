@@ -24,9 +24,9 @@ from sitepose.lidar.excavator import ExcavatorEstimate, body_boxes, estimate_exc
 from sitepose.lidar.gate import SmoothMotionGate
 from sitepose.lidar.ground import GroundModel, finite_rows, plane_fit, validate_points
 from sitepose.lidar.machine_model import default_machine, machine_boxes, signed_distance_boxes
-from sitepose.lidar.shape import machine_shape_reason
 from sitepose.lidar.objects import estimate_target, point_to_points
 from sitepose.lidar.segment import segment_cloud
+from sitepose.lidar.shape import machine_shape_reason
 
 __all__ = ["SEGMENT_CLASSES", "WorkspaceConfig", "WorkspaceTracker", "WorkspaceUpdate", "local_plane",
            "process_update"]
