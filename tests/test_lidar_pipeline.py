@@ -59,8 +59,10 @@ def test_two_excavators_found_with_their_own_end_effectors(two_machines):
     assert np.mean(r.point_segments[u.labels == LABELS["ground"]] == 0) > 0.95
     d = r.to_dict()
     assert set(d) >= {"update", "ground", "excavators", "targets", "distances"}
-    assert set(d["excavators"][0]) >= {"id", "base_m", "swing_deg", "boom_deg", "arm_deg", "end_effector_m",
-                                       "gripper_opening_deg"}
+    assert set(d["excavators"][0]) >= {"id", "method", "base_m", "swing_deg", "boom_abs_deg", "stick_rel_deg",
+                                       "bucket_rel_deg", "tip_m", "gripper_opening_deg", "reason"}
+    e0 = d["excavators"][0]
+    assert e0["reason"] is None and e0["stick_abs_deg"] == pytest.approx(e0["boom_abs_deg"] + e0["stick_rel_deg"])
     assert set(d["targets"][0]) >= {"id", "centroid_m", "yaw_deg", "size_m"}
 
 

@@ -14,9 +14,15 @@ app = new_app("sitepose scan")
 
 @app.command("process")
 def process(
-    input: Path = typer.Argument(..., help="A .ply/.pcd/.las/.laz/.npy cloud, a folder of them, a ROS 2 bag "
-                                           "(PointCloud2 or VelodyneScan) or a VLP-16 .pcap."),
-    out: Path = typer.Option(..., "--out", help="Workspace JSON to write."),
+    input: Path = typer.Argument(..., help="A .ply/.pcd/.las/.laz/.npy cloud, a folder of them, a ROS 1 (.bag) or "
+                                           "ROS 2 bag (PointCloud2 or VelodyneScan) or a Velodyne .pcap (VLP-16, "
+                                           "VLP-32C, HDL-32E, Puck Hi-Res)."),
+    out: Path = typer.Option(..., "--out", help="Workspace to write: X.jsonl (one update a line, written as it "
+                                                "goes) or X.json (one document, rewritten after each update)."),
+    sensor: str = typer.Option(None, "--sensor", help="Raw packets: the sensor (VLP-16, VLP-32C, HDL-32E, Puck "
+                                                      "Hi-Res) where its product byte is wrong; default: the byte."),
+    sensor_pose: str = typer.Option(None, "--sensor-pose", help="x,y,z,roll,pitch,yaw (m, deg) of the sensor in the "
+                                                                "site frame (a sensor on a pole or a vehicle)."),
     ground: str = typer.Option("ransac", help="Ground method: ransac (plane) or nonflat (slopes)."),
     machine: str = typer.Option("", help="Machine preset or YAML (default: the shipped small excavator)."),
     topic: str = typer.Option(None, help="Bag topic (default: every PointCloud2/VelodyneScan topic)."),
@@ -55,44 +61,67 @@ def process(
 
         sideways = Vlp16Mount(update_s=stepper_update_s, height_m=mount_height_m)
     tracker = WorkspaceTracker(cfg)
+    pose = None
+    if sensor_pose is not None:
+        from sitepose.lidar.io import sensor_pose_matrix
+
+        pose = sensor_pose_matrix(sensor_pose)
+    jsonl = out.suffix.lower() == ".jsonl"
+    writer = None
+    if jsonl:
+        from sitepose.io.results import JsonlWriter
+
+        writer = JsonlWriter(out)
     updates, last_good = [], None
+    n_exc = bad = n_upd = 0
     recorder = None
     if record is not None:
         from sitepose.lidar.recording import McapRecorder
 
         recorder = McapRecorder(record, geometry=cfg.geometry)
-    with progress(transient=True) as bar:
-        task = bar.add_task("updates", total=None)
-        for cu in read_updates(input, topic, sideways):
-            if cu.points_m is None:
-                updates.append({"update": cu.index, "name": cu.name, "reason": cu.error})
-            else:
-                res = tracker.step(cu.points_m, cu.index, cu.t_s, with_segments=ply_dir is not None or
-                                   snapshot is not None or recorder is not None)
-                if isinstance(res, dict):
-                    updates.append({**res, "name": cu.name})
+    try:
+        with progress(transient=True) as bar:
+            task = bar.add_task("updates", total=None)
+            for cu in read_updates(input, topic, sideways, sensor=sensor, sensor_pose=pose):
+                times = cu.times()
+                if cu.points_m is None:
+                    rec = {"update": cu.index, "name": cu.name, **times, "reason": cu.error}
                 else:
-                    updates.append({**res.to_dict(), "name": cu.name})
-                    if ply_dir is not None and res.point_segments is not None:
-                        write_segmented_ply(Path(ply_dir) / f"update_{cu.index:05d}.ply", cu.points_m,
-                                            res.point_segments)
-                    if res.excavators:
-                        last_good = (cu.points_m, res)
-                    if recorder is not None and res.ground is not None:
-                        recorder.add(cu.t_s, cu.points_m, res)
-            write_json_atomic(out, {"updates": updates})       # after every update: a crash loses none of them
-            bar.advance(task)
-    if recorder is not None:
-        recorder.close()
-    write_json_atomic(out, {"updates": updates})
+                    res = tracker.step(cu.points_m, cu.index, cu.t_s, with_segments=ply_dir is not None or
+                                       snapshot is not None or recorder is not None)
+                    if isinstance(res, dict):
+                        rec = {**res, "name": cu.name, **times}
+                    else:
+                        rec = {**res.to_dict(), "name": cu.name, **times}
+                        if ply_dir is not None and res.point_segments is not None:
+                            write_segmented_ply(Path(ply_dir) / f"update_{cu.index:05d}.ply", cu.points_m,
+                                                res.point_segments)
+                        if res.excavators:
+                            last_good = (cu.points_m, res)
+                        if recorder is not None and res.ground is not None:
+                            recorder.add(cu.t_s, cu.points_m, res)
+                n_upd += 1
+                n_exc += len(rec.get("excavators", []))
+                bad += bool(rec.get("reason"))
+                if writer is not None:
+                    writer.write(rec)                       # one line per update, as it goes (a live view tails it)
+                else:
+                    updates.append(rec)
+                    write_json_atomic(out, {"updates": updates})   # after every update: a crash loses none
+                bar.advance(task)
+    finally:
+        if writer is not None:
+            writer.close()
+        if recorder is not None:
+            recorder.close()
+    if writer is None:
+        write_json_atomic(out, {"updates": updates})
     if snapshot is not None and last_good is not None:
         from sitepose.lidar.plots import snapshot_figure
         from sitepose.viz.report import save_figure
 
         save_figure(snapshot_figure(np.asarray(last_good[0])[:, :3], last_good[1]), snapshot)
-    n_exc = sum(len(u.get("excavators", [])) for u in updates)
-    bad = sum(1 for u in updates if u.get("reason"))
-    typer.echo(f"{len(updates)} updates, {n_exc} excavator estimates, {bad} with a reason -> {out}")
+    typer.echo(f"{n_upd} updates, {n_exc} excavator estimates, {bad} with a reason -> {out}")
 
 
 @app.command("resolution")

@@ -55,17 +55,23 @@ class ExcavatorEstimate:
     n_points: int = 0
     params: np.ndarray = field(default_factory=lambda: np.zeros(0), compare=False)
     reason: str = ""
+    method: str = "kinematic fit"
 
     def __bool__(self) -> bool:
         return not self.reason
 
     def to_dict(self) -> dict:
+        """Output contract v2 names (docs/contracts.md): ``boom_abs_deg``, ``stick_rel_deg``, ``bucket_rel_deg``,
+        their absolute inclinations, ``tip_m`` (bucket tip or gripper centre, scan frame) and ``reason``."""
         from sitepose.core.poses import jsonable
 
-        return jsonable({"base_m": self.base_m, "track_yaw_deg": self.track_yaw_deg, "swing_deg": self.swing_deg,
-                         "boom_deg": self.boom_deg, "arm_deg": self.arm_deg, "bucket_deg": self.bucket_deg,
-                         "end_effector_m": self.end_effector_m, "gripper_opening_deg": self.gripper_opening_deg,
-                         "tool": self.tool, "end_effector_std_m": self.end_effector_std_m, "rms_m": self.rms_m,
+        stick_abs = self.boom_deg + self.arm_deg
+        return jsonable({"method": self.method, "base_m": self.base_m, "track_yaw_deg": self.track_yaw_deg,
+                         "swing_deg": self.swing_deg, "boom_abs_deg": self.boom_deg,
+                         "stick_rel_deg": self.arm_deg, "bucket_rel_deg": self.bucket_deg,
+                         "stick_abs_deg": stick_abs, "bucket_abs_deg": stick_abs + self.bucket_deg,
+                         "tip_m": self.end_effector_m, "tip_std_m": self.end_effector_std_m, "frame": "scan",
+                         "gripper_opening_deg": self.gripper_opening_deg, "tool": self.tool, "rms_m": self.rms_m,
                          "n_points": self.n_points, "reason": self.reason or None})
 
 

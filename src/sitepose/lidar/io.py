@@ -1,4 +1,4 @@
-"""Point-cloud input: PLY, PCD, LAS/LAZ, NPY, a folder of them, ROS 2 bags (PointCloud2, VelodyneScan), pcap.
+"""Point-cloud input: PLY, PCD, LAS/LAZ, NPY, a folder of them, ROS 1 and ROS 2 bags (PointCloud2, VelodyneScan), pcap.
 
 ``read_updates(path)`` yields one :class:`CloudUpdate` per update; an update that cannot be read carries an
 ``error`` instead of points, so a stream goes on past it. ``read_points(path)`` reads one file or raises
@@ -14,10 +14,11 @@ from pathlib import Path
 import numpy as np
 
 from sitepose.errors import InputError
-from sitepose.lidar.velodyne import decode_vlp16, read_pcap_packets
+from sitepose.lidar.sensors import decode_packets
+from sitepose.lidar.velodyne import DecodedPoints, iter_pcap_packets
 
 __all__ = ["CLOUD_SUFFIXES", "CloudUpdate", "assemble_sideways", "read_pcd", "read_points", "read_updates",
-           "velodyne_typestore", "write_segmented_ply"]
+           "sensor_pose_matrix", "split_revolutions", "velodyne_typestore", "write_segmented_ply"]
 
 CLOUD_SUFFIXES = (".ply", ".pcd", ".las", ".laz", ".npy")
 _PCD_TYPES = {("F", 4): "<f4", ("F", 8): "<f8", ("U", 1): "u1", ("U", 2): "<u2", ("U", 4): "<u4", ("U", 8): "<u8",
@@ -26,13 +27,54 @@ _PCD_TYPES = {("F", 4): "<f4", ("F", 8): "<f8", ("U", 1): "u1", ("U", 2): "<u2",
 
 @dataclass(frozen=True)
 class CloudUpdate:
-    """One update from a source: its index, a name, the time (s), points (N, 3) or None with ``error``."""
+    """One update from a source: its index, a name, the time (s), points (N, 3) or None with ``error``.
+
+    ``t_start_s``/``t_end_s``: the first and last return's time (NaN: the source has none but ``t_s``); ``clock``
+    "epoch" (the sensor's clock, or a bag's stamps: seconds since 1970) or "stream" (an index from the source's
+    start: a folder of files).
+    """
 
     index: int
     name: str
     t_s: float
     points_m: np.ndarray | None
     error: str = ""
+    t_start_s: float = float("nan")
+    t_end_s: float = float("nan")
+    clock: str = "stream"
+
+    def times(self) -> dict:
+        """``t_s``, ``t_start_s``, ``t_end_s`` and ``clock`` as the output contract names them."""
+        t0 = self.t_s if np.isnan(self.t_start_s) else self.t_start_s
+        t1 = t0 if np.isnan(self.t_end_s) else self.t_end_s
+        return {"t_s": t0, "t_start_s": t0, "t_end_s": t1, "clock": self.clock}
+
+
+def sensor_pose_matrix(pose) -> np.ndarray:
+    """4x4 sensor-to-site transform of ``(x, y, z, roll, pitch, yaw)`` (m, deg; R = Rz(yaw) Ry(pitch) Rx(roll)),
+    or of the text "x,y,z,roll,pitch,yaw"."""
+    if isinstance(pose, str):
+        try:
+            pose = [float(v) for v in pose.split(",")]
+        except ValueError:
+            raise InputError(f"--sensor-pose: {pose!r}: expected six numbers x,y,z,roll,pitch,yaw") from None
+    v = np.asarray(pose, float).ravel()
+    if v.shape != (6,) or not np.all(np.isfinite(v)):
+        raise InputError(f"--sensor-pose: expected six finite numbers x,y,z,roll,pitch,yaw, got {list(v)}")
+    from scipy.spatial.transform import Rotation
+
+    t = np.eye(4)
+    t[:3, :3] = Rotation.from_euler("ZYX", v[[5, 4, 3]], degrees=True).as_matrix()
+    t[:3, 3] = v[:3]
+    return t
+
+
+def _posed(points, transform):
+    if transform is None or points is None:
+        return points
+    p = np.array(points, float)
+    p[:, :3] = p[:, :3] @ transform[:3, :3].T + transform[:3, 3]
+    return p
 
 
 def read_pcd(path) -> dict:
@@ -159,69 +201,162 @@ def pointcloud2_to_points(msg) -> np.ndarray:
     return np.stack([data[k].astype(float) for k in names], 1)
 
 
+def _is_bag(path: Path) -> bool:
+    return (path.is_dir() and ((path / "metadata.yaml").exists() or any(path.glob("*.db3"))
+                               or any(path.glob("*.mcap")))) or (path.is_file() and path.suffix.lower() == ".bag")
+
+
 def _bag_messages(path: Path, topic: str | None, types: tuple) -> Iterator[tuple]:
-    """(connection, time ns, deserialised message or None, error) for every message of the wanted types."""
-    from rosbags.rosbag2 import Reader
+    """(connection, time ns, deserialised message or None, error) for every message of the wanted types, from a ROS 2
+    bag folder or a ROS 1 ``.bag`` file (rosbags' AnyReader: ROS 1 bags bring their own message definitions)."""
+    from rosbags.highlevel import AnyReader
 
     ts = velodyne_typestore()
     try:
-        reader = Reader(path)
+        reader = AnyReader([path], default_typestore=ts)
         reader.open()
     except Exception as exc:
-        raise InputError(f"{path}: cannot open as a ROS 2 bag ({type(exc).__name__}: {exc})") from None
+        kind = "ROS 1" if path.is_file() else "ROS 2"
+        raise InputError(f"{path}: cannot open as a {kind} bag ({type(exc).__name__}: {exc})") from None
     try:
-        wanted = [c for c in reader.connections if c.msgtype in types and (topic is None or c.topic == topic)]
+        short = {t.split("/")[-1] for t in types}
+        wanted = [c for c in reader.connections if c.msgtype.split("/")[-1] in short
+                  and (topic is None or c.topic == topic)]
         if not wanted:
-            names = " or ".join(t.split("/")[-1] for t in types)
+            names = " or ".join(sorted(short))
             raise InputError(f"{path}: no {names} topic{' named ' + topic if topic else ''}")
         for conn, t_ns, raw in reader.messages(connections=wanted):
             try:
-                yield conn, t_ns, ts.deserialize_cdr(raw, conn.msgtype), ""
+                yield conn, t_ns, reader.deserialize(raw, conn.msgtype), ""
             except Exception as exc:  # one bad message must not end the stream
                 yield conn, t_ns, None, f"{conn.topic}@{t_ns}: {type(exc).__name__}: {exc}"
     finally:
         reader.close()
 
 
-def _decode_scan(msg):
+def _scan_packets(msg) -> tuple[np.ndarray, np.ndarray]:
     pk = np.stack([np.asarray(p.data, np.uint8) for p in msg.packets])
-    st = np.array([p.stamp.sec + p.stamp.nanosec * 1e-9 for p in msg.packets])
-    return decode_vlp16(pk, st)
+    st = np.array([p.stamp.sec + p.stamp.nanosec * 1e-9 if hasattr(p.stamp, "sec") else
+                   p.stamp.to_sec() for p in msg.packets])
+    return pk, st
 
 
-def _read_bag(path: Path, topic: str | None) -> Iterator[CloudUpdate]:
+def _read_bag(path: Path, topic: str | None, sensor: str | None = None) -> Iterator[CloudUpdate]:
+    """PointCloud2 messages one update each (stamped by the bag); VelodyneScan messages one update per
+    revolution (:func:`split_revolutions`)."""
     types = ("sensor_msgs/msg/PointCloud2", "velodyne_msgs/msg/VelodyneScan")
-    for i, (conn, t_ns, msg, err) in enumerate(_bag_messages(path, topic, types)):
+    msgs = _bag_messages(path, topic, types)
+    first = next(msgs, None)
+    if first is None:
+        return
+    if first[0].msgtype.endswith("VelodyneScan"):
+        def again():
+            yield first
+            yield from msgs
+        yield from split_revolutions(_scan_chunks(again(), sensor))
+        return
+    i = 0
+    for conn, t_ns, msg, err in (first, *msgs):
+        name = f"{conn.topic}@{t_ns}"
+        t = t_ns * 1e-9
+        if err:
+            yield CloudUpdate(i, name, t, None, err, t, t, "epoch")
+        else:
+            try:
+                stamp = msg.header.stamp
+                t = stamp.sec + stamp.nanosec * 1e-9 if hasattr(stamp, "sec") else t
+                yield CloudUpdate(i, name, t, pointcloud2_to_points(msg), "", t, t, "epoch")
+            except Exception as exc:  # one bad message must not end the stream
+                yield CloudUpdate(i, name, t, None, f"{name}: {type(exc).__name__}: {exc}", t, t, "epoch")
+        i += 1
+
+
+def _scan_chunks(msgs, sensor):
+    """(name, decoded returns or None, error) per VelodyneScan message, times on the sensor clock."""
+    offset = None
+    for conn, t_ns, msg, err in msgs:
         name = f"{conn.topic}@{t_ns}"
         if err:
-            yield CloudUpdate(i, name, t_ns * 1e-9, None, err)
+            yield name, None, err
             continue
         try:
-            if conn.msgtype.endswith("PointCloud2"):
-                pts = pointcloud2_to_points(msg)
-            else:
-                d = _decode_scan(msg)
-                pts = np.concatenate([d.xyz_m, d.intensity[:, None].astype(float)], 1)
-            yield CloudUpdate(i, name, t_ns * 1e-9, pts)
+            pk, st = _scan_packets(msg)
+            dec, _, offset = decode_packets(pk, st, sensor=sensor, offset_s=offset, source=name)
+            yield name, dec, ""
+        except InputError as exc:
+            if offset is None:
+                raise                      # the first message: a sensor we cannot decode, said once
+            yield name, None, str(exc)
         except Exception as exc:  # one bad message must not end the stream
-            yield CloudUpdate(i, name, t_ns * 1e-9, None, f"{name}: {type(exc).__name__}: {exc}")
+            yield name, None, f"{name}: {type(exc).__name__}: {exc}"
 
 
-def _packet_chunks(path: Path, topic: str | None) -> Iterator[tuple]:
-    """(name, decoded returns or None, error) per VelodyneScan message of a bag, or once for a whole pcap."""
-    if path.is_dir():
-        for conn, t_ns, msg, err in _bag_messages(path, topic, ("velodyne_msgs/msg/VelodyneScan",)):
-            name = f"{conn.topic}@{t_ns}"
-            if err:
-                yield name, None, err
-                continue
-            try:
-                yield name, _decode_scan(msg), ""
-            except Exception as exc:  # one bad message must not end the stream
-                yield name, None, f"{name}: {type(exc).__name__}: {exc}"
+def _pcap_chunks(path: Path, sensor, packets_per_chunk: int = 128):
+    """(name, decoded returns, "") per run of packets of a pcap, times on the sensor clock."""
+    offset = None
+    for k, (pk, st) in enumerate(iter_pcap_packets(path, chunk=packets_per_chunk)):
+        dec, _, offset = decode_packets(pk, st, sensor=sensor, offset_s=offset, source=str(path))
+        yield f"{path.name}#{k}", dec, ""
+
+
+def _packet_chunks(path: Path, topic: str | None, sensor: str | None = None) -> Iterator[tuple]:
+    """(name, decoded returns or None, error) per VelodyneScan message of a bag, or per run of pcap packets."""
+    if _is_bag(path):
+        yield from _scan_chunks(_bag_messages(path, topic, ("velodyne_msgs/msg/VelodyneScan",)), sensor)
         return
-    pk, st = read_pcap_packets(path)
-    yield path.name, decode_vlp16(pk, st), ""
+    yield from _pcap_chunks(path, sensor)
+
+
+def _take(dec: DecodedPoints, sel) -> DecodedPoints:
+    return DecodedPoints(*(getattr(dec, f)[sel] for f in DecodedPoints.__dataclass_fields__))
+
+
+def split_revolutions(chunks, min_points: int = 100) -> Iterator[CloudUpdate]:
+    """One update per revolution of a spinning sensor, cut where the azimuth passes 0 (the sensor's x axis), from
+    ``chunks`` of decoded returns in time order (``(name, DecodedPoints or None, error)``), however the source
+    packed them (pcap runs of packets, bag messages). The first and last revolutions, cut short by the data's ends,
+    are named partial (they span less than 350 deg). A bad chunk is passed on as an update with its error and the
+    stream goes on.
+    """
+    parts, index, names = [], 0, []
+
+    def flush():
+        d = DecodedPoints(*(np.concatenate([getattr(q, f) for q in parts])
+                            for f in DecodedPoints.__dataclass_fields__))
+        span = float(np.degrees(np.ptp(np.unwrap(d.azimuth_rad)))) if len(d) else 0.0
+        tag = " (partial)" if span < 350 else ""
+        t0, t1 = float(d.t_s.min()), float(d.t_s.max())
+        return CloudUpdate(index, f"rev {index}: {names[0]}..{names[-1]}{tag}", t0,
+                           np.concatenate([d.xyz_m, d.intensity[:, None].astype(float)], 1), "", t0, t1, "epoch")
+
+    last_az = None
+    for name, dec, err in chunks:
+        if err or dec is None:
+            yield CloudUpdate(index, name, float("nan"), None, err or "no returns")
+            index += 1
+            continue
+        if not len(dec):
+            continue
+        order = np.argsort(dec.t_s, kind="stable")
+        dec = _take(dec, order)
+        az = np.asarray(dec.azimuth_rad, float)
+        prev = np.r_[az[0] if last_az is None else last_az, az[:-1]]
+        cuts = np.flatnonzero(az - prev < -np.pi)               # the azimuth wrapped from ~2 pi to ~0
+        last_az = float(az[-1])
+        lo = 0
+        for c in cuts:
+            if c > lo:
+                parts.append(_take(dec, slice(lo, c)))
+                names.append(name)
+            if parts and sum(len(q) for q in parts) >= min_points:
+                yield flush()
+                index += 1
+            parts, names, lo = [], [], c
+        if lo < len(az):
+            parts.append(_take(dec, slice(lo, None)))
+            names.append(name)
+    if parts and sum(len(q) for q in parts) >= min_points:
+        yield flush()
 
 
 def assemble_sideways(chunks, mount, t0_s: float | None = None) -> Iterator[CloudUpdate]:
@@ -234,10 +369,12 @@ def assemble_sideways(chunks, mount, t0_s: float | None = None) -> Iterator[Clou
     chunk is passed on as an update with its error and the stream goes on; the last update, cut short by the end
     of the data, is named partial.
     """
-    t_first, current, parts, index = t0_s, 0, [], 0
+    t_first, current, parts, times, index = t0_s, 0, [], [], 0
 
     def flush(name):
-        return CloudUpdate(index, name, t_first + current * mount.update_s, np.concatenate(parts))
+        pts = np.concatenate(parts)
+        t = np.concatenate(times)
+        return CloudUpdate(index, name, float(t.min()), pts, "", float(t.min()), float(t.max()), "epoch")
 
     for name, dec, err in chunks:
         if err or dec is None:
@@ -256,31 +393,42 @@ def assemble_sideways(chunks, mount, t0_s: float | None = None) -> Iterator[Clou
                 if parts:
                     yield flush(f"update {current} (to {name})")
                     index += 1
-                current, parts = int(kk), []
+                current, parts, times = int(kk), [], []
             parts.append(pts[k == kk])
+            times.append(dec.t_s[k == kk])
     if parts:
         yield flush(f"update {current} (partial)")
 
 
-def read_updates(path, topic: str | None = None, sideways=None) -> Iterator[CloudUpdate]:
-    """Every update in ``path``: a cloud file, a folder of cloud files (sorted by name), a bag, or a pcap.
+def read_updates(path, topic: str | None = None, sideways=None, *, sensor: str | None = None,
+                 sensor_pose=None) -> Iterator[CloudUpdate]:
+    """Every update in ``path``: a cloud file, a folder of cloud files (sorted by name), a ROS 1/2 bag, or a pcap.
 
-    ``sideways`` (a :class:`sitepose.lidar.scanner.Vlp16Mount`) assembles the raw returns of a VelodyneScan bag or a
-    pcap from a sideways, stepper-turned VLP-16 into scan-frame updates (:func:`assemble_sideways`).
+    Raw packets (a VelodyneScan bag, a pcap) give one update per revolution (:func:`split_revolutions`), with
+    sensor-clock times (:mod:`sitepose.lidar.sensors`; ``sensor`` overrides the packets' product byte).
+    ``sideways`` (a :class:`sitepose.lidar.scanner.Vlp16Mount`) instead assembles them from a sideways,
+    stepper-turned VLP-16 into one update per half stepper turn (:func:`assemble_sideways`). ``sensor_pose``
+    (:func:`sensor_pose_matrix`'s 4x4, or its six numbers) moves every update's points into the site frame.
     """
     path = Path(path)
+    pose = None if sensor_pose is None else (np.asarray(sensor_pose, float) if np.shape(sensor_pose) == (4, 4)
+                                             else sensor_pose_matrix(sensor_pose))
+    for u in _updates(path, topic, sideways, sensor):
+        yield u if pose is None or u.points_m is None else CloudUpdate(
+            u.index, u.name, u.t_s, _posed(u.points_m, pose), u.error, u.t_start_s, u.t_end_s, u.clock)
+
+
+def _updates(path: Path, topic, sideways, sensor) -> Iterator[CloudUpdate]:
     if not path.exists():
         raise InputError(f"{path}: no such file or folder")
     if sideways is not None:
-        is_bag = path.is_dir() and ((path / "metadata.yaml").exists() or any(path.glob("*.db3"))
-                                    or any(path.glob("*.mcap")))
-        if not (is_bag or path.suffix.lower() == ".pcap"):
+        if not (_is_bag(path) or path.suffix.lower() == ".pcap"):
             raise InputError(f"{path}: assembling a sideways sweep needs raw VLP-16 packets (a VelodyneScan bag "
                              "or a .pcap)")
-        yield from assemble_sideways(_packet_chunks(path, topic), sideways)
+        yield from assemble_sideways(_packet_chunks(path, topic, sensor), sideways)
         return
-    if path.is_dir() and ((path / "metadata.yaml").exists() or any(path.glob("*.db3")) or any(path.glob("*.mcap"))):
-        yield from _read_bag(path, topic)
+    if _is_bag(path):
+        yield from _read_bag(path, topic, sensor)
         return
     if path.is_dir():
         files = sorted(f for f in path.iterdir() if f.suffix.lower() in CLOUD_SUFFIXES)
@@ -293,9 +441,7 @@ def read_updates(path, topic: str | None = None, sideways=None) -> Iterator[Clou
                 yield CloudUpdate(i, f.name, float(i), None, str(exc))
         return
     if path.suffix.lower() == ".pcap":
-        pk, st = read_pcap_packets(path)
-        d = decode_vlp16(pk, st)
-        yield CloudUpdate(0, path.name, float(st[0]), np.concatenate([d.xyz_m, d.intensity[:, None]], 1))
+        yield from split_revolutions(_pcap_chunks(path, sensor))
         return
     yield CloudUpdate(0, path.name, 0.0, read_points(path))
 

@@ -1,8 +1,10 @@
 """Raw Velodyne VLP-16 packets to points: 1206-byte data packets, single or dual return, from ROS bags or pcap.
 
-Written by hand (no maintained Python decoder exists for these packets); the layout and timing follow the VLP-16
-manual, the output convention (frame, fields, return types) follows the nebula driver, and a test checks the
-result against nebula's own decoded cloud.
+Written by hand before the maintained ``velodyne-decoder`` package was measured here: on the shared real bag the
+two give the same points (0.1 mm) and this one also gives nebula's return types and channels, so it stays the
+VLP-16 decoder (:mod:`sitepose.lidar.sensors` sends the other sensors to that package). The layout and timing
+follow the VLP-16 manual, the output convention (frame, fields, return types) follows the nebula driver, and a
+test checks the result against nebula's own decoded cloud.
 
 References
 ----------
@@ -21,7 +23,7 @@ import numpy as np
 from sitepose.errors import InputError
 from sitepose.lidar.scanner import FIRING_S, SEQUENCE_S, VLP16_ELEVATION_DEG, VLP16_VERTICAL_OFFSET_M
 
-__all__ = ["PACKET_BYTES", "RETURN_DUAL", "DecodedPoints", "decode_vlp16", "read_pcap_packets"]
+__all__ = ["PACKET_BYTES", "RETURN_DUAL", "DecodedPoints", "decode_vlp16", "iter_pcap_packets", "read_pcap_packets"]
 
 PACKET_BYTES = 1206
 RETURN_STRONGEST, RETURN_LAST, RETURN_DUAL = 0x37, 0x38, 0x39
@@ -123,43 +125,57 @@ def decode_vlp16(packets, stamps_s=None, *, min_range_m: float = 0.3, max_range_
 
 
 def read_pcap_packets(path, port: int | None = 2368) -> tuple[np.ndarray, np.ndarray]:
-    """VLP-16 data packets (P, 1206) and their capture times (P,) s from a classic pcap file (Ethernet/IPv4/UDP).
+    """Velodyne data packets (P, 1206) and their capture (host) times (P,) s from a classic pcap file
+    (Ethernet/IPv4/UDP), all at once; :func:`iter_pcap_packets` reads them in runs."""
+    runs = list(iter_pcap_packets(path, port))
+    return np.concatenate([r[0] for r in runs]), np.concatenate([r[1] for r in runs])
 
-    Other packets (position packets on port 8308, non-UDP frames) are skipped.
-    """
+
+def iter_pcap_packets(path, port: int | None = 2368, chunk: int = 1024):
+    """Runs of up to ``chunk`` data packets ``(packets (P, 1206) uint8, host times (P,) s)`` from a classic pcap
+    file (Ethernet, Linux cooked or raw IPv4; UDP to ``port``, None: any). Other packets (position packets on port
+    8308, non-UDP frames) are skipped; the file is read as it goes, so a long capture needs no more memory."""
     path = Path(path)
-    data = path.read_bytes()
-    if len(data) < 24:
-        raise InputError(f"{path}: too short for a pcap file")
-    magic = data[:4]
-    if magic in (b"\xd4\xc3\xb2\xa1", b"\x4d\x3c\xb2\xa1"):
-        endian, nano = "<", magic == b"\x4d\x3c\xb2\xa1"
-    elif magic in (b"\xa1\xb2\xc3\xd4", b"\xa1\xb2\x3c\x4d"):
-        endian, nano = ">", magic == b"\xa1\xb2\x3c\x4d"
-    else:
-        raise InputError(f"{path}: not a pcap file (magic {magic.hex()}); pcapng is not supported")
-    linktype = struct.unpack(endian + "I", data[20:24])[0]
-    pos, packets, stamps = 24, [], []
-    while pos + 16 <= len(data):
-        sec, frac, incl, _ = struct.unpack(endian + "IIII", data[pos:pos + 16])
-        frame = data[pos + 16:pos + 16 + incl]
-        pos += 16 + incl
-        off = 14 if linktype == 1 else 16 if linktype == 113 else 0
-        if linktype == 1 and frame[12:14] == b"\x81\x00":
-            off += 4
-        ip = frame[off:]
-        if len(ip) < 28 or ip[0] >> 4 != 4 or ip[9] != 17:
-            continue
-        ihl = (ip[0] & 0x0F) * 4
-        udp = ip[ihl:]
-        dport = struct.unpack(">H", udp[2:4])[0]
-        payload = udp[8:]
-        if len(payload) == PACKET_BYTES and (port is None or dport == port):
-            packets.append(np.frombuffer(payload, np.uint8))
-            stamps.append(sec + frac * (1e-9 if nano else 1e-6))
-    if not packets:
-        raise InputError(f"{path}: no VLP-16 data packets (UDP payloads of {PACKET_BYTES} bytes) found")
-    return np.stack(packets), np.asarray(stamps)
+    with open(path, "rb") as fh:
+        head = fh.read(24)
+        if len(head) < 24:
+            raise InputError(f"{path}: too short for a pcap file")
+        magic = head[:4]
+        if magic in (b"\xd4\xc3\xb2\xa1", b"\x4d\x3c\xb2\xa1"):
+            endian, nano = "<", magic == b"\x4d\x3c\xb2\xa1"
+        elif magic in (b"\xa1\xb2\xc3\xd4", b"\xa1\xb2\x3c\x4d"):
+            endian, nano = ">", magic == b"\xa1\xb2\x3c\x4d"
+        else:
+            raise InputError(f"{path}: not a pcap file (magic {magic.hex()}); pcapng is not supported")
+        linktype = struct.unpack(endian + "I", head[20:24])[0]
+        packets, stamps, found = [], [], False
+        while True:
+            rec = fh.read(16)
+            if len(rec) < 16:
+                break
+            sec, frac, incl, _ = struct.unpack(endian + "IIII", rec)
+            frame = fh.read(incl)
+            off = 14 if linktype == 1 else 16 if linktype == 113 else 0
+            if linktype == 1 and frame[12:14] == b"\x81\x00":
+                off += 4
+            ip = frame[off:]
+            if len(ip) < 28 or ip[0] >> 4 != 4 or ip[9] != 17:
+                continue
+            ihl = (ip[0] & 0x0F) * 4
+            udp = ip[ihl:]
+            dport = struct.unpack(">H", udp[2:4])[0]
+            payload = udp[8:]
+            if len(payload) == PACKET_BYTES and (port is None or dport == port):
+                packets.append(np.frombuffer(payload, np.uint8))
+                stamps.append(sec + frac * (1e-9 if nano else 1e-6))
+                if len(packets) == chunk:
+                    found = True
+                    yield np.stack(packets), np.asarray(stamps)
+                    packets, stamps = [], []
+    if packets:
+        yield np.stack(packets), np.asarray(stamps)
+    elif not found:
+        raise InputError(f"{path}: no Velodyne data packets (UDP payloads of {PACKET_BYTES} bytes) found")
 
 
 def write_pcap(path, packets, stamps_s, port: int = 2368) -> Path:
