@@ -125,7 +125,7 @@ def test_pointcloud2_bag(tmp_path):
         for i in range(2):
             w.write(c, (1 + i) * 10**9, ts.serialize_cdr(msg, pc2.__msgtype__))
     ups = list(read_updates(tmp_path / "bag"))
-    assert len(ups) == 2 and ups[1].t_s == 2.0
+    assert len(ups) == 2 and ups[1].t_s == 1.0 and ups[1].clock == "epoch"        # the header's stamp
     np.testing.assert_array_equal(ups[0].points_m[:, :3], p)
     with pytest.raises(InputError, match="no PointCloud2"):
         list(read_updates(tmp_path / "bag", topic="/other"))

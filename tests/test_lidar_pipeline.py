@@ -162,19 +162,29 @@ def test_cli_synth_scan_process_resolution(tmp_path):
 
 @pytest.mark.parametrize("warm_start", [True, False])
 def test_real_indoor_scan_has_no_excavator_on_any_message(warm_start):
-    from sitepose.lidar.io import read_updates
+    from sitepose.lidar.io import _packet_chunks
     from sitepose.lidar.workspace import WorkspaceConfig
 
     tracker = WorkspaceTracker(WorkspaceConfig(warm_start=warm_start))
-    ups = list(read_updates(DATA / "vlp16_nebula" / "1673400471837873222"))
-    assert len(ups) == 4
+    chunks = list(_packet_chunks(DATA / "vlp16_nebula" / "1673400471837873222", None))
+    assert len(chunks) == 4 and all(not err for _, _, err in chunks)
     reasons = []
-    for u in ups:                                   # every message: issue #17 found a phantom on the second
-        r = tracker.step(u.points_m, u.index, u.t_s)
-        assert r.ground and not r.excavators and r.reason == "no excavator found", u.index
+    for i, (name, dec, _) in enumerate(chunks):      # every message: issue #17 found a phantom on the second
+        r = tracker.step(dec.xyz_m, i, float(dec.t_s.min()))
+        assert r.ground and not r.excavators and r.reason == "no excavator found", name
         reasons += [c["reason"] for c in r.rejected]
     assert reasons and all("rms" in c or "points" in c or c.startswith("shape:") for c in reasons)
     assert any(c.startswith("shape:") for c in reasons)           # the rms alone would have let one through
+
+
+def test_real_indoor_scan_revolutions_have_no_excavator():
+    from sitepose.lidar.io import read_updates
+
+    ups = list(read_updates(DATA / "vlp16_nebula" / "1673400471837873222"))
+    assert len(ups) == 4
+    for u in ups:
+        r = process_update(u.points_m)
+        assert r.ground and not r.excavators, u.name
 
 
 def test_shape_rules_reject_a_body_without_an_arm_and_an_arm_without_a_body(two_machines):
@@ -324,7 +334,7 @@ def test_scan_process_keeps_what_it_wrote_when_the_stream_dies(tmp_path, monkeyp
 
     import sitepose.lidar.io as lio
 
-    def dying(path, topic=None, sideways=None):
+    def dying(path, topic=None, sideways=None, **kw):
         yield lio.CloudUpdate(0, "a", 0.0, two_machines.points_m)
         raise RuntimeError("sensor unplugged")
 
@@ -334,6 +344,11 @@ def test_scan_process_keeps_what_it_wrote_when_the_stream_dies(tmp_path, monkeyp
     assert res.exit_code != 0
     ups = json.loads(out.read_text())["updates"]
     assert len(ups) == 1 and len(ups[0]["excavators"]) == 2
+    out = tmp_path / "ws.jsonl"                                   # a stream: the lines written so far stay
+    res = CliRunner().invoke(app, ["scan", "process", str(tmp_path), "--out", str(out)])
+    assert res.exit_code != 0
+    ups = [json.loads(line) for line in out.read_text().splitlines()]
+    assert len(ups) == 1 and len(ups[0]["excavators"]) == 2 and ups[0]["clock"] == "stream"
 
 
 @pytest.mark.parametrize("tool", ["bucket", "gripper"])

@@ -122,7 +122,8 @@ def test_sideways_packets_assemble_into_the_simulated_updates():
     # the bad message is passed on at once; an update is complete when the first return of the next arrives
     assert [u.points_m is None for u in out] == [True, False, False] and out[0].error == "corrupt: bad packet"
     assert [u.index for u in out] == [0, 1, 2]
-    assert "partial" in out[2].name and out[2].t_s == pytest.approx(m.update_s)
+    assert "partial" in out[2].name and out[2].t_s == pytest.approx(m.update_s, abs=0.01)   # its first return
+    assert out[1].t_start_s >= 0.0 and out[1].t_end_s < m.update_s <= out[2].t_start_s
     for u, ref in zip(out[1:], ups):
         np.testing.assert_allclose(u.points_m[:, :3], ref.points_m, atol=1e-9)
         assert np.all(u.points_m[:, 3] == 7)
