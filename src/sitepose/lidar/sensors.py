@@ -7,11 +7,14 @@ dual; VLP-32C 663.552 / 331.776 us; HDL-32E 552.96 / 276.48 us), so a product by
 rate, an unknown product or return mode, or packets of two sensors mixed are refused with one line instead of a
 silent misdecode.
 
-Decoders (measured on the shared real VLP-16 bag against nebula's reference cloud: see benchmarks/lidar_decoders.py):
-the VLP-16 goes through this project's decoder (:func:`sitepose.lidar.velodyne.decode_vlp16`: the same points as
-the maintained ``velodyne-decoder`` package to 0.1 mm, with nebula's return types and channel numbers, which that
-package does not give); the 32-laser sensors and the Puck Hi-Res go through ``velodyne-decoder`` (its bundled
-calibrations; optional extra ``sitepose[lidar]``).
+Decoders, measured on the shared real VLP-16 bag and a public VLP-16 pcap (benchmarks/lidar_decoders.py, results in
+benchmarks/results/lidar_decoders.json): this project's VLP-16 decoder (:func:`sitepose.lidar.velodyne.decode_vlp16`)
+and the maintained ``velodyne-decoder`` package give the same points (median 0.6-1.0 mm apart, at most 4 mm: this
+one rounds azimuths to the packet's 0.01 deg as nebula does) and the same sensor-clock times (0.24 us), equally close
+to nebula's reference; the package is 1.2-1.5 x faster (0.12-0.14 against 0.17-0.18 ms per packet). The VLP-16 stays
+with this decoder: it needs no optional package and gives nebula's dual-return types and channel numbers, which
+the tests check against nebula's cloud. The 32-laser sensors and the Puck Hi-Res go through ``velodyne-decoder``
+(its bundled calibrations; optional extra ``sitepose[lidar]``), which this project does not re-write.
 
 Time: a packet's bytes 1200-1203 are microseconds past the hour on the sensor's clock (GPS-disciplined where it has a
 GPS, else free-running); the hour comes from the host's capture time, chosen once per stream as the one that puts

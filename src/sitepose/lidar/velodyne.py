@@ -1,8 +1,8 @@
 """Raw Velodyne VLP-16 packets to points: 1206-byte data packets, single or dual return, from ROS bags or pcap.
 
 Written by hand before the maintained ``velodyne-decoder`` package was measured here: on the shared real bag the
-two give the same points (0.1 mm) and this one also gives nebula's return types and channels, so it stays the
-VLP-16 decoder (:mod:`sitepose.lidar.sensors` sends the other sensors to that package). The layout and timing
+two give the same points (within 4 mm) and times, and this one also gives nebula's return types and channels, so it
+stays the VLP-16 decoder (:mod:`sitepose.lidar.sensors` sends the other sensors to that package). The layout and timing
 follow the VLP-16 manual, the output convention (frame, fields, return types) follows the nebula driver, and a
 test checks the result against nebula's own decoded cloud.
 
