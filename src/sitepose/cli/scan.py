@@ -35,6 +35,10 @@ def process(
                                                 "the sweep in the scan frame."),
     mount_height_m: float = typer.Option(1.0, "--mount-height-m",
                                          help="With --stepper-update-s: the sensor's height above the scan frame."),
+    estimate_geometry: bool = typer.Option(False, "--estimate-geometry/--fixed-geometry",
+                                           help="Estimate each machine's link lengths, boom foot and body from its "
+                                                "points (machines of unknown size; --machine is the start), "
+                                                "refined over the stream, with their std in the output."),
     warm_start: bool = typer.Option(True, "--warm-start/--no-warm-start",
                                     help="Start each machine's fit from its pose in the last update (a stream); "
                                          "off: every update fitted from its points alone."),
@@ -48,7 +52,7 @@ def process(
 
     if ground not in ("ransac", "nonflat"):
         raise InputError(f"--ground: must be ransac or nonflat, got {ground!r}")
-    cfg = WorkspaceConfig(ground=ground, warm_start=warm_start)
+    cfg = WorkspaceConfig(ground=ground, warm_start=warm_start, estimate_geometry=estimate_geometry)
     if machine:
         from dataclasses import replace
 

@@ -56,6 +56,7 @@ class ExcavatorEstimate:
     params: np.ndarray = field(default_factory=lambda: np.zeros(0), compare=False)
     reason: str = ""
     method: str = "kinematic fit"
+    geometry: dict | None = field(default=None, compare=False)     # estimated link lengths and body, with std
 
     def __bool__(self) -> bool:
         return not self.reason
@@ -72,7 +73,7 @@ class ExcavatorEstimate:
                          "stick_abs_deg": stick_abs, "bucket_abs_deg": stick_abs + self.bucket_deg,
                          "tip_m": self.end_effector_m, "tip_std_m": self.end_effector_std_m, "frame": "scan",
                          "gripper_opening_deg": self.gripper_opening_deg, "tool": self.tool, "rms_m": self.rms_m,
-                         "n_points": self.n_points, "reason": self.reason or None})
+                         "n_points": self.n_points, "geometry": self.geometry, "reason": self.reason or None})
 
 
 def failed_estimate(reason: str, n_points: int = 0) -> ExcavatorEstimate:

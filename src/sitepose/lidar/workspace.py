@@ -10,7 +10,7 @@ local ground plane under it, d3 = end effector to the fitted machine body (the s
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -18,9 +18,17 @@ from scipy.spatial import cKDTree
 from sitepose.core.kinematics import MachineGeometry
 from sitepose.core.poses import jsonable
 from sitepose.errors import InputError
+from sitepose.lidar.any_machine import SCALES, estimate_any_excavator
 from sitepose.lidar.classify import CLASSES, cluster_descriptors, load_classifier
 from sitepose.lidar.clusters import ClusterTracker, euclidean_clusters
-from sitepose.lidar.excavator import ExcavatorEstimate, body_boxes, estimate_excavator, fit_pose, ground_frame
+from sitepose.lidar.excavator import (
+    ExcavatorEstimate,
+    body_boxes,
+    estimate_excavator,
+    failed_estimate,
+    fit_pose,
+    ground_frame,
+)
 from sitepose.lidar.gate import SmoothMotionGate
 from sitepose.lidar.ground import GroundModel, finite_rows, plane_fit, validate_points
 from sitepose.lidar.machine_model import default_machine, machine_boxes, signed_distance_boxes
@@ -51,6 +59,7 @@ class WorkspaceConfig:
     seed: int = 0
     warm_start: bool = True                # in a stream, start each machine's fit from its last pose
     warm_start_gate_m: float = 3.0         # ... when its base lies this near the cluster's median
+    estimate_geometry: bool = False        # machines of unknown size: link lengths and body from the points
 
 
 @dataclass(frozen=True)
@@ -100,11 +109,12 @@ def _empty(update, n, dropped, reason, timing=None, ground=None, seg=None) -> Wo
 
 
 def process_update(points, config: WorkspaceConfig | None = None, *, update: int = 0,
-                   classifier=None, with_segments: bool = False, previous=()) -> WorkspaceUpdate:
+                   classifier=None, with_segments: bool = False, previous=(), priors=None) -> WorkspaceUpdate:
     """Model the workspace in one cloud (N, 3+) in the scan frame, metres.
 
     ``previous``: the machines (ExcavatorEstimate) of the stream's last update; each warm-starts the fit of the
-    cluster nearest it (``config.warm_start``, ``warm_start_gate_m``).
+    cluster nearest it (``config.warm_start``, ``warm_start_gate_m``). ``priors``: with ``estimate_geometry``, a
+    dict {base xy: :class:`sitepose.lidar.any_machine.GeometryPrior`} learnt over the stream.
 
     Returns a result with a reason (never raises) for an empty cloud, only non-finite points or no ground;
     raises InputError only for an array of the wrong shape.
@@ -139,7 +149,8 @@ def process_update(points, config: WorkspaceConfig | None = None, *, update: int
         cls = classifier.predict(feats)
         bottom = feats[:, 10]
         g = cfg.geometry
-        labels, cls = _merge_fragments(v, labels, cls, bottom, g.boom_foot_x_m + g.boom_m + g.stick_m + g.bucket_m)
+        reach = g.boom_foot_x_m + g.boom_m + g.stick_m + g.bucket_m
+        labels, cls = _merge_fragments(v, labels, cls, bottom, reach * (max(SCALES) if cfg.estimate_geometry else 1))
         seg_of = np.array([_SEG[CLASSES[c]] if c >= 0 else _SEG["unclustered"] for c in cls] + [_SEG["unclustered"]],
                           np.int8)
         vseg = seg_of[labels]                               # label -1 picks the last entry: unclustered
@@ -149,25 +160,37 @@ def process_update(points, config: WorkspaceConfig | None = None, *, update: int
     fallback = (ground.normal, ground.offset_m)
     excavators, bases, excavator_points, rejected = [], [], [], []
     unused = [e for e in previous if e] if cfg.warm_start else []
+    geometries = []
     for c in np.flatnonzero(cls == CLASSES.index("excavator")):
         pts = v[labels == c]
         if len(pts) < cfg.min_excavator_voxels:
             continue
         normal, offset = local_plane(ground_pts, pts[:, :2].mean(0), 6.0, fallback)
         warm = _nearest(unused, np.median(pts[:, :2], 0), cfg.warm_start_gate_m)
-        est = estimate_excavator(pts, cfg.geometry, normal, offset, scanner_xy_m=cfg.scanner_xy_m, rng=cfg.seed,
-                                 previous=warm)
+        geometry, extra = cfg.geometry, {}
+        if cfg.estimate_geometry:
+            prior = priors.get(_prior_key(priors, pts)) if priors is not None else None
+            found = estimate_any_excavator(pts, cfg.geometry, normal, offset, scanner_xy_m=cfg.scanner_xy_m,
+                                           rng=cfg.seed, prior=prior)
+            est = found.estimate if found is not None else failed_estimate("excavator: no fit", len(pts))
+            if found is not None:
+                geometry, extra = found.geometry, {"vector": found.vector, "std": found.std}
+                est = replace(est, geometry=found.geometry_dict())
+        else:
+            est = estimate_excavator(pts, cfg.geometry, normal, offset, scanner_xy_m=cfg.scanner_xy_m,
+                                     rng=cfg.seed, previous=warm)
         if est and est.rms_m > cfg.max_fit_rms_m:
             rejected.append({"centroid_m": pts.mean(0), "n_points": len(pts),
                              "reason": f"machine model fits at {est.rms_m:.2f} m rms > {cfg.max_fit_rms_m} m"})
         elif not est:
             rejected.append({"centroid_m": pts.mean(0), "n_points": len(pts), "reason": est.reason})
-        elif why := _shape_reason(pts, est, cfg.geometry, normal, offset):
+        elif why := _shape_reason(pts, est, geometry, normal, offset):
             rejected.append({"centroid_m": pts.mean(0), "n_points": len(pts), "reason": why})
         else:
             excavators.append((est, normal, offset))
             bases.append(est.base_m)
             excavator_points.append(pts)
+            geometries.append((geometry, extra))
     timing["excavator"] = time.perf_counter() - t
     t = time.perf_counter()
     targets = []
@@ -184,7 +207,7 @@ def process_update(points, config: WorkspaceConfig | None = None, *, update: int
         ee = e.end_effector_m
         gn, go = local_plane(ground_pts, ee[:2], 2.5, (normal, offset))
         d2 = float(ee @ gn - go)
-        body = body_boxes(e, cfg.geometry, normal, offset)
+        body = body_boxes(e, geometries[i][0], normal, offset)
         d3 = float(max(signed_distance_boxes(ee[None], body).min(), 0.0))
         for j, (_, pts) in enumerate(targets):
             distances.append({"excavator": i, "target": j, "d1_m": point_to_points(ee, pts), "d2_m": d2, "d3_m": d3})
@@ -201,7 +224,8 @@ def process_update(points, config: WorkspaceConfig | None = None, *, update: int
         seg[np.flatnonzero(finite)] = raw
     reason = "" if excavators else "no excavator found"
     clusters = {"excavator_points": excavator_points, "target_points": [pts for _, pts in targets],
-                "ground_points": ground_pts, "planes": [(nr, of) for _, nr, of in excavators]}
+                "ground_points": ground_pts, "planes": [(nr, of) for _, nr, of in excavators],
+                "geometries": geometries}
     return WorkspaceUpdate(update, ground, [(i, e) for i, (e, _, _) in enumerate(excavators)],
                            [(j, tg) for j, (tg, _) in enumerate(targets)], distances, timing, n, dropped, reason, seg,
                            rejected, clusters)
@@ -213,6 +237,13 @@ def _shape_reason(points_m, est: ExcavatorEstimate, geometry, normal, offset) ->
     base, psi, q = fit_pose(est.params)
     boxes = machine_boxes(geometry, base, psi, q, est.tool, est.params[7] if est.tool == "gripper" else 0.0)
     return machine_shape_reason((np.asarray(points_m, float) - o_g) @ r_g.T, boxes)
+
+
+def _prior_key(priors: dict, pts, gate_m: float = 3.0):
+    """The key (base xy) of the stream's geometry prior nearest the cluster's median, within ``gate_m``."""
+    xy = np.median(pts[:, :2], 0)
+    best = min(priors, key=lambda k: np.hypot(k[0] - xy[0], k[1] - xy[1]), default=None)
+    return best if best is not None and np.hypot(best[0] - xy[0], best[1] - xy[1]) <= gate_m else None
 
 
 def _nearest(estimates: list, xy, gate_m: float):
@@ -310,16 +341,30 @@ class WorkspaceTracker:
     machines: ClusterTracker = field(default_factory=lambda: ClusterTracker(gate_m=1.5))
     objects: ClusterTracker = field(default_factory=lambda: ClusterTracker(gate_m=1.0))
     previous: list = field(default_factory=list)     # the last update's machines: warm starts for the next
+    priors: dict = field(default_factory=dict)       # estimate_geometry: base xy -> GeometryPrior over the stream
 
     def step(self, points, update: int, t_s: float, with_segments: bool = False) -> WorkspaceUpdate | dict:
         """One update; a bad one (wrong shape, unreadable) returns ``{"update": i, "reason": ...}``."""
         try:
             res = process_update(points, self.config, update=update, with_segments=with_segments,
-                                 previous=self.previous)
+                                 previous=self.previous, priors=self.priors if self.config.estimate_geometry else None)
         except InputError as exc:
             return {"update": update, "reason": str(exc)}
         if res.ground is not None:
             self.previous = [e for _, e in res.excavators]
+        if self.config.estimate_geometry and res.clusters is not None:
+            from sitepose.lidar.any_machine import GeometryPrior
+
+            new = {}
+            for (_, e), (_, extra) in zip(res.excavators, res.clusters["geometries"]):
+                if "vector" not in extra:
+                    continue
+                key = _prior_key(self.priors, e.base_m[None, :2])
+                prior = self.priors.get(key) if key is not None else None
+                prior = prior or GeometryPrior()
+                prior.update(extra["vector"], extra["std"])
+                new[(float(e.base_m[0]), float(e.base_m[1]))] = prior
+            self.priors = new or self.priors
         mid = self.machines.assign([e.base_m for _, e in res.excavators]) if res.excavators else []
         tid = self.objects.assign([tg.centroid_m for _, tg in res.targets]) if res.targets else []
         exc = []
