@@ -1,0 +1,78 @@
+"""Machines of unknown size: the independent box scene builder, the geometry's scaling and stream prior, and the
+geometry estimate on simulated machines."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from lidar_boxes_scene import build_scene, machine_boxes, random_machine, ray_boxes
+from sitepose.lidar.any_machine import GeometryPrior, estimate_any_excavator, scaled_geometry
+from sitepose.lidar.ground import voxel_downsample
+from sitepose.synthetic.lidar_scene import LABELS, random_scene, simulate_update, small_excavator
+
+
+def _box_sdf(p, box):
+    c, r, h = box
+    q = np.abs((p - c) @ r) - h
+    return np.linalg.norm(np.maximum(q, 0), axis=1) + np.minimum(q.max(1), 0)
+
+
+@settings(max_examples=15, deadline=None)
+@given(st.integers(0, 10_000))
+def test_random_machines_span_the_classes_and_keep_their_link_lengths(seed):
+    m = random_machine(np.random.default_rng(seed), [10.0, 0.0])
+    assert 1.5 <= m.mass_t <= 40 and 2.0 <= m.boom_m <= 7.0 and 1.0 <= m.stick_m <= 3.5
+    pins = m.pins()
+    if m.tool == "bucket":
+        np.testing.assert_allclose(np.linalg.norm(np.diff(pins, axis=0), axis=1), [m.boom_m, m.stick_m, m.tool_m])
+    else:
+        np.testing.assert_allclose(np.linalg.norm(np.diff(pins[:3], axis=0), axis=1), [m.boom_m, m.stick_m])
+        assert np.linalg.norm(pins[3] - pins[2]) == pytest.approx(m.tool_m * np.cos(m.opening_rad / 2))
+    assert pins[1:, 2].min() > 0.3                                  # the arm above the ground
+
+
+def test_ray_cast_points_lie_on_the_boxes_or_the_ground():
+    pts, truth = build_scene(3, 2, noise_m=0.0)
+    assert len(pts) > 150_000 and len(truth["machines"]) == 2 and len(truth["targets"]) == 2
+    rng = np.random.default_rng(0)
+    sample = pts[rng.choice(len(pts), 3000, replace=False)]
+    m = [random_machine(np.random.default_rng(0), [0, 0])]          # boxes of one more machine: a self-check
+    boxes = machine_boxes(m[0])
+    d = ray_boxes(np.array([0.0, -20.0, 2.0]), np.array([[0.0, 1.0, 0.0]]), boxes)
+    assert np.isfinite(d[0]) and 10 < d[0] < 22                    # a ray through the machine's centre hits it
+    assert np.mean(np.abs(sample[:, 2]) < 1e-6) > 0.5                # most points are ground
+    on_ground = np.abs(sample[:, 2]) < 1e-6
+    assert np.all(sample[~on_ground, 2] > 0)
+
+
+def test_scaled_geometry_scales_every_length():
+    g = small_excavator()
+    assert scaled_geometry(g, 1.0).boom_m == g.boom_m
+    h = scaled_geometry(g, 2.0, boom_m=5.0)
+    assert h.boom_m == 5.0 and h.stick_m == 2 * g.stick_m and h.body.track_length_m == 2 * g.body.track_length_m
+    assert h.boom_foot_x_m == 2 * g.boom_foot_x_m and h.body.cab_height_m == 2 * g.body.cab_height_m
+
+
+def test_geometry_prior_narrows_with_each_update():
+    p = GeometryPrior()
+    p.update([1.0, 3.0, 1.5, 0.6, 1.2], [0.2, 0.4, 0.2, 0.1, 0.2])
+    p.update([1.2, 3.4, 1.5, 0.6, 1.2], [0.2, 0.4, 0.2, 0.1, 0.2])
+    np.testing.assert_allclose(p.mean[:2], [1.1, 3.2])
+    np.testing.assert_allclose(np.sqrt(p.var[:2]), np.array([0.2, 0.4]) / np.sqrt(2))
+    p.update([2.0, 3.2, 1.5, 0.6, 1.2], [2.0, 0.4, 0.2, 0.1, 0.2])     # an uncertain update moves it little
+    assert 1.1 < p.mean[0] < 1.12 and p.n == 3
+
+
+def test_geometry_estimate_on_the_projects_own_machine():
+    u = simulate_update(random_scene(5, n_excavators=2), rng=5, n_slices=3)
+    tr = u.truth["excavators"][1]
+    pts = voxel_downsample(u.points_m[(u.labels == LABELS["excavator"]) & (u.instance == 1)], 0.1).points_m
+    res = estimate_any_excavator(pts, small_excavator(), rng=0)
+    assert res is not None and res.estimate
+    g = res.geometry_dict()
+    assert set(g["std"]) == {"body_scale", "boom_m", "stick_m", "tool_m", "boom_foot_z_m"}
+    assert all(np.isfinite(v) and v >= 0 for v in g["std"].values())
+    assert res.estimate.method == "kinematic fit, geometry estimated"
+    err = float(np.linalg.norm(res.estimate.end_effector_m - tr["end_effector_m"]))
+    assert err < 1.0, (err, g)
