@@ -8,6 +8,7 @@ from hypothesis import strategies as st
 
 from lidar_boxes_scene import build_scene, machine_boxes, random_machine, ray_boxes
 from sitepose.lidar.any_machine import GeometryPrior, estimate_any_excavator, scaled_geometry
+from sitepose.lidar.excavator import estimate_excavator
 from sitepose.lidar.ground import voxel_downsample
 from sitepose.synthetic.lidar_scene import LABELS, random_scene, simulate_update, small_excavator
 
@@ -76,3 +77,46 @@ def test_geometry_estimate_on_the_projects_own_machine():
     assert res.estimate.method == "kinematic fit, geometry estimated"
     err = float(np.linalg.norm(res.estimate.end_effector_m - tr["end_effector_m"]))
     assert err < 1.0, (err, g)
+
+
+def _issue_machine_points():
+    """The machine of issue #17: undercarriage 4.5 x 3.0 x 1.0 m, house 3.2 x 2.6 x 1.5 m, a 5.6 m boom from a foot
+    1.0 m ahead of the swing axis at 1.9 m, a 2.7 m stick and a 1 m bucket; boom 31 deg, stick -77 deg."""
+    from lidar_boxes_scene import BoxMachine
+
+    m = BoxMachine(20.0, np.array([12.0, 0.0]), np.radians(170), 0.0, np.radians(31), np.radians(-77),
+                   np.radians(-60), "bucket", 0.0, 5.6, 2.7, 1.0, 1.0, 1.9, (4.5, 3.0, 1.0), (3.2, 2.6, 1.5), 1.2,
+                   0.5)
+    origin = np.array([0.0, 0.0, 3.0])
+    az, el = np.meshgrid(np.radians(np.arange(-40, 40, 0.15)), np.radians(np.arange(-20, 25, 0.2)))
+    dirs = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], -1).reshape(-1, 3)
+    t = ray_boxes(origin, dirs, machine_boxes(m), 60.0)
+    pts = origin + dirs[np.isfinite(t)] * t[np.isfinite(t), None]
+    pts = pts[pts[:, 2] > 0.05]                                    # the machine's own points, without the ground
+    return m, voxel_downsample(pts, 0.1).points_m
+
+
+def test_a_machine_file_the_points_contradict_is_reported():
+    from sitepose.lidar.any_machine import AnyMachineResult, _vector, contradiction
+
+    _, pts = _issue_machine_points()
+    small = small_excavator()                                      # 2.6 m boom, 1.4 m stick: not this machine
+    res = estimate_any_excavator(pts, small, rng=0, base_is_the_machine=True)
+    assert res is not None
+    msg = contradiction(res, small)
+    assert msg.startswith("machine file 'small-excavator' contradicted by the points") and "boom_m" in msg
+    assert res.geometry.boom_m > small.boom_m + 1.0               # the fit moved towards the real 5.6 m boom
+    same = AnyMachineResult(res.estimate, small, _vector(small, small), np.zeros(5))
+    assert contradiction(same, small) == ""
+
+
+def test_the_issues_machine_without_a_machine_file():
+    m, pts = _issue_machine_points()
+    fixed = estimate_excavator(pts, small_excavator(), rng=0)
+    assert fixed.rms_m > 0.5                                       # the shipped machine does not fit it
+    res = estimate_any_excavator(pts, small_excavator(), rng=0)
+    e = res.estimate
+    assert e.rms_m < 0.15 and abs(e.boom_deg - 31.0) < 2 and abs(e.arm_deg + 77.0) < 3
+    assert abs(res.geometry.boom_m - 5.6) < 0.4                    # measured 5.82 m, std 0.03 m
+    assert np.linalg.norm(e.end_effector_m - m.pins()[3]) < 1.0    # measured 0.71 m: the tool length is loose
+    assert np.all(res.std > 0)

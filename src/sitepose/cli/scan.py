@@ -58,7 +58,7 @@ def process(
 
         from sitepose.core.machines import load_machine
 
-        cfg = replace(cfg, geometry=load_machine(machine))
+        cfg = replace(cfg, geometry=load_machine(machine), geometry_is_the_machine=True)
     sideways = None
     if stepper_update_s is not None:
         from sitepose.lidar.scanner import Vlp16Mount
@@ -77,7 +77,7 @@ def process(
 
         writer = JsonlWriter(out)
     updates, last_good = [], None
-    n_exc = bad = n_upd = 0
+    n_exc = bad = n_upd = n_contra = 0
     recorder = None
     if record is not None:
         from sitepose.lidar.recording import McapRecorder
@@ -106,6 +106,8 @@ def process(
                             recorder.add(cu.t_s, cu.points_m, res)
                 n_upd += 1
                 n_exc += len(rec.get("excavators", []))
+                n_contra += sum(bool((e.get("geometry") or {}).get("machine_file_check"))
+                                for e in rec.get("excavators", []))
                 bad += bool(rec.get("reason"))
                 if writer is not None:
                     writer.write(rec)                       # one line per update, as it goes (a live view tails it)
@@ -126,6 +128,9 @@ def process(
 
         save_figure(snapshot_figure(np.asarray(last_good[0])[:, :3], last_good[1]), snapshot)
     typer.echo(f"{n_upd} updates, {n_exc} excavator estimates, {bad} with a reason -> {out}")
+    if n_contra:
+        typer.echo(f"warning: {input}: --machine: the points contradict the machine file in {n_contra} estimates "
+                   "(see each excavator's geometry.machine_file_check)", err=True)
 
 
 @app.command("resolution")

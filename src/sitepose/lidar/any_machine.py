@@ -8,7 +8,8 @@ estimate runs in two steps on the candidate's points:
    the scale whose fit is tightest and whose shape is a machine's (:mod:`sitepose.lidar.shape`) is kept.
 2. Geometry and pose: from there, robust least squares frees the body scale, the boom, stick and tool lengths
    and the boom foot's height next to the pose (SciPy ``least_squares``, soft-L1 loss, forward-difference
-   Jacobian); their 1-sigma uncertainty comes from the fit's covariance ``s^2 (J^T J)^-1``.
+   Jacobian), with a weak prior on the proportions (stick and tool against the boom); their 1-sigma uncertainty
+   comes from the fit's covariance ``s^2 (J^T J)^-1``.
 
 A stream narrows the geometry: :class:`GeometryPrior` keeps an inverse-variance weighted mean of each update's
 estimate, and the next update's fit starts from it with it as a prior (a residual per parameter).
@@ -38,7 +39,7 @@ from sitepose.lidar.excavator import (
 from sitepose.lidar.machine_model import machine_boxes
 from sitepose.lidar.shape import machine_shape_reason
 
-__all__ = ["GEOMETRY_KEYS", "GeometryPrior", "estimate_any_excavator", "scaled_geometry"]
+__all__ = ["GEOMETRY_KEYS", "GeometryPrior", "contradiction", "estimate_any_excavator", "scaled_geometry"]
 
 GEOMETRY_KEYS = ("body_scale", "boom_m", "stick_m", "tool_m", "boom_foot_z_m")
 SCALES = (0.8, 1.15, 1.6, 2.2)            # x the small excavator's 2.6 m boom: 2.1 to 5.7 m, refined after
@@ -100,9 +101,12 @@ def _refine(x0, g0, pts, base, tool, prior: GeometryPrior | None, max_nfev: int 
         return _residuals_batch(x[None], pts, _geometry_of(base, g), tool)[0]
 
     def prior_res(g):
+        # Excavators' proportions (a weak prior: the tool is the least seen link): stick 0.40-0.55 and bucket
+        # 0.16-0.22 of the boom, as on the 1.5-40 t machines' data sheets.
+        shape = np.array([(g[2] / g[1] - 0.48) / 0.08, (g[3] / g[1] - 0.19) / 0.04]) * _SOFT_L1_SCALE_M
         if prior is None or prior.mean is None:
-            return np.zeros(0)
-        return (g - prior.mean) / np.sqrt(prior.var) * _SOFT_L1_SCALE_M
+            return shape
+        return np.r_[shape, (g - prior.mean) / np.sqrt(prior.var) * _SOFT_L1_SCALE_M]
 
     def fun(u):
         r, _ = soft_l1_residuals(residuals(u), _SOFT_L1_SCALE_M)
@@ -147,13 +151,19 @@ class AnyMachineResult:
 
 def estimate_any_excavator(points_m, base: MachineGeometry, ground_normal=(0, 0, 1), ground_offset_m: float = 0.0,
                            *, scanner_xy_m=(0.0, 0.0), rng=None, prior: GeometryPrior | None = None,
-                           max_points: int = 200) -> AnyMachineResult | None:
-    """Pose and geometry of a machine of unknown size from its points (N, 3), scan frame; None: no fit."""
+                           max_points: int = 200, base_is_the_machine: bool = False) -> AnyMachineResult | None:
+    """Pose and geometry of a machine of unknown size from its points (N, 3), scan frame; None: no fit.
+
+    ``base_is_the_machine``: ``base`` is the user's machine file (``--machine``), not a shape to scale: the fit
+    starts from it at scale 1 and :func:`contradiction` then says where the points disagree with it.
+    """
     p = np.asarray(points_m, float)
     r_g, o_g = ground_frame(ground_normal, ground_offset_m)
     pg = (p - o_g) @ r_g.T
     best = None
     scales = SCALES if prior is None or prior.mean is None else (float(prior.mean[0]),)
+    if base_is_the_machine and (prior is None or prior.mean is None):
+        scales = (1.0,)
     for s in scales:
         g = scaled_geometry(base, s) if prior is None or prior.mean is None else _geometry_of(base, prior.mean)
         e = estimate_excavator(p, g, ground_normal, ground_offset_m, scanner_xy_m=scanner_xy_m, rng=rng,
@@ -177,3 +187,16 @@ def estimate_any_excavator(points_m, base: MachineGeometry, ground_normal=(0, 0,
     est = _estimate(SimpleNamespace(x=x, fun=r, jac=jac), e.tool, geom, r_g, o_g, len(p))
     est = replace(est, method="kinematic fit, geometry estimated")
     return AnyMachineResult(est, geom, gv, std)
+
+
+def contradiction(result: AnyMachineResult, machine: MachineGeometry, min_m: float = 0.3, sigmas: float = 3.0) -> str:
+    """Where the measured geometry contradicts the machine file ("" where it does not): a link length or the boom
+    foot's height off by more than ``min_m`` and ``sigmas`` standard deviations, or a body scale off by 20 %."""
+    file = _vector(machine, machine)
+    out = []
+    for i, key in enumerate(GEOMETRY_KEYS):
+        meas, sd = float(result.vector[i]), float(result.std[i])
+        lim = 0.2 if key == "body_scale" else min_m
+        if abs(meas - file[i]) > max(lim, sigmas * sd):
+            out.append(f"{key} {meas:.2f} +- {sd:.2f} measured, {file[i]:.2f} in the file")
+    return f"machine file {machine.name!r} contradicted by the points: " + "; ".join(out) if out else ""

@@ -18,7 +18,7 @@ from scipy.spatial import cKDTree
 from sitepose.core.kinematics import MachineGeometry
 from sitepose.core.poses import jsonable
 from sitepose.errors import InputError
-from sitepose.lidar.any_machine import SCALES, estimate_any_excavator
+from sitepose.lidar.any_machine import SCALES, contradiction, estimate_any_excavator
 from sitepose.lidar.classify import CLASSES, cluster_descriptors, load_classifier
 from sitepose.lidar.clusters import ClusterTracker, euclidean_clusters
 from sitepose.lidar.excavator import (
@@ -60,6 +60,7 @@ class WorkspaceConfig:
     warm_start: bool = True                # in a stream, start each machine's fit from its last pose
     warm_start_gate_m: float = 3.0         # ... when its base lies this near the cluster's median
     estimate_geometry: bool = False        # machines of unknown size: link lengths and body from the points
+    geometry_is_the_machine: bool = False  # with estimate_geometry: ``geometry`` is the user's machine file
 
 
 @dataclass(frozen=True)
@@ -171,11 +172,14 @@ def process_update(points, config: WorkspaceConfig | None = None, *, update: int
         if cfg.estimate_geometry:
             prior = priors.get(_prior_key(priors, pts)) if priors is not None else None
             found = estimate_any_excavator(pts, cfg.geometry, normal, offset, scanner_xy_m=cfg.scanner_xy_m,
-                                           rng=cfg.seed, prior=prior)
+                                           rng=cfg.seed, prior=prior, base_is_the_machine=cfg.geometry_is_the_machine)
             est = found.estimate if found is not None else failed_estimate("excavator: no fit", len(pts))
             if found is not None:
                 geometry, extra = found.geometry, {"vector": found.vector, "std": found.std}
-                est = replace(est, geometry=found.geometry_dict())
+                gd = found.geometry_dict()
+                if cfg.geometry_is_the_machine:
+                    gd["machine_file_check"] = contradiction(found, cfg.geometry) or None
+                est = replace(est, geometry=gd)
         else:
             est = estimate_excavator(pts, cfg.geometry, normal, offset, scanner_xy_m=cfg.scanner_xy_m,
                                      rng=cfg.seed, previous=warm)
