@@ -166,6 +166,18 @@ def test_real_indoor_scan_has_no_excavator_on_any_message(warm_start):
     from sitepose.lidar.workspace import WorkspaceConfig
 
     tracker = WorkspaceTracker(WorkspaceConfig(warm_start=warm_start))
+    _no_excavator_on_any_message(tracker, _packet_chunks, shape_needed=True)
+
+
+def test_real_indoor_scan_has_no_excavator_on_any_message_with_estimated_geometry():
+    from sitepose.lidar.io import _packet_chunks
+    from sitepose.lidar.workspace import WorkspaceConfig
+
+    tracker = WorkspaceTracker(WorkspaceConfig(estimate_geometry=True))
+    _no_excavator_on_any_message(tracker, _packet_chunks, shape_needed=False)
+
+
+def _no_excavator_on_any_message(tracker, _packet_chunks, shape_needed):
     chunks = list(_packet_chunks(DATA / "vlp16_nebula" / "1673400471837873222", None))
     assert len(chunks) == 4 and all(not err for _, _, err in chunks)
     reasons = []
@@ -174,7 +186,8 @@ def test_real_indoor_scan_has_no_excavator_on_any_message(warm_start):
         assert r.ground and not r.excavators and r.reason == "no excavator found", name
         reasons += [c["reason"] for c in r.rejected]
     assert reasons and all("rms" in c or "points" in c or c.startswith("shape:") for c in reasons)
-    assert any(c.startswith("shape:") for c in reasons)           # the rms alone would have let one through
+    if shape_needed:
+        assert any(c.startswith("shape:") for c in reasons)       # the rms alone would have let one through
 
 
 def test_real_indoor_scan_revolutions_have_no_excavator():

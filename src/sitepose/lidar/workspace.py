@@ -54,6 +54,8 @@ class WorkspaceConfig:
     min_excavator_voxels: int = 60
     target_radius_m: float = 9.0           # a target is an object on the ground within this of a machine's base
     max_fit_rms_m: float = 0.2             # a cluster the machine model fits worse than this is not a machine
+    max_fit_rms_estimated_m: float = 0.3   # ... with estimate_geometry: boxes of a shape not made from it (the
+                                           # shape rules, not the rms, decide what is a machine)
     scanner_xy_m: tuple = (0.0, 0.0)
     geometry: MachineGeometry = field(default_factory=default_machine)
     seed: int = 0
@@ -183,9 +185,10 @@ def process_update(points, config: WorkspaceConfig | None = None, *, update: int
         else:
             est = estimate_excavator(pts, cfg.geometry, normal, offset, scanner_xy_m=cfg.scanner_xy_m,
                                      rng=cfg.seed, previous=warm)
-        if est and est.rms_m > cfg.max_fit_rms_m:
+        max_rms = cfg.max_fit_rms_estimated_m if cfg.estimate_geometry else cfg.max_fit_rms_m
+        if est and est.rms_m > max_rms:
             rejected.append({"centroid_m": pts.mean(0), "n_points": len(pts),
-                             "reason": f"machine model fits at {est.rms_m:.2f} m rms > {cfg.max_fit_rms_m} m"})
+                             "reason": f"machine model fits at {est.rms_m:.2f} m rms > {max_rms} m"})
         elif not est:
             rejected.append({"centroid_m": pts.mean(0), "n_points": len(pts), "reason": est.reason})
         elif why := _shape_reason(pts, est, geometry, normal, offset):
