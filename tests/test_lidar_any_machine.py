@@ -120,3 +120,17 @@ def test_the_issues_machine_without_a_machine_file():
     assert abs(res.geometry.boom_m - 5.6) < 0.4                    # measured 5.82 m, std 0.03 m
     assert np.linalg.norm(e.end_effector_m - m.pins()[3]) < 1.0    # measured 0.71 m: the tool length is loose
     assert np.all(res.std > 0)
+
+
+def test_the_model_free_line_fit_is_the_fallback_and_says_so():
+    from sitepose.lidar.baselines import line_fit_end_effector
+    from sitepose.lidar.workspace import _line_fit_fallback
+
+    _, pts = _issue_machine_points()
+    res = estimate_any_excavator(pts, small_excavator(), rng=0)
+    fb = _line_fit_fallback(res.estimate, pts, res.geometry, (0, 0, 1), 0.0, 0.05)
+    assert fb.method.startswith("model-free line fit (kinematic fit did not converge")
+    np.testing.assert_allclose(fb.end_effector_m, line_fit_end_effector(pts, res.geometry).end_effector_m)
+    d = fb.to_dict()
+    assert d["boom_abs_deg"] is None and d["stick_rel_deg"] is None and d["tip_m"] is not None
+    np.testing.assert_allclose(fb.base_m, res.estimate.base_m)

@@ -56,6 +56,8 @@ class WorkspaceConfig:
     max_fit_rms_m: float = 0.2             # a cluster the machine model fits worse than this is not a machine
     max_fit_rms_estimated_m: float = 0.3   # ... with estimate_geometry: boxes of a shape not made from it (the
                                            # shape rules, not the rms, decide what is a machine)
+    max_fallback_rms_m: float = 0.6        # ... up to this, a fit whose boxes still have a machine's shape gives
+                                           # way to the study's model-free line fit for the tool point
     scanner_xy_m: tuple = (0.0, 0.0)
     geometry: MachineGeometry = field(default_factory=default_machine)
     seed: int = 0
@@ -186,7 +188,10 @@ def process_update(points, config: WorkspaceConfig | None = None, *, update: int
             est = estimate_excavator(pts, cfg.geometry, normal, offset, scanner_xy_m=cfg.scanner_xy_m,
                                      rng=cfg.seed, previous=warm)
         max_rms = cfg.max_fit_rms_estimated_m if cfg.estimate_geometry else cfg.max_fit_rms_m
-        if est and est.rms_m > max_rms:
+        if (est and cfg.estimate_geometry and max_rms < est.rms_m <= cfg.max_fallback_rms_m
+                and not _shape_reason(pts, est, geometry, normal, offset)):
+            est = _line_fit_fallback(est, pts, geometry, normal, offset, max_rms)
+        if est and est.rms_m > max_rms and not est.method.startswith("model-free"):
             rejected.append({"centroid_m": pts.mean(0), "n_points": len(pts),
                              "reason": f"machine model fits at {est.rms_m:.2f} m rms > {max_rms} m"})
         elif not est:
@@ -244,6 +249,21 @@ def _shape_reason(points_m, est: ExcavatorEstimate, geometry, normal, offset) ->
     base, psi, q = fit_pose(est.params)
     boxes = machine_boxes(geometry, base, psi, q, est.tool, est.params[7] if est.tool == "gripper" else 0.0)
     return machine_shape_reason((np.asarray(points_m, float) - o_g) @ r_g.T, boxes)
+
+
+def _line_fit_fallback(est: ExcavatorEstimate, pts, geometry, normal, offset, max_rms: float) -> ExcavatorEstimate:
+    """The study's model-free estimate (least-squares arm line, outermost arm point) for a machine whose kinematic
+    fit did not converge (rms above ``max_rms``) but whose fitted boxes have a machine's shape: the tool point from
+    the line, the joint angles unknown (NaN); the base and body stay the fit's."""
+    from sitepose.lidar.baselines import line_fit_end_effector
+
+    bl = line_fit_end_effector(pts, geometry, normal, offset)
+    if not bl:
+        return est
+    nan3 = np.full(3, np.nan)
+    return replace(est, end_effector_m=bl.end_effector_m, boom_deg=np.nan, arm_deg=np.nan, bucket_deg=np.nan,
+                   end_effector_std_m=nan3, method=f"model-free line fit (kinematic fit did not converge: "
+                                                   f"{est.rms_m:.2f} m rms > {max_rms} m)")
 
 
 def _prior_key(priors: dict, pts, gate_m: float = 3.0):
