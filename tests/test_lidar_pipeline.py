@@ -59,8 +59,10 @@ def test_two_excavators_found_with_their_own_end_effectors(two_machines):
     assert np.mean(r.point_segments[u.labels == LABELS["ground"]] == 0) > 0.95
     d = r.to_dict()
     assert set(d) >= {"update", "ground", "excavators", "targets", "distances"}
-    assert set(d["excavators"][0]) >= {"id", "base_m", "swing_deg", "boom_deg", "arm_deg", "end_effector_m",
-                                       "gripper_opening_deg"}
+    assert set(d["excavators"][0]) >= {"id", "method", "base_m", "swing_deg", "boom_abs_deg", "stick_rel_deg",
+                                       "bucket_rel_deg", "tip_m", "gripper_opening_deg", "reason"}
+    e0 = d["excavators"][0]
+    assert e0["reason"] is None and e0["stick_abs_deg"] == pytest.approx(e0["boom_abs_deg"] + e0["stick_rel_deg"])
     assert set(d["targets"][0]) >= {"id", "centroid_m", "yaw_deg", "size_m"}
 
 
@@ -158,13 +160,66 @@ def test_cli_synth_scan_process_resolution(tmp_path):
     assert t2["machines_found"] == 2 and t2["methods"]["kinematic_fit"]["d1"]["n"] == 2
 
 
-def test_real_indoor_scan_has_no_excavator():
+@pytest.mark.parametrize("warm_start", [True, False])
+def test_real_indoor_scan_has_no_excavator_on_any_message(warm_start):
+    from sitepose.lidar.io import _packet_chunks
+    from sitepose.lidar.workspace import WorkspaceConfig
+
+    tracker = WorkspaceTracker(WorkspaceConfig(warm_start=warm_start))
+    _no_excavator_on_any_message(tracker, _packet_chunks, shape_needed=True)
+
+
+def test_real_indoor_scan_has_no_excavator_on_any_message_with_estimated_geometry():
+    from sitepose.lidar.io import _packet_chunks
+    from sitepose.lidar.workspace import WorkspaceConfig
+
+    tracker = WorkspaceTracker(WorkspaceConfig(estimate_geometry=True))
+    _no_excavator_on_any_message(tracker, _packet_chunks, shape_needed=False)
+
+
+def _no_excavator_on_any_message(tracker, _packet_chunks, shape_needed):
+    chunks = list(_packet_chunks(DATA / "vlp16_nebula" / "1673400471837873222", None))
+    assert len(chunks) == 4 and all(not err for _, _, err in chunks)
+    reasons = []
+    for i, (name, dec, _) in enumerate(chunks):      # every message: issue #17 found a phantom on the second
+        r = tracker.step(dec.xyz_m, i, float(dec.t_s.min()))
+        assert r.ground and not r.excavators and r.reason == "no excavator found", name
+        reasons += [c["reason"] for c in r.rejected]
+    assert reasons and all("rms" in c or "points" in c or c.startswith("shape:") for c in reasons)
+    if shape_needed:
+        assert any(c.startswith("shape:") for c in reasons)       # the rms alone would have let one through
+
+
+def test_real_indoor_scan_revolutions_have_no_excavator():
     from sitepose.lidar.io import read_updates
 
-    u = next(read_updates(DATA / "vlp16_nebula" / "1673400471837873222"))
-    r = process_update(u.points_m)
-    assert r.ground and not r.excavators and r.reason == "no excavator found"
-    assert all("rms" in c["reason"] or "points" in c["reason"] for c in r.rejected)
+    ups = list(read_updates(DATA / "vlp16_nebula" / "1673400471837873222"))
+    assert len(ups) == 4
+    for u in ups:
+        r = process_update(u.points_m)
+        assert r.ground and not r.excavators, u.name
+
+
+def test_shape_rules_reject_a_body_without_an_arm_and_an_arm_without_a_body(two_machines):
+    from sitepose.lidar.excavator import fit_pose
+    from sitepose.lidar.machine_model import machine_boxes, signed_distance_boxes
+    from sitepose.lidar.shape import machine_shape_reason
+
+    u = two_machines
+    tr = u.truth["excavators"][0]
+    pts = voxel_downsample(u.points_m[(u.labels == LABELS["excavator"]) & (u.instance == 0)], 0.1).points_m
+    e = estimate_excavator(pts, small_excavator(), rng=0)
+    base, psi, q = fit_pose(e.params)
+    boxes = machine_boxes(small_excavator(), base, psi, q, e.tool, e.params[7] if e.tool == "gripper" else 0.0)
+    assert machine_shape_reason(pts, boxes) == ""                  # scene ground at z = 0: ground frame
+    names = np.array(boxes.names)
+    near = np.abs(signed_distance_boxes(pts, boxes))
+    part = names[near.argmin(0)]
+    body_only = pts[np.isin(part, ["track", "house", "cab"])]
+    assert machine_shape_reason(body_only, boxes).startswith("shape: no arm")
+    lifted = pts[~np.isin(part, ["track"])] + [0, 0, 0.6]          # no tracks, nothing near the ground
+    assert machine_shape_reason(lifted, boxes).startswith("shape: nothing on the ground")
+    assert tr["tool"] == e.tool
 
 
 def test_nonflat_ground_in_the_pipeline_labels_the_slope(two_machines):
@@ -292,7 +347,7 @@ def test_scan_process_keeps_what_it_wrote_when_the_stream_dies(tmp_path, monkeyp
 
     import sitepose.lidar.io as lio
 
-    def dying(path, topic=None, sideways=None):
+    def dying(path, topic=None, sideways=None, **kw):
         yield lio.CloudUpdate(0, "a", 0.0, two_machines.points_m)
         raise RuntimeError("sensor unplugged")
 
@@ -302,6 +357,11 @@ def test_scan_process_keeps_what_it_wrote_when_the_stream_dies(tmp_path, monkeyp
     assert res.exit_code != 0
     ups = json.loads(out.read_text())["updates"]
     assert len(ups) == 1 and len(ups[0]["excavators"]) == 2
+    out = tmp_path / "ws.jsonl"                                   # a stream: the lines written so far stay
+    res = CliRunner().invoke(app, ["scan", "process", str(tmp_path), "--out", str(out)])
+    assert res.exit_code != 0
+    ups = [json.loads(line) for line in out.read_text().splitlines()]
+    assert len(ups) == 1 and len(ups[0]["excavators"]) == 2 and ups[0]["clock"] == "stream"
 
 
 @pytest.mark.parametrize("tool", ["bucket", "gripper"])
