@@ -72,9 +72,10 @@ REBA_TABLE_C = np.array([
 
 # RULA Table A, McAtamney & Corlett (1993): [upper arm 1..6][lower arm 1..3][wrist 1..4][wrist twist 1..2].
 # This is the 1993 paper's table; the other circulating version differs in 31 cells, e.g. upper arm 2, lower
-# arm 2, wrist 2, twist 1 is 3 here and 2 there (tested).
+# arm 2, wrist 2, twist 1 is 3 here and 2 there. Upper arm 1, lower arm 3, wrist 2, twist 1 is 3 (it was 2 here
+# until issue 21). Every cell is pinned in tests/test_ergo_tables.py in the paper's printed layout.
 RULA_TABLE_A = np.array([
-    [[[1, 2], [2, 2], [2, 3], [3, 3]], [[2, 2], [2, 2], [3, 3], [3, 3]], [[2, 3], [2, 3], [3, 3], [4, 4]]],
+    [[[1, 2], [2, 2], [2, 3], [3, 3]], [[2, 2], [2, 2], [3, 3], [3, 3]], [[2, 3], [3, 3], [3, 3], [4, 4]]],
     [[[2, 3], [3, 3], [3, 4], [4, 4]], [[3, 3], [3, 3], [3, 4], [4, 4]], [[3, 4], [4, 4], [4, 4], [5, 5]]],
     [[[3, 3], [4, 4], [4, 4], [5, 5]], [[3, 4], [4, 4], [4, 4], [5, 5]], [[4, 4], [4, 4], [4, 5], [5, 5]]],
     [[[4, 4], [4, 4], [4, 5], [5, 5]], [[4, 4], [4, 4], [4, 5], [5, 5]], [[4, 4], [4, 5], [5, 5], [6, 6]]],
