@@ -71,7 +71,56 @@ def test_score_nan_joint_is_one_line(tmp_path):
     doc["poses"][1]["xyz_m"][JOINTS.index("l_knee")] = [None, 0.0, 1.0]
     path.write_text(json.dumps(doc).replace("null", "NaN"))
     res = runner.invoke(app, ["ergo", "score", str(path), "--out", str(tmp_path / "o.jsonl")])
-    assert res.exit_code == 2 and "l_knee is NaN or null" in res.output and "pose 1" in res.output
+    assert res.exit_code == 2 and "joint l_knee: NaN or infinite" in res.output and "pose 1" in res.output
+    path.write_text(json.dumps(doc))  # a half-null joint is not a joint
+    res = runner.invoke(app, ["ergo", "score", str(path), "--out", str(tmp_path / "o.jsonl")])
+    assert res.exit_code == 2 and "joint l_knee: expected [x, y, z] numbers or null" in res.output
+
+
+def test_score_null_joints_are_not_observed_and_give_a_range(tmp_path):
+    path, _ = _poses(tmp_path)
+    doc = json.loads(path.read_text())
+    for name in ("l_knee", "r_knee", "l_ankle", "r_ankle"):
+        doc["poses"][1]["xyz_m"][JOINTS.index(name)] = None
+    path.write_text(json.dumps(doc))
+    out = tmp_path / "o.jsonl"
+    res = runner.invoke(app, ["ergo", "score", str(path), "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    rows = read_jsonl(out)
+    full, legs = rows[0], rows[1]
+    assert full["reba"]["assumed"] == [] and full["reba"]["score_best"] == full["reba"]["score"]
+    nobs = legs["angles"]["not_observed"]
+    assert {"l_knee_flexion_deg", "r_knee_flexion_deg", "legs_bilateral", "knee_above_ankle_m"} <= set(nobs)
+    assert legs["angles"]["measured"]["l_knee_flexion_deg"] is None
+    assert "l_knee_flexion_deg" in legs["reba"]["left"]["assumed"]
+    assert "l_knee_flexion_deg" not in legs["rula"]["left"]["assumed"]  # RULA does not use the knee angle
+    # worst case: legs unilateral (2) with knees over 60 deg (+2); best: bilateral, straight
+    assert legs["reba"]["left"]["legs"] == 4 and legs["reba"]["score_best"] < legs["reba"]["score"]
+    assert legs["reba"]["score_best"] <= full["reba"]["score"] <= legs["reba"]["score"]
+    assert (out.with_suffix(".csv")).read_text().splitlines()[0].startswith("frame,t_s,clock,person")
+
+
+def test_score_reads_coco17_and_h36m_layouts_without_hands(tmp_path):
+    from sitepose.core.skeleton import COCO17, H36M17
+
+    m = activity_motion("drilling_bent_over", 3, rng=0)
+    j = {n: m.joints_m[:, JOINTS.index(n)] for n in JOINTS}
+    face = {"nose": j["head"], "l_eye": j["head"], "r_eye": j["head"], "l_ear": j["head"], "r_ear": j["head"]}
+    h36m = {"spine": (j["thorax"] + j["pelvis"]) / 2, "neck_nose": j["head"], "head_top": j["head"]}
+    for layout, extra in ((COCO17, face), (H36M17, h36m)):
+        pts = [[{**j, **extra}[n][i].tolist() for n in layout] for i in range(3)]
+        doc = {"joints": list(layout), "poses": [{"frame": i, "xyz_m": p} for i, p in enumerate(pts)]}
+        path = tmp_path / "layout.json"
+        path.write_text(json.dumps(doc))
+        out = tmp_path / "o.jsonl"
+        res = runner.invoke(app, ["ergo", "score", str(path), "--out", str(out)])
+        assert res.exit_code == 0, res.output
+        r = read_jsonl(out)[0]
+        # no hands: wrist flexion not measured, named, and scored as the worst case
+        assert r["angles"]["measured"]["l_wrist_flexion_deg"] is None
+        assert {"l_wrist_flexion_deg", "r_wrist_flexion_deg"} <= set(r["angles"]["not_observed"])
+        assert r["reba"]["assumed"] == ["l_wrist_flexion_deg", "r_wrist_flexion_deg"]
+        assert r["reba"]["left"]["wrist"] == 2 and r["rula"]["left"]["wrist"] == 3
 
 
 def test_score_missing_and_garbage_files(tmp_path):

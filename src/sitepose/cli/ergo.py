@@ -46,30 +46,43 @@ _O = _ctx_options()
 
 
 @app.command("score")
-def score(poses: Path = typer.Argument(..., help="POSES JSON: {joints: [18 names], poses: [{frame, person, xyz_m}]}"),
-          out: Path = typer.Option(..., "--out", help="SCORES.jsonl, one line per pose."),
+def score(poses: Path = typer.Argument(..., help="POSES JSON ({joints: [names], poses: [{frame, person, xyz_m}]}; "
+                                                 "COCO-17 / Human3.6M / MediaPipe names are converted) or the "
+                                                 "poses.jsonl of `ergo video`; a joint not seen is null."),
+          out: Path = typer.Option(..., "--out", help="SCORES.jsonl, one line per pose (a .csv is written beside)."),
           context_file: Path = _O["context_file"], load_kg: float = _O["load_kg"], coupling: int = _O["coupling"],
           static: bool = _O["static"], repeated: bool = _O["repeated"], rapid: bool = _O["rapid"],
           shock: bool = _O["shock"], sitting: bool = _O["sitting"], supported: bool = _O["supported"],
           wrist_twist: int = _O["wrist_twist"]) -> None:
-    """Score REBA and RULA for every pose of a POSES file (both sides, the worse reported)."""
+    """Score REBA and RULA for every pose (both sides, the worse reported; worst case over joints not seen)."""
+    import numpy as np
+
     from sitepose.ergonomics.posefile import load_poses
+    from sitepose.ergonomics.report import write_csv
     from sitepose.ergonomics.scoring import score_joints
     from sitepose.io.results import JsonlWriter
 
     ctx = _context(context_file, load_kg, coupling, static, repeated, rapid, shock, sitting, supported, wrist_twist)
     ps = load_poses(poses)
     scored = score_joints(ps.joints_m, ctx)
+    records = []
     with JsonlWriter(out, fsync=False) as w, progress(transient=True) as bar:
         task = bar.add_task("writing scores", total=scored.n)
         for i in range(scored.n):
-            w.write({"frame": int(ps.frames[i]), "person": int(ps.persons[i]), **scored.record(i),
-                     "context": ctx.to_dict()})
+            t = float(ps.t_s[i]) if ps.t_s is not None and np.isfinite(ps.t_s[i]) else None
+            clock = (ps.clocks[i] if ps.clocks else None) or ("stream" if t is not None else None)
+            rec = {"frame": int(ps.frames[i]), "person": int(ps.persons[i]), "t_s": t, "clock": clock,
+                   "reason": None, **scored.record(i), "context": ctx.to_dict()}
+            w.write(rec)
+            records.append(rec)
             bar.advance(task)
+    write_csv(records, Path(out).with_suffix(".csv"))
     reba, _ = scored.worse("reba")
     rula, _ = scored.worse("rula")
+    partial = sum(1 for r in records if r["reba"]["assumed"] or r["rula"]["assumed"])
     typer.echo(f"{scored.n} poses -> {out}; REBA {reba.min()}..{reba.max()} (mean {reba.mean():.2f}), "
-               f"RULA {rula.min()}..{rula.max()} (mean {rula.mean():.2f})")
+               f"RULA {rula.min()}..{rula.max()} (mean {rula.mean():.2f}); {partial} poses with joints not seen "
+               f"(scored as the worst case over them)")
 
 
 @app.command("synth")

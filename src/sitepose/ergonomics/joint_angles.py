@@ -36,7 +36,8 @@ from sitepose.ergonomics.rula import FIELDS as RULA_FIELDS
 from sitepose.ergonomics.rula import rula_force_load_score
 from sitepose.errors import InputError
 
-__all__ = ["ANGLE_KEYS", "NOT_OBSERVED", "AngleThresholds", "ErgoContext", "inputs_from_angles", "measure_angles"]
+__all__ = ["ANGLE_KEYS", "NOT_OBSERVED", "UNSEEN_CASES", "UNSEEN_FILL", "AngleThresholds", "ErgoContext",
+           "inputs_from_angles", "measure_angles"]
 
 _J = {n: i for i, n in enumerate(JOINTS)}
 SIDES = ("left", "right")
@@ -221,35 +222,66 @@ def measure_angles(joints_m, up=(0.0, 0.0, 1.0)) -> dict[str, np.ndarray]:
     return out
 
 
+UNSEEN_CASES = ("best", "worst")
+"""How an input that was not observed is filled: ``best`` the value with the lowest part score (the neutral posture),
+``worst`` the value with the highest (see :data:`UNSEEN_FILL`)."""
+
+UNSEEN_FILL = {
+    # measured quantity: (best-case value, worst-case value); every part score rises monotonically with these
+    # choices and the published tables never decrease along any input (tested), so filling every unseen input with
+    # its best (worst) value gives the lowest (highest) final score over all values the unseen inputs could take.
+    "trunk_flexion_deg": (0.0, 90.0),        # upright 1 .. >60 flexion 4 (REBA and RULA)
+    "trunk_twist_deg": (0.0, np.inf), "trunk_side_bend_deg": (0.0, np.inf),
+    "neck_flexion_deg": (0.0, -30.0),        # 0 flexion 1 .. extension (REBA 2, RULA 4, the highest of both)
+    "neck_side_bend_deg": (0.0, np.inf),
+    "ankle_height_diff_m": (0.0, np.inf), "knee_above_ankle_m": (1.0, 0.0),  # bilateral .. unilateral / kneeling
+    "upper_arm_flexion_deg": (0.0, 120.0),   # 1 .. >90 flexion 4
+    "upper_arm_abduction_deg": (0.0, 90.0), "shoulder_elevation_deg": (0.0, 90.0),
+    "lower_arm_flexion_deg": (80.0, 30.0),   # 60-100 1 .. <60 2
+    "wrist_flexion_deg": (0.0, 30.0),        # REBA 1 .. 2, RULA 1 .. 3
+    "knee_flexion_deg": (0.0, 90.0),         # +0 .. +2
+    "wrist_across_m": (-1.0, 1.0), "wrist_out_m": (0.0, np.inf),
+}
+
+
 def inputs_from_angles(angles: dict, context: ErgoContext | None = None,
-                       thresholds: AngleThresholds | None = None) -> dict[str, dict]:
+                       thresholds: AngleThresholds | None = None, case: str = "best") -> dict[str, dict]:
     """REBA and RULA inputs per side from measured angles and the user's context.
+
+    Parameters
+    ----------
+    case : ``"best"`` or ``"worst"``: how a measured input that is NaN (a joint not seen) is filled, from
+        :data:`UNSEEN_FILL`. ``best`` is the neutral posture.
 
     Returns
     -------
     {"left": {"reba": {field: array}, "rula": {field: array}}, "right": {...},
-     "observed": {field: bool array}} where a measured input that is NaN (missing joint) falls back to the neutral
-    default and is marked unobserved.
+     "observed": {field: bool array}}; an input is observed where every angle it needs is finite.
     """
+    if case not in UNSEEN_CASES:
+        raise InputError(f"case: expected one of {UNSEEN_CASES}, got {case!r}")
+    k = UNSEEN_CASES.index(case)
     ctx = context or ErgoContext()
     th = thresholds or AngleThresholds()
     a = {k: np.asarray(v, dtype=float) for k, v in angles.items()}
     shape = np.broadcast_shapes(*(v.shape for v in a.values()))
     observed: dict[str, np.ndarray] = {}
 
-    def take(name, value, default):
-        v = np.broadcast_to(np.asarray(value, dtype=float), shape)
+    def take(name, key):
+        value = a[key]
+        base = key[2:] if key[:2] in ("l_", "r_") else key
+        v = np.broadcast_to(value, shape)
         ok = np.isfinite(v)
         observed[name] = observed[name] & ok if name in observed else ok
-        return np.where(ok, v, default)
+        return np.where(ok, v, UNSEEN_FILL[base][k])
 
-    trunk_flex = take("trunk_flexion_deg", a["trunk_flexion_deg"], 0.0)
-    trunk_twisted = take("trunk_twisted", np.abs(a["trunk_twist_deg"]), 0.0) > th.twist_deg
-    trunk_side = take("trunk_side_bent", np.abs(a["trunk_side_bend_deg"]), 0.0) > th.side_bend_deg
-    neck_flex = take("neck_flexion_deg", a["neck_flexion_deg"], 0.0)
-    neck_side = take("neck_side_bent", np.abs(a["neck_side_bend_deg"]), 0.0) > th.side_bend_deg
-    unilateral = (take("legs_bilateral", a["ankle_height_diff_m"], 0.0) > th.unilateral_ankle_m) | (
-        take("legs_bilateral", a["knee_above_ankle_m"], 1.0) < th.kneeling_m)
+    trunk_flex = take("trunk_flexion_deg", "trunk_flexion_deg")
+    trunk_twisted = np.abs(take("trunk_twisted", "trunk_twist_deg")) > th.twist_deg
+    trunk_side = np.abs(take("trunk_side_bent", "trunk_side_bend_deg")) > th.side_bend_deg
+    neck_flex = take("neck_flexion_deg", "neck_flexion_deg")
+    neck_side = np.abs(take("neck_side_bent", "neck_side_bend_deg")) > th.side_bend_deg
+    unilateral = (take("legs_bilateral", "ankle_height_diff_m") > th.unilateral_ankle_m) | (
+        take("legs_bilateral", "knee_above_ankle_m") < th.kneeling_m)
     static_or_rep = ctx.static_over_1min or ctx.repeated_small_range
     muscle_arm = static_or_rep if ctx.arm_muscle_use is None else ctx.arm_muscle_use
     muscle_trunk = static_or_rep if ctx.trunk_muscle_use is None else ctx.trunk_muscle_use
@@ -259,16 +291,17 @@ def inputs_from_angles(angles: dict, context: ErgoContext | None = None,
     out: dict[str, dict] = {}
     for side in SIDES:
         p = _PRE[side]
-        ua = take(p + "upper_arm_flexion_deg", a[p + "upper_arm_flexion_deg"], 0.0)
-        abd = take(p + "upper_arm_abducted", a[p + "upper_arm_abduction_deg"], 0.0) > th.abducted_deg
-        raised = take(p + "shoulder_raised", a[p + "shoulder_elevation_deg"], 0.0) > th.shoulder_raised_deg
-        la = take(p + "lower_arm_flexion_deg", a[p + "lower_arm_flexion_deg"], 80.0)
-        wr = take(p + "wrist_flexion_deg", a[p + "wrist_flexion_deg"], 0.0)
-        kn = take(p + "knee_flexion_deg", a[p + "knee_flexion_deg"], 0.0)
-        across = take(p + "lower_arm_across_midline_or_out", a[p + "wrist_across_m"], -1.0) > 0
-        width = np.where(np.isfinite(a["shoulder_width_m"]), a["shoulder_width_m"], 0.0)
-        out_side = take(p + "lower_arm_across_midline_or_out", a[p + "wrist_out_m"], 0.0) > th.out_to_side_frac * width
-        out_side &= width > 0
+        ua = take(p + "upper_arm_flexion_deg", p + "upper_arm_flexion_deg")
+        abd = take(p + "upper_arm_abducted", p + "upper_arm_abduction_deg") > th.abducted_deg
+        raised = take(p + "shoulder_raised", p + "shoulder_elevation_deg") > th.shoulder_raised_deg
+        la = take(p + "lower_arm_flexion_deg", p + "lower_arm_flexion_deg")
+        wr = take(p + "wrist_flexion_deg", p + "wrist_flexion_deg")
+        kn = take(p + "knee_flexion_deg", p + "knee_flexion_deg")
+        across = take(p + "lower_arm_across_midline_or_out", p + "wrist_across_m") > 0
+        width = np.broadcast_to(a["shoulder_width_m"], shape)
+        wo = take(p + "lower_arm_across_midline_or_out", p + "wrist_out_m")
+        # the wrist is out to the side when beyond a fraction of the shoulder width (unseen width: the fill decides)
+        out_side = np.where(np.isfinite(width), (wo > th.out_to_side_frac * width) & (width > 0), wo > 0.5)
         common = {"trunk_flexion_deg": trunk_flex, "trunk_twisted": trunk_twisted, "trunk_side_bent": trunk_side,
                   "neck_flexion_deg": neck_flex, "neck_twisted": np.full(shape, ctx.neck_twisted),
                   "neck_side_bent": neck_side, "upper_arm_flexion_deg": ua, "shoulder_raised": raised,

@@ -1,4 +1,5 @@
-"""The POSES file of the score contract: ``{"joints": [18 names], "poses": [{"frame", "person", "xyz_m"}]}``."""
+"""The POSES file of the score contract: ``{"joints": [18 names], "poses": [{"frame", "person", "xyz_m"}]}``, and
+the readers of what other stages write (``ergo video``'s ``poses.jsonl``, COCO-17 / Human3.6M / MediaPipe layouts)."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sitepose.core.skeleton import JOINTS
+from sitepose.core.skeleton import COCO17, H36M17, JOINTS, MEDIAPIPE33, from_coco17, from_h36m17, from_mediapipe33
 from sitepose.errors import InputError
 
 __all__ = ["PoseSet", "load_context_yaml", "load_poses", "poses_to_dict"]
@@ -22,6 +23,8 @@ class PoseSet:
     persons: np.ndarray
     joints_m: np.ndarray
     activities: tuple = ()
+    t_s: np.ndarray | None = None   # (N,) seconds, NaN where the pose has no time
+    clocks: tuple = ()              # the ``clock`` of each pose's ``t_s`` (contract v2), None where absent
 
 
 def poses_to_dict(joints_m, frames=None, persons=None) -> dict:
@@ -34,48 +37,105 @@ def poses_to_dict(joints_m, frames=None, persons=None) -> dict:
                                               for f, p, x in zip(frames, persons, j, strict=True)]}
 
 
-def load_poses(path: str | Path) -> PoseSet:
-    """Read and validate a POSES file; an InputError names the file, the pose and what is wrong."""
-    path = Path(path)
+_LAYOUTS = {"sitepose18": JOINTS, "coco17": COCO17, "h36m17": H36M17, "mediapipe33": MEDIAPIPE33}
+_CONVERT = {"coco17": from_coco17, "h36m17": from_h36m17, "mediapipe33": from_mediapipe33}
+
+
+def _layout(names, where: str) -> str:
+    if not isinstance(names, list):
+        raise InputError(f"{where}: 'joints' must be a list of joint names")
+    for layout, ref in _LAYOUTS.items():
+        if len(names) == len(ref) and set(names) == set(ref):
+            return layout
+    raise InputError(f"{where}: 'joints' must name the 18 sitepose joints {list(JOINTS)}, or the COCO-17, "
+                     f"Human3.6M-17 or MediaPipe-33 layout; got {len(names)} names")
+
+
+def _records(path: Path) -> tuple[list, list | None]:
+    """(pose records, joint names or None) of a POSES JSON document or a JSONL stream (``ergo video``'s
+    ``poses.jsonl``: one record per frame and person; records without ``xyz_m`` are frames with no pose)."""
     try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
+        text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise InputError(f"{path}: no such file") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+    except UnicodeDecodeError as exc:
         raise InputError(f"{path}: not valid JSON ({exc})") from None
+    try:
+        doc = json.loads(text)
+    except json.JSONDecodeError as exc:
+        lines = [ln for ln in text.splitlines() if ln.strip()]
+        if len(lines) < 2:
+            raise InputError(f"{path}: not valid JSON ({exc})") from None
+        recs = []
+        for k, ln in enumerate(lines, 1):
+            try:
+                recs.append(json.loads(ln))
+            except json.JSONDecodeError as exc2:
+                raise InputError(f"{path}: line {k}: not valid JSON ({exc2})") from None
+        return [r for r in recs if isinstance(r, dict) and "xyz_m" in r], None
+    if isinstance(doc, dict) and "xyz_m" in doc:  # a one-line JSONL stream
+        return [doc], None
     if not isinstance(doc, dict) or "poses" not in doc:
-        raise InputError(f"{path}: expected an object with 'joints' and 'poses'")
-    names = doc.get("joints", list(JOINTS))
-    if not isinstance(names, list) or len(names) != 18 or set(names) != set(JOINTS):
-        got = len(names) if isinstance(names, list) else type(names).__name__
-        raise InputError(f"{path}: 'joints' must list the 18 joint names {list(JOINTS)}, got {got} entries")
-    order = [names.index(n) for n in JOINTS]
-    poses = doc["poses"]
+        raise InputError(f"{path}: expected an object with 'joints' and 'poses', or JSON lines with 'xyz_m'")
+    return doc["poses"], doc.get("joints", list(JOINTS))
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def load_poses(path: str | Path) -> PoseSet:
+    """Read and validate poses; an InputError names the file, the pose and what is wrong.
+
+    Reads a POSES JSON document (``{"joints": [names], "poses": [{"frame", "person", "xyz_m"}]}``) or the JSON
+    lines ``ergo video`` writes (``poses.jsonl``; frames without a pose are skipped). ``joints`` may name the 18
+    sitepose joints in any order, or the COCO-17, Human3.6M-17 or MediaPipe-33 layout, converted with
+    :mod:`sitepose.core.skeleton` (no hands in COCO-17 or Human3.6M: those joints are not observed). A joint that
+    was not seen is ``null`` (or ``[null, null, null]``); NaN is not JSON and is refused.
+    """
+    path = Path(path)
+    poses, names = _records(path)
     if not isinstance(poses, list) or not poses:
-        raise InputError(f"{path}: 'poses' must be a non-empty list")
-    frames, persons, joints, acts = [], [], [], []
+        raise InputError(f"{path}: 'poses' must be a non-empty list (no record with 'xyz_m')")
+    default_layout = "sitepose18" if names is None else _layout(names, str(path))
+    frames, persons, joints, acts, times, clocks = [], [], [], [], [], []
     for i, p in enumerate(poses):
         where = f"{path}: pose {i} (frame {p.get('frame') if isinstance(p, dict) else '?'})"
         if not isinstance(p, dict) or "xyz_m" not in p:
             raise InputError(f"{where}: missing 'xyz_m'")
+        layout, rec_names = default_layout, names
+        if names is None and "joints" in p:
+            layout, rec_names = _layout(p["joints"], where), p["joints"]
+        ref = _LAYOUTS[layout]
+        rec_names = list(ref) if rec_names is None else rec_names
         xyz = p["xyz_m"]
-        if not isinstance(xyz, list) or len(xyz) != 18:
-            raise InputError(f"{where}: expected 18 joints, got {len(xyz) if isinstance(xyz, list) else 'none'}")
-        try:
-            arr = np.array([[np.nan if v is None else v for v in row] for row in xyz], dtype=float)
-        except (TypeError, ValueError):
-            raise InputError(f"{where}: every joint must be [x, y, z] numbers") from None
-        if arr.shape != (18, 3):
-            raise InputError(f"{where}: expected 18 joints of 3 coordinates, got shape {arr.shape}")
-        arr = arr[order]
-        bad = ~np.isfinite(arr).all(axis=1)
-        if bad.any():
-            raise InputError(f"{where}: joint {JOINTS[int(np.argmax(bad))]} is NaN or null")
+        if not isinstance(xyz, list) or len(xyz) != len(ref):
+            raise InputError(f"{where}: expected {len(ref)} joints, got "
+                             f"{len(xyz) if isinstance(xyz, list) else 'none'}")
+        rows = []
+        for name, row in zip(rec_names, xyz, strict=True):
+            if row is None or (isinstance(row, list) and len(row) == 3 and all(v is None for v in row)):
+                rows.append([np.nan] * 3)
+                continue
+            if not (isinstance(row, list) and len(row) == 3 and all(_is_number(v) for v in row)):
+                raise InputError(f"{where}: joint {name}: expected [x, y, z] numbers or null, got {row!r}")
+            if not all(np.isfinite(row)):
+                raise InputError(f"{where}: joint {name}: NaN or infinite; write null for a joint not seen")
+            rows.append(row)
+        arr = np.array(rows, dtype=float)[[rec_names.index(n) for n in ref]]
+        if layout != "sitepose18":
+            arr = _CONVERT[layout](arr)[0]
+        if not np.isfinite(arr).all(axis=1).any():
+            raise InputError(f"{where}: no joint was seen (every joint is null)")
         frames.append(int(p.get("frame", i)))
         persons.append(int(p.get("person", 0)))
         joints.append(arr)
         acts.append(str(p.get("activity", "all")))
-    return PoseSet(np.array(frames), np.array(persons), np.stack(joints), tuple(acts))
+        t = p.get("t_s")
+        times.append(float(t) if _is_number(t) else np.nan)
+        clocks.append(p.get("clock") if isinstance(p.get("clock"), str) else None)
+    return PoseSet(np.array(frames), np.array(persons), np.stack(joints), tuple(acts), np.array(times),
+                   tuple(clocks))
 
 
 def load_context_yaml(path: str | Path) -> dict:

@@ -125,9 +125,10 @@ def write_pdf(records: list[dict], dt_s: float, path: Path, title: str = "Worker
 
 
 def write_csv(records: list[dict], path: Path) -> Path:
-    """One row per frame and person: scores, sides, part scores and the measured angles."""
-    keys = ["frame", "t_s", "person", "status", "reba", "reba_risk", "reba_side", "rula", "rula_action_level",
-            "rula_side", "quality_ok"]
+    """One row per frame and person: scores (worst and best case over unseen inputs), sides, part scores, the
+    inputs assumed and the measured angles (empty where not seen)."""
+    keys = ["frame", "t_s", "clock", "person", "status", "reason", "reba", "reba_best", "reba_risk", "reba_side",
+            "rula", "rula_best", "rula_action_level", "rula_side", "quality_ok", "assumed"]
     parts = [f"reba_{p}" for p in ("trunk", "neck", "legs", "upper_arm", "lower_arm", "wrist")]
     angle_keys = sorted({k for r in records if r.get("angles") for k in r["angles"]["measured"]})
     buf = io.StringIO()
@@ -135,9 +136,11 @@ def write_csv(records: list[dict], path: Path) -> Path:
     w.writerow(keys + parts + angle_keys)
     for r in records:
         rb, ru = r.get("reba") or {}, r.get("rula") or {}
-        row = [r.get("frame"), r.get("t_s"), r.get("person"), r.get("status", "ok"), rb.get("score"), rb.get("risk"),
-               rb.get("side"), ru.get("score"), ru.get("action_level"), ru.get("side"),
-               (r.get("quality") or {}).get("ok")]
+        assumed = sorted(set(rb.get("assumed") or []) | set(ru.get("assumed") or []))
+        row = [r.get("frame"), r.get("t_s"), r.get("clock"), r.get("person"), r.get("status", "ok"), r.get("reason"),
+               rb.get("score"), rb.get("score_best"), rb.get("risk"), rb.get("side"), ru.get("score"),
+               ru.get("score_best"), ru.get("action_level"), ru.get("side"), (r.get("quality") or {}).get("ok"),
+               " ".join(assumed) if rb else None]
         row += [rb.get(p[5:]) for p in parts]
         meas = (r.get("angles") or {}).get("measured", {})
         row += [meas.get(k) for k in angle_keys]
@@ -181,6 +184,12 @@ def write_report(out_dir: Path, records: list[dict], dt_s: float, title: str = "
             f"({worst['reba']['risk']}, {worst['reba']['side']} side), RULA {worst['rula']['score']} (action level "
             f"{worst['rula']['action_level']}).</p>{img}" + table_html(rows)))
         nobs = worst["angles"]["not_observed"]
-        sections.append(Section("Not observed", "<p>These inputs cannot be seen from a skeleton; they came from the "
-                                "task context you gave (or the defaults): " + html.escape(", ".join(nobs)) + "</p>"))
+        assumed = sorted(set(worst["reba"].get("assumed") or []) | set(worst["rula"].get("assumed") or []))
+        unseen = ("<p>Joints not seen in this frame (below the visibility threshold or outside the image): the "
+                  "inputs " + html.escape(", ".join(assumed)) + " were not measured; the scores are the worst case "
+                  f"over them (REBA {worst['reba'].get('score_best', worst['reba']['score'])}.."
+                  f"{worst['reba']['score']}, RULA {worst['rula'].get('score_best', worst['rula']['score'])}.."
+                  f"{worst['rula']['score']}).</p>") if assumed else ""
+        sections.append(Section("Not observed", unseen + "<p>Inputs no skeleton shows come from the task context "
+                                "you gave (or the defaults): " + html.escape(", ".join(nobs)) + "</p>"))
     return render_report(out_dir / "report.html", title, sections)
