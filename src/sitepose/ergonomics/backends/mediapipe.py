@@ -29,7 +29,39 @@ from sitepose.ergonomics.backends.detect import HogPeopleDetector
 from sitepose.ergonomics.backends.detect import overlap as _overlap
 from sitepose.errors import ModelWeightsError
 
-__all__ = ["MediaPipeBackend"]
+__all__ = ["MediaPipeBackend", "clip_box", "mask_others", "padded_crop"]
+
+
+def clip_box(box, width: int, height: int) -> tuple:
+    """(x0, y0, x1, y1) clipped to an image of ``width`` x ``height`` px."""
+    x0, y0, x1, y1 = (float(v) for v in box)
+    return (min(max(x0, 0.0), width - 1.0), min(max(y0, 0.0), height - 1.0),
+            min(max(x1, 0.0), width - 1.0), min(max(y1, 0.0), height - 1.0))
+
+
+def mask_others(image: np.ndarray, own, others, fill) -> np.ndarray:
+    """``image`` with the boxes of other tracked people painted ``fill``, except where they overlap ``own``: a
+    track's model then cannot jump to a more salient neighbour inside its crop."""
+    if not others:
+        return image
+    h, w = image.shape[:2]
+    out = image.copy()
+    for b in others:
+        x0, y0, x1, y1 = (round(v) for v in clip_box(b, w, h))
+        out[y0:y1 + 1, x0:x1 + 1] = fill
+    ox0, oy0, ox1, oy1 = (round(v) for v in clip_box(own, w, h))
+    out[oy0:oy1 + 1, ox0:ox1 + 1] = image[oy0:oy1 + 1, ox0:ox1 + 1]
+    return out
+
+
+def padded_crop(image: np.ndarray, x0: int, y0: int, size: int) -> np.ndarray:
+    """The ``size`` x ``size`` square at (x0, y0) of ``image``, zero-padded where it extends past the image."""
+    h, w = image.shape[:2]
+    out = np.zeros((size, size) + image.shape[2:], dtype=image.dtype)
+    sx0, sy0, sx1, sy1 = max(x0, 0), max(y0, 0), min(x0 + size, w), min(y0 + size, h)
+    if sx1 > sx0 and sy1 > sy0:
+        out[sy0 - y0:sy1 - y0, sx0 - x0:sx1 - x0] = image[sy0:sy1, sx0:sx1]
+    return out
 
 
 def _no_collapse(new, old, keep: float = 0.9):
@@ -58,7 +90,11 @@ class MediaPipeBackend:
     detect_every : run the HOG detector every this many frames (it costs more than the pose model).
     discover, discover_every : look for people HOG missed (BlazePose's detector on windows, tracked people masked)
         every this many frames, and on every detection frame while nobody is tracked.
-    min_visibility : landmarks below this visibility do not move a track's box.
+    min_visibility : landmarks below this visibility (BlazePose's own score, 0..1), or outside the image, are not
+        seen: their joints are NaN and no angle is measured from them (``not_observed`` names them).
+    min_seen_joints, min_seen_px : a result with fewer seen joints, or whose seen joints span less, is no person.
+    crop_margins : half-sides of the square crop about a track's box, as fractions of the box's longer side, tried
+        in turn until BlazePose finds the person.
     pitch_down_deg : camera pitch below the horizon (deg), for the vertical of the world frame.
     """
 
@@ -70,6 +106,9 @@ class MediaPipeBackend:
     detect_widths_px: tuple = (400, 560)
     discover: bool = True
     discover_every: int = 45
+    crop_margins: tuple = (0.65, 0.8, 1.0, 0.5)
+    min_seen_joints: int = 5
+    min_seen_px: float = 40.0
     _finder: object = field(default=None, repr=False)
     _tracks: list = field(default_factory=list, repr=False)
     _next_id: int = 0
@@ -94,11 +133,12 @@ class MediaPipeBackend:
         """People HOG missed (it is trained on upright pedestrians): BlazePose's own detector on the whole frame and
         on overlapping square windows, with every tracked person painted over, until no window shows anyone new."""
         h, w = image.shape[:2]
-        side = float(min(h, w))
-        step = side / 2
-        windows = [(0.0, 0.0, float(w), float(h))] + [
-            (x, y, x + side, y + side) for y in np.arange(0.0, h - side + 1, step)
-            for x in np.arange(0.0, w - side + 1, step)]
+        windows = [(0.0, 0.0, float(w), float(h))]
+        for side in (float(min(h, w)), min(h, w) / 2.0):
+            # overlapping squares at half-side steps, the last one flush with the far edge (every pixel covered)
+            ys = np.linspace(0.0, h - side, int(np.ceil((h - side) / (side / 2))) + 1)
+            xs = np.linspace(0.0, w - side, int(np.ceil((w - side) / (side / 2))) + 1)
+            windows += [(x, y, x + side, y + side) for y in ys for x in xs]
         if self._finder is None:
             self._finder = self._mp.solutions.pose.Pose(static_image_mode=True, model_complexity=1)
         fill = np.median(image.reshape(-1, 3), axis=0).astype(np.uint8)
@@ -114,7 +154,9 @@ class MediaPipeBackend:
                 res = self._run(self._finder, masked, win, margin=0.5)
                 if res is None:
                     continue
-                _, box = self._person(-1, *res)
+                cand, box = self._person(-1, *res, shape=image.shape)
+                if not self._plausible(cand):
+                    continue
                 if all(_overlap(box, t.box) < 0.5 for t in self._tracks):
                     self._tracks.append(_Track(self._next_id, box, self._new_model()))
                     self._next_id += 1
@@ -122,29 +164,52 @@ class MediaPipeBackend:
                     break
 
     def _run(self, model, image, box, margin: float = 0.65):
+        """BlazePose on a square crop about ``box``: the box is clipped to the image first (BlazePose predicts the
+        hidden parts of a person cut by the frame, and a crop centred on predicted legs below the image would cut
+        off the head), and the square is padded where it extends past the image, so the person keeps the scale and
+        centre the model expects."""
         h, w = image.shape[:2]
-        x0, y0, x1, y1 = box
-        cx, cy, half = (x0 + x1) / 2, (y0 + y1) / 2, margin * max(x1 - x0, y1 - y0)
-        bx0, by0 = int(max(0, cx - half)), int(max(0, cy - half))
-        bx1, by1 = int(min(w, cx + half)), int(min(h, cy + half))
-        if bx1 - bx0 < 16 or by1 - by0 < 16:
+        x0, y0, x1, y1 = clip_box(box, w, h)
+        if x1 - x0 < 8 or y1 - y0 < 8:
             return None
-        crop = np.ascontiguousarray(image[by0:by1, bx0:bx1, ::-1])
-        res = model.process(crop)
+        cx, cy, half = (x0 + x1) / 2, (y0 + y1) / 2, margin * max(x1 - x0, y1 - y0)
+        size = max(round(2 * half), 16)
+        bx0, by0 = round(cx - half), round(cy - half)
+        crop = padded_crop(image, bx0, by0, size)
+        res = model.process(np.ascontiguousarray(crop[:, :, ::-1]))
         if res.pose_world_landmarks is None or res.pose_landmarks is None:
             return None
         world = np.array([[p.x, p.y, p.z] for p in res.pose_world_landmarks.landmark])
         vis = np.array([p.visibility for p in res.pose_landmarks.landmark])
-        img = np.array([[p.x * (bx1 - bx0) + bx0, p.y * (by1 - by0) + by0] for p in res.pose_landmarks.landmark])
+        img = np.array([[p.x * size + bx0, p.y * size + by0] for p in res.pose_landmarks.landmark])
         return world, img, vis
 
-    def _person(self, tid, world, img, vis) -> tuple[PersonPose3D, tuple]:
+    def _person(self, tid, world, img, vis, shape=None) -> tuple[PersonPose3D, tuple]:
+        """The 18 joints of one BlazePose result; a joint whose visibility is below ``min_visibility``, or whose
+        landmark lies outside the image, is not seen: NaN in ``joints_m`` and ``keypoints_px`` (its confidence
+        kept), so no angle is measured from it."""
+        seen = vis >= self.min_visibility
+        if shape is not None:
+            h, w = shape[:2]
+            seen &= (img[:, 0] >= 0) & (img[:, 0] <= w - 1) & (img[:, 1] >= 0) & (img[:, 1] <= h - 1)
         j, _ = from_mediapipe33(camera_to_world_level(world, self.pitch_down_deg))
         kp, _ = from_mediapipe33(img)
         conf, _ = from_mediapipe33(np.repeat(vis[:, None], 2, axis=1))
+        # a joint built from several landmarks (thorax, pelvis, head, hands) is seen when all of them are
+        seen18, _ = from_mediapipe33(np.repeat(seen[:, None].astype(float), 2, axis=1))
+        unseen = ~(seen18[:, 0] == 1.0)
+        j[unseen], kp[unseen] = np.nan, np.nan
         # the box of every landmark (BlazePose predicts hidden ones too), so that a crop never shrinks onto a part
         box = (float(img[:, 0].min()), float(img[:, 1].min()), float(img[:, 0].max()), float(img[:, 1].max()))
+        if shape is not None:
+            box = clip_box(box, shape[1], shape[0])
         return PersonPose3D(j, kp, conf[:, 0], box, tid), box
+
+    def _plausible(self, person: PersonPose3D) -> bool:
+        """A result is a person when at least ``min_seen_joints`` joints are seen and the seen joints span at least
+        ``min_seen_px`` (BlazePose answers with a few low-visibility landmarks on clutter)."""
+        kp = person.keypoints_px[np.isfinite(person.keypoints_px).all(axis=1)]
+        return len(kp) >= self.min_seen_joints and float(np.ptp(kp, axis=0).max()) >= self.min_seen_px
 
     def __call__(self, image: np.ndarray) -> list[PersonPose3D]:
         """Poses of the people in one BGR frame (tracks carry over between calls)."""
@@ -167,16 +232,23 @@ class MediaPipeBackend:
         if not self._tracks:
             return []
         out = []
+        boxes = {t.tid: t.box for t in self._tracks}
+        fill = image[::8, ::8].reshape(-1, image.shape[-1]).mean(axis=0).astype(image.dtype)
         for t in list(self._tracks):
-            res = self._run(t.model, image, t.box)
-            if res is None:
+            view = mask_others(image, t.box, [b for i, b in boxes.items() if i != t.tid], fill)
+            res = None
+            for margin in self.crop_margins:  # BlazePose's detector is sensitive to the crop's scale: retry
+                res = self._run(t.model, view, t.box, margin)
+                if res is not None:
+                    break
+            person, box = self._person(t.tid, *res, shape=image.shape) if res is not None else (None, None)
+            if person is None or not self._plausible(person):
                 t.misses += 1
                 if t.misses > self.max_misses:
                     t.model.close()
                     self._tracks.remove(t)
                 continue
             t.misses = 0
-            person, box = self._person(t.tid, *res)
             t.box = _no_collapse(box, t.box)
             out.append(person)
         # two tracks on one person: keep the older

@@ -1,0 +1,110 @@
+"""Real photographs (tests/data/ergo/photos, sources in tests/data/README.md): every visible person is found,
+including people cut by each image border, and no score uses a joint that was not seen."""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sitepose.core.skeleton import JOINTS
+from sitepose.ergonomics.scoring import score_joints
+
+cv2 = pytest.importorskip("cv2")
+pytest.importorskip("mediapipe")
+
+from sitepose.ergonomics.backends.mediapipe import MediaPipeBackend, clip_box, padded_crop  # noqa: E402
+
+PHOTOS = Path(__file__).parent / "data" / "ergo" / "photos"
+# Hand-drawn boxes (x0, y0, x1, y1 px) of the people in the photos, read off the images by eye.
+PEOPLE = {
+    "COCO_val2014_000000000241.jpg": [(15, 280, 215, 600),    # man sitting on the left
+                                      (150, 5, 310, 640),     # man standing in the middle (legs cut at the bottom)
+                                      (280, 280, 420, 540)],  # woman sitting on the right
+    "COCO_val2014_000000000474.jpg": [(40, 110, 280, 460)],   # boy bent forward, catching
+    "grace_hopper.jpg": [(40, 20, 480, 600)],                 # head-and-shoulders portrait, cut at the bottom
+    "zidane.jpg": [(50, 150, 320, 360), (360, 20, 575, 360)],  # two men cut at the bottom (downscaled to 640 px)
+}
+
+
+@lru_cache(maxsize=None)
+def _photo(name: str) -> tuple:
+    return tuple(_run(cv2.imread(str(PHOTOS / name))))
+
+
+def _run(image, frames: int = 1) -> list:
+    backend = MediaPipeBackend()
+    try:
+        people = [backend(image) for _ in range(frames)]
+    finally:
+        backend.close()
+    return people[-1]
+
+
+def _centre_inside(box, ref) -> bool:
+    cx, cy = (box[0] + box[2]) / 2, (box[1] + box[3]) / 2
+    return ref[0] <= cx <= ref[2] and ref[1] <= cy <= ref[3]
+
+
+def _no_unseen_joint_scored(person, backend_threshold: float = 0.5) -> dict:
+    low = np.asarray(person.confidence) < backend_threshold
+    assert np.isnan(person.joints_m[low]).all(), "a joint below the visibility threshold was kept"
+    rec = score_joints(person.joints_m).record(0)
+    unseen = {JOINTS[i] for i in np.flatnonzero(~np.isfinite(person.joints_m).all(axis=1))}
+    knees = {"l_knee": "l_knee_flexion_deg", "r_knee": "r_knee_flexion_deg"}
+    for joint, angle in knees.items():
+        if joint in unseen:
+            assert rec["angles"]["measured"][angle] is None and angle in rec["angles"]["not_observed"]
+            assert angle in rec["reba"]["assumed"]
+    return rec
+
+
+@pytest.mark.parametrize("name", sorted(PEOPLE))
+def test_every_person_in_a_real_photo_is_found(name):
+    found = _photo(name)
+    for ref in PEOPLE[name]:
+        assert any(_centre_inside(p.box_px, ref) for p in found), f"{name}: nobody found in {ref}"
+    for p in found:
+        _no_unseen_joint_scored(p)
+
+
+def test_portrait_legs_are_not_scored():
+    (p,) = _photo("grace_hopper.jpg")
+    rec = _no_unseen_joint_scored(p)
+    for j in ("l_knee", "r_knee", "l_ankle", "r_ankle", "l_hip", "r_hip"):
+        assert np.isnan(p.joints_m[JOINTS.index(j)]).all()
+    nobs = set(rec["angles"]["not_observed"])
+    assert {"l_knee_flexion_deg", "r_knee_flexion_deg", "legs_bilateral", "trunk_flexion_deg"} <= nobs
+    # nothing below the shoulders was seen: the range spans the tables and the score is its worst case
+    assert rec["reba"]["score_best"] < rec["reba"]["score"] == rec["reba"]["score_worst"]
+
+
+def test_bent_worker_is_measured_bent():
+    found = _photo("COCO_val2014_000000000474.jpg")
+    (p,) = [q for q in found if _centre_inside(q.box_px, PEOPLE["COCO_val2014_000000000474.jpg"][0])]
+    rec = score_joints(p.joints_m).record(0)
+    assert rec["angles"]["measured"]["trunk_flexion_deg"] > 20.0
+    assert min(rec["angles"]["measured"]["l_knee_flexion_deg"], rec["angles"]["measured"]["r_knee_flexion_deg"]) > 45
+
+
+@pytest.mark.parametrize("border", ["left", "right", "top", "bottom"])
+def test_a_person_cut_at_each_border_is_found(border):
+    image = cv2.imread(str(PHOTOS / "COCO_val2014_000000000474.jpg"))
+    x0, y0, x1, y1 = PEOPLE["COCO_val2014_000000000474.jpg"][0]
+    cut_x, cut_y = round(0.3 * (x1 - x0)), round(0.3 * (y1 - y0))
+    crop = {"left": image[:, x0 + cut_x:], "right": image[:, :x1 - cut_x],
+            "top": image[y0 + cut_y:], "bottom": image[:y1 - cut_y]}[border]
+    found = _run(np.ascontiguousarray(crop))
+    assert len(found) == 1, f"{border}: {len(found)} people"
+    _no_unseen_joint_scored(found[0])
+
+
+def test_padded_crop_and_clip_box_geometry():
+    img = np.arange(5 * 4 * 3, dtype=np.uint8).reshape(5, 4, 3)
+    c = padded_crop(img, -2, 3, 4)
+    assert c.shape == (4, 4, 3)
+    assert (c[:, :2] == 0).all() and (c[2:] == 0).all()
+    assert (c[:2, 2:] == img[3:5, 0:2]).all()
+    assert clip_box((-10, 2, 50, 99), 4, 5) == (0.0, 2.0, 3.0, 4.0)
