@@ -3,7 +3,7 @@ including people cut by each image border, and no score uses a joint that was no
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 
 import numpy as np
@@ -29,7 +29,7 @@ PEOPLE = {
 }
 
 
-@lru_cache(maxsize=None)
+@cache
 def _photo(name: str) -> tuple:
     return tuple(_run(cv2.imread(str(PHOTOS / name))))
 

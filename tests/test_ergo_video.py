@@ -38,7 +38,7 @@ def test_pipeline_with_an_exact_backend(tmp_path):
     assert s["no_person_frames"] == 1 and s["scored_poses"] == 4
     expect = score_joints(m.joints_m[[0, 1, 3, 4]]).worse("reba")[0]
     assert [r["reba"]["score"] for r in recs if r.get("reba")] == expect.tolist()
-    for f in ("report.html", "scores.csv", "overlay.mp4", "worst_frame.png", "ergo_timeseries.png"):
+    for f in ("report.html", "poses.csv", "overlay.mp4", "worst_frame.png", "ergo_timeseries.png"):
         assert (tmp_path / f).stat().st_size > 0
 
 

@@ -208,7 +208,7 @@ def mocap(markers: Path = typer.Argument(..., help="Vicon-style CSV: frame, <MAR
 
 @app.command("video")
 def video(source: str = typer.Argument(..., help="Video file, image folder, image, camera index or stream URL."),
-          out: Path = typer.Option(..., "--out", help="Folder for poses.jsonl, scores.csv, overlay.mp4, report.html."),
+          out: Path = typer.Option(..., "--out", help="Folder for poses.jsonl, poses.csv, overlay.mp4, report.html."),
           max_people: int = typer.Option(4, help="Most people tracked at once."),
           pitch_down_deg: float = typer.Option(0.0, help="Camera pitch below the horizon (deg)."),
           max_frames: int = typer.Option(None, help="Stop after this many frames."),

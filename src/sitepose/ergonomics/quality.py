@@ -33,11 +33,11 @@ class QualityGate:
         mean = float(np.nanmean(conf)) if np.isfinite(conf).any() else 0.0
         if mean < self.min_mean_confidence:
             reasons.append(f"low keypoint confidence {mean:.2f}")
-        low = [n for n in _KEY if not conf[_J[n]] >= self.min_key_confidence]
+        # other joints not seen do not fail the gate: the scores are a range over them (scoring module)
+        seen = np.isfinite(np.asarray(person.joints_m, float)).all(axis=1)
+        low = [n for n in _KEY if not (conf[_J[n]] >= self.min_key_confidence and seen[_J[n]])]
         if low:
             reasons.append("key joints unseen: " + ", ".join(low))
-        if not np.isfinite(person.joints_m).all():
-            reasons.append("joints missing")
         x0, y0, x1, y1 = person.box_px
         if y1 - y0 < self.min_height_px:
             reasons.append(f"person too small ({y1 - y0:.0f} px high)")

@@ -149,13 +149,14 @@ def write_csv(records: list[dict], path: Path) -> Path:
 
 
 def write_report(out_dir: Path, records: list[dict], dt_s: float, title: str = "Worker ergonomics",
-                 worst_image: Path | None = None, intro: str = "") -> Path:
-    """Write ``ergo_timeseries.png``, ``ergo_sides.png``, ``scores.csv``, ``report.pdf`` and ``report.html``."""
+                 worst_image: Path | None = None, intro: str = "", csv_name: str = "scores.csv") -> Path:
+    """Write ``ergo_timeseries.png``, ``ergo_sides.png``, the CSV (``csv_name``), ``report.pdf`` and
+    ``report.html``."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     plot_timeseries(records, out_dir / "ergo_timeseries.png", title)
     plot_sides(records, out_dir / "ergo_sides.png")
-    write_csv(records, out_dir / "scores.csv")
+    write_csv(records, out_dir / csv_name)
     write_pdf(records, dt_s, out_dir / "report.pdf", title)
     scored = [r for r in records if r.get("reba")]
     trusted = [r for r in scored if (r.get("quality") or {}).get("ok", True)]
@@ -166,7 +167,7 @@ def write_report(out_dir: Path, records: list[dict], dt_s: float, title: str = "
                 "REBA mean": float(np.mean([r["reba"]["score"] for r in scored])) if scored else None,
                 "RULA max": max((r["rula"]["score"] for r in scored), default=None)}]
     sections.append(Section("Summary", intro + table_html(summary)
-                            + '<p>Exports: <a href="scores.csv">scores.csv</a>, <a href="report.pdf">report.pdf</a>, '
+                            + f'<p>Exports: <a href="{csv_name}">{csv_name}</a>, <a href="report.pdf">report.pdf</a>, '
                             '<a href="poses.jsonl">poses.jsonl</a>.</p>'))
     sections.append(Section("Scores over time",
                             "<p>Each point is one frame, coloured by its REBA risk band / RULA action level.</p>"

@@ -54,7 +54,7 @@ def analyse_frames(frames, fps: float, out_dir: Path, backend, context: ErgoCont
     Parameters
     ----------
     frames : iterable of :class:`sitepose.io.video.Frame`.
-    fps : frame rate (for times and the overlay video; 0 counts frames as seconds).
+    fps : nominal frame rate, for the overlay video only; every time comes from each frame's ``t_s``.
     backend : callable image -> list of :class:`~sitepose.ergonomics.backends.base.PersonPose3D`.
 
     Returns
@@ -71,14 +71,18 @@ def analyse_frames(frames, fps: float, out_dir: Path, backend, context: ErgoCont
     worst = (-1, None)
     n = 0
     t0 = time.perf_counter()
+    times = []
     with JsonlWriter(writer_path, fsync=False) as w:
         for fr in frames:
             if max_frames is not None and n >= max_frames:
                 break
             n += 1
-            base = {"frame": fr.index, "t_s": round(fr.t_s, 4)}
+            # the frame's own time (the container's presentation time for a video), never index / fps here
+            base = {"frame": fr.index, "t_s": round(float(fr.t_s), 6), "clock": "stream"}
+            times.append(float(fr.t_s))
             if fr.image is None:
-                rec = {**base, "status": "unreadable frame", "error": fr.error, "reba": None, "rula": None}
+                rec = {**base, "status": "unreadable frame", "reason": f"unreadable frame: {fr.error}",
+                       "error": fr.error, "reba": None, "rula": None}
                 w.write(rec)
                 records_all.append(rec)
                 continue
@@ -86,20 +90,22 @@ def analyse_frames(frames, fps: float, out_dir: Path, backend, context: ErgoCont
             recs = []
             for p in people:
                 q = gate(p, fr.image.shape)
-                # missing joints stay NaN: their inputs fall back to neutral and are listed as not observed
-                scored = score_joints(np.asarray(p.joints_m, float)[None], ctx, thresholds)
-                rec = {**base, "person": p.track_id, "status": "ok", **scored.record(0)}
+                # the joints as written to poses.jsonl (0.1 mm), so that `ergo score` on that file gives the same
+                # scores; joints not seen stay NaN (null): not measured, scored as the worst case over them
+                xyz = np.round(np.asarray(p.joints_m, float), 4)
+                scored = score_joints(xyz[None], ctx, thresholds)
+                rec = {**base, "person": p.track_id, "status": "ok", "reason": None, **scored.record(0)}
                 q = gate.check_side(q, rec)
                 rec = {**rec, "quality": q,
                        "box_px": [round(v, 1) for v in p.box_px],
                        "confidence": np.round(p.confidence, 3).tolist(),
-                       "xyz_m": np.round(p.joints_m, 4).tolist()}
+                       "xyz_m": xyz.tolist()}
                 recs.append(rec)
                 if q["ok"] and rec["reba"]["score"] > worst[0]:
                     worst = (rec["reba"]["score"], None)
                     worst_frame = (fr.image, [p], [rec])
             if not people:
-                recs = [{**base, "status": "no person", "reba": None, "rula": None}]
+                recs = [{**base, "status": "no person", "reason": "no person found", "reba": None, "rula": None}]
             for r in recs:
                 w.write(r)
             records_all.extend(recs)
@@ -119,11 +125,16 @@ def analyse_frames(frames, fps: float, out_dir: Path, backend, context: ErgoCont
     if worst[0] >= 0:
         worst_path = out_dir / "worst_frame.png"
         cv2.imwrite(str(worst_path), draw_overlay(*worst_frame))
-    dt = 1.0 / fps if fps > 0 else 1.0
+    # time per frame from the frames' own times (variable frame rate phones), the nominal rate only as fallback
+    steps = np.diff(times)
+    steps = steps[np.isfinite(steps) & (steps > 0)]
+    dt = float(np.median(steps)) if len(steps) else (1.0 / fps if fps > 0 else 1.0)
     scored = [r for r in records_all if r.get("reba")]
-    intro = (f"<p>{n} frames at {fps:g} frames/s. Inputs not visible on video come from the task context: "
-             f"{ctx.to_dict()}.</p>")
-    page = write_report(out_dir, records_all, dt, "Worker ergonomics report", worst_path, intro)
+    span = f"{times[-1] - times[0]:.2f} s" if len(times) > 1 else "one frame"
+    intro = (f"<p>{n} frames over {span} (median frame interval {dt * 1000:.1f} ms, from the frame timestamps). "
+             f"Inputs not visible on video come from the task context: {ctx.to_dict()}.</p>")
+    page = write_report(out_dir, records_all, dt, "Worker ergonomics report", worst_path, intro,
+                        csv_name="poses.csv")
     return {"frames": n, "scored_poses": len(scored),
             "no_person_frames": sum(1 for r in records_all if r.get("status") == "no person"),
             "trusted_poses": sum(1 for r in scored if r["quality"]["ok"]),
