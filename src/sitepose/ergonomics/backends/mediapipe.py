@@ -29,7 +29,7 @@ from sitepose.ergonomics.backends.detect import HogPeopleDetector
 from sitepose.ergonomics.backends.detect import overlap as _overlap
 from sitepose.errors import ModelWeightsError
 
-__all__ = ["MediaPipeBackend", "clip_box", "mask_others", "padded_crop"]
+__all__ = ["BlazePosePeopleDetector", "MediaPipeBackend", "clip_box", "mask_others", "padded_crop"]
 
 
 def clip_box(box, width: int, height: int) -> tuple:
@@ -129,9 +129,11 @@ class MediaPipeBackend:
     def _detect(self, image) -> list[tuple]:
         return self._detector(image)
 
-    def _discover(self, image) -> None:
-        """People HOG missed (it is trained on upright pedestrians): BlazePose's own detector on the whole frame and
-        on overlapping square windows, with every tracked person painted over, until no window shows anyone new."""
+    def find_people(self, image, known: list | tuple = (), limit: int | None = None) -> list[tuple]:
+        """Boxes of people not among ``known`` boxes: BlazePose's own detector (it ships in the mediapipe wheel) on
+        the whole frame and on overlapping square windows at two scales, with every known person painted over,
+        until no window shows anyone new. Finds bent, crouched and kneeling people that HOG (trained on upright
+        pedestrians) misses; ``limit`` caps how many new people."""
         h, w = image.shape[:2]
         windows = [(0.0, 0.0, float(w), float(h))]
         for side in (float(min(h, w)), min(h, w) / 2.0):
@@ -141,13 +143,14 @@ class MediaPipeBackend:
             windows += [(x, y, x + side, y + side) for y in ys for x in xs]
         if self._finder is None:
             self._finder = self._mp.solutions.pose.Pose(static_image_mode=True, model_complexity=1)
-        fill = np.median(image.reshape(-1, 3), axis=0).astype(np.uint8)
+        fill = np.median(image[::4, ::4].reshape(-1, image.shape[-1]), axis=0).astype(image.dtype)
+        boxes, new = list(known), []
+        limit = self.max_people if limit is None else limit
         found = True
-        while found and len(self._tracks) < self.max_people:
+        while found and len(new) < limit:
             found = False
             masked = image.copy()
-            for t in self._tracks:
-                x0, y0, x1, y1 = t.box
+            for x0, y0, x1, y1 in boxes:
                 mx, my = 0.25 * (x1 - x0), 0.1 * (y1 - y0)
                 masked[int(max(0, y0 - my)):int(min(h, y1 + my)), int(max(0, x0 - mx)):int(min(w, x1 + mx))] = fill
             for win in windows:
@@ -155,13 +158,18 @@ class MediaPipeBackend:
                 if res is None:
                     continue
                 cand, box = self._person(-1, *res, shape=image.shape)
-                if not self._plausible(cand):
-                    continue
-                if all(_overlap(box, t.box) < 0.5 for t in self._tracks):
-                    self._tracks.append(_Track(self._next_id, box, self._new_model()))
-                    self._next_id += 1
+                if self._plausible(cand) and all(_overlap(box, b) < 0.5 for b in boxes):
+                    boxes.append(box)
+                    new.append(box)
                     found = True
                     break
+        return new
+
+    def _discover(self, image) -> None:
+        """Start tracks for the people HOG missed (:meth:`find_people`)."""
+        for box in self.find_people(image, [t.box for t in self._tracks], self.max_people - len(self._tracks)):
+            self._tracks.append(_Track(self._next_id, box, self._new_model()))
+            self._next_id += 1
 
     def _run(self, model, image, box, margin: float = 0.65):
         """BlazePose on a square crop about ``box``: the box is clipped to the image first (BlazePose predicts the
@@ -267,3 +275,18 @@ class MediaPipeBackend:
         if self._finder is not None:
             self._finder.close()
             self._finder = None
+
+
+class BlazePosePeopleDetector:
+    """Person boxes (x0, y0, x1, y1) px from BlazePose's detector alone (:meth:`MediaPipeBackend.find_people`), a
+    drop-in for :class:`~sitepose.ergonomics.backends.detect.HogPeopleDetector`; its model ships in the mediapipe
+    wheel, nothing is downloaded."""
+
+    def __init__(self, max_people: int = 6) -> None:
+        self._backend = MediaPipeBackend(max_people=max_people, detect_widths_px=(), discover=False)
+
+    def __call__(self, image) -> list[tuple]:
+        return self._backend.find_people(image)
+
+    def close(self) -> None:
+        self._backend.close()
