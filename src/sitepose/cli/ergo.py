@@ -215,6 +215,11 @@ def video(source: str = typer.Argument(..., help="Video file, image folder, imag
           no_overlay: bool = typer.Option(False, "--no-overlay", help="Skip the overlay video."),
           model: Path = typer.Option(None, "--onnx", help="Use this ONNX 3D pose model instead of MediaPipe "
                                                             "(contract in sitepose.ergonomics.backends.onnx)."),
+          lifter: Path = typer.Option(None, "--lifter", help="Lift MediaPipe's 2D joints to 3D with this lifter "
+                                                              "(.pt from `ergo train-lifter`) instead of its world "
+                                                              "landmarks."),
+          focal_px: float = typer.Option(None, "--focal-px", help="Camera focal length (px) for --lifter "
+                                                                   "(default 0.86 x image width)."),
           context_file: Path = _O["context_file"], load_kg: float = _O["load_kg"], coupling: int = _O["coupling"],
           static: bool = _O["static"], repeated: bool = _O["repeated"], rapid: bool = _O["rapid"],
           shock: bool = _O["shock"], sitting: bool = _O["sitting"], supported: bool = _O["supported"],
@@ -233,6 +238,10 @@ def video(source: str = typer.Argument(..., help="Video file, image folder, imag
         backend = OnnxPoseBackend(model, pitch_down_deg=pitch_down_deg)
     else:
         backend = MediaPipeBackend(max_people=max_people, pitch_down_deg=pitch_down_deg)
+        if lifter is not None:
+            from sitepose.ergonomics.backends.lifted import LiftedBackend
+
+            backend = LiftedBackend(lifter, backend, focal_px=focal_px, pitch_down_deg=pitch_down_deg)
     try:
         with progress() as bar:
             task = bar.add_task("frames", total=total)

@@ -22,6 +22,7 @@ class PersonPose3D:
     confidence: np.ndarray
     box_px: tuple
     track_id: int = 0
+    keypoints_pred_px: np.ndarray | None = None  # the model's 2D of every joint, seen or not (for 2D-to-3D lifting)
 
 
 def camera_to_world_level(points_cam, pitch_down_deg: float = 0.0) -> np.ndarray:

@@ -202,6 +202,7 @@ class MediaPipeBackend:
             seen &= (img[:, 0] >= 0) & (img[:, 0] <= w - 1) & (img[:, 1] >= 0) & (img[:, 1] <= h - 1)
         j, _ = from_mediapipe33(camera_to_world_level(world, self.pitch_down_deg))
         kp, _ = from_mediapipe33(img)
+        kp_all = kp.copy()
         conf, _ = from_mediapipe33(np.repeat(vis[:, None], 2, axis=1))
         # a joint built from several landmarks (thorax, pelvis, head, hands) is seen when all of them are
         seen18, _ = from_mediapipe33(np.repeat(seen[:, None].astype(float), 2, axis=1))
@@ -211,7 +212,7 @@ class MediaPipeBackend:
         box = (float(img[:, 0].min()), float(img[:, 1].min()), float(img[:, 0].max()), float(img[:, 1].max()))
         if shape is not None:
             box = clip_box(box, shape[1], shape[0])
-        return PersonPose3D(j, kp, conf[:, 0], box, tid), box
+        return PersonPose3D(j, kp, conf[:, 0], box, tid, kp_all), box
 
     def _plausible(self, person: PersonPose3D) -> bool:
         """A result is a person when at least ``min_seen_joints`` joints are seen and the seen joints span at least
