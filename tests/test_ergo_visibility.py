@@ -41,7 +41,7 @@ def test_true_score_lies_in_the_range_over_unseen_joints(i, hidden, load, static
 
 def test_a_hidden_joint_moves_no_angle_that_does_not_need_it():
     j = _POSES[5].copy()
-    j[JOINTS.index("l_knee")] = [50.0, -40.0, 3.0]  # a wild guess of an unseen knee ...
+    j[JOINTS.index("l_knee")] = [50.0, -40.0, -3.0]  # a wild guess of an unseen knee ...
     guessed = measure_angles(j)
     j[JOINTS.index("l_knee")] = np.nan              # ... and the knee marked unseen
     unseen = measure_angles(j)
