@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import os
+import tempfile
 import time
 from pathlib import Path
 
@@ -107,7 +108,7 @@ def main() -> None:
     model, hist = train_lifter(data, LifterConfig(hidden=256), steps=1500, rng=0)
     print(f"lifter loss {hist[0] * 1000:.0f} -> {hist[-1] * 1000:.0f} mm in {time.perf_counter() - t:.0f} s")
     train_s = time.perf_counter() - t
-    path = OUT.parent / "ergonomics_lifter3d.pt"
+    path = Path(tempfile.mkdtemp()) / "ergonomics_lifter3d.pt"  # a benchmark artefact, not shipped
     save_lifter(model, path)
     # (3) held-out views
     test = render_set(TEST_AZ, 1, rng)
