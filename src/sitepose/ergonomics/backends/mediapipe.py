@@ -93,6 +93,7 @@ class MediaPipeBackend:
     min_visibility : landmarks below this visibility (BlazePose's own score, 0..1), or outside the image, are not
         seen: their joints are NaN and no angle is measured from them (``not_observed`` names them).
     min_seen_joints, min_seen_px : a result with fewer seen joints, or whose seen joints span less, is no person.
+    small_windows_min_px : discovery also tries half-size windows on images at least this large (short side).
     crop_margins : half-sides of the square crop about a track's box, as fractions of the box's longer side, tried
         in turn until BlazePose finds the person.
     pitch_down_deg : camera pitch below the horizon (deg), for the vertical of the world frame.
@@ -108,6 +109,7 @@ class MediaPipeBackend:
     discover_every: int = 45
     crop_margins: tuple = (0.65, 0.8, 1.0, 0.5)
     min_seen_joints: int = 5
+    small_windows_min_px: int = 600
     min_seen_px: float = 40.0
     _finder: object = field(default=None, repr=False)
     _tracks: list = field(default_factory=list, repr=False)
@@ -136,7 +138,10 @@ class MediaPipeBackend:
         pedestrians) misses; ``limit`` caps how many new people."""
         h, w = image.shape[:2]
         windows = [(0.0, 0.0, float(w), float(h))]
-        for side in (float(min(h, w)), min(h, w) / 2.0):
+        # half-size windows only where a person could be too small for BlazePose in a full-height window (they cost
+        # a pass of about 15 more model runs on every discovery frame)
+        sides = (float(min(h, w)), min(h, w) / 2.0) if min(h, w) >= self.small_windows_min_px else (float(min(h, w)),)
+        for side in sides:
             # overlapping squares at half-side steps, the last one flush with the far edge (every pixel covered)
             ys = np.linspace(0.0, h - side, int(np.ceil((h - side) / (side / 2))) + 1)
             xs = np.linspace(0.0, w - side, int(np.ceil((w - side) / (side / 2))) + 1)
