@@ -125,7 +125,10 @@ def fit_excavator(points_px, camera: PinholeCamera, world_from_camera: RigidTran
     r = residual(best.x)
     rms = float(np.sqrt(np.mean(r**2))) if len(r) else np.nan
     q = np.concatenate([[wrap_rad(heading - yaw_rad)], arm])
-    return KinematicFit(q, heading, float(yaw_rad), pos, kw, kc, rms, bool(best.success))
+    # status 0 (evaluation budget spent) still gives the best pose found; the RMS tells its quality. Measured on
+    # 8 lab images: 2 of 9 fits ended so (RMS 0.67 and 10.6 px) and were dropped before.
+    ok = bool(best.success) or (best.status == 0 and np.isfinite(rms))
+    return KinematicFit(q, heading, float(yaw_rad), pos, kw, kc, rms, ok)
 
 
 @dataclass(frozen=True)

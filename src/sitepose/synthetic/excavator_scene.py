@@ -254,7 +254,7 @@ def machine_parts(machine: MachineInstance) -> list[Part]:
     b = g.body
     body = tuple(float(np.clip(c * look.tint, 0, 1)) for c in BODY_COLOURS.get(look.body_color,
                                                                                BODY_COLOURS["cat-yellow"]))
-    link_w = b["link_width_m"] if "link_width_m" in b else 0.5
+    link_w = b.link_width_m
     parts: list[Part] = []
     kuka = look.style == "kuka"
 
