@@ -56,7 +56,8 @@ def test_too_few_keypoints_is_a_result_with_reason():
     uv[1:3] = np.nan
     f = fit_excavator(uv, cam, wfc, g)
     assert not f.success and "usable" in f.reason
-    assert f.to_dict()["boom_deg"] is None
+    d = f.to_dict()
+    assert d["boom_abs_deg"] is None and d["stick_rel_deg"] is None and "usable" in d["reason"]
     with pytest.raises(InputError):
         fit_excavator(np.zeros((3, 2)), cam, wfc, g)
 

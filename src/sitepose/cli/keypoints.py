@@ -172,6 +172,56 @@ def _load_camera_file(path: Path | None):
     return cam, wfc
 
 
+def _rate_progress():
+    """The project's progress bar plus a frames-per-second column (rate; the ETA column needs a total)."""
+    from rich.progress import Progress, ProgressColumn
+    from rich.text import Text
+
+    class Rate(ProgressColumn):
+        def render(self, task) -> Text:
+            return Text(f"{task.speed:.1f} frames/s" if task.speed else "- frames/s")
+
+    base = progress()
+    return Progress(*base.columns, Rate(), console=base.console)
+
+
+def _check_range(name: str, value, lo=None, hi=None) -> None:
+    from sitepose.errors import InputError
+
+    if value is None:
+        return
+    if (lo is not None and value < lo) or (hi is not None and value > hi):
+        rng = f"in [{lo}, {hi}]" if lo is not None and hi is not None else f">= {lo}" if lo is not None else f"<= {hi}"
+        raise InputError(f"{name}: must be {rng}, got {value}")
+
+
+def _coco_ids(images: str) -> dict[str, int]:
+    """File name -> image id from an ``annotations.json`` beside an ``images/`` folder (the layout of
+    ``sitepose synth images`` and of COCO), so ``--coco-results`` can be scored against it; else empty."""
+    import json
+
+    folder = Path(images)
+    ann = folder.parent / "annotations.json"
+    if not (folder.is_dir() and ann.is_file()):
+        return {}
+    try:
+        return {Path(im["file_name"]).name: int(im["id"]) for im in json.loads(ann.read_text())["images"]}
+    except (OSError, ValueError, KeyError, TypeError):
+        return {}
+
+
+def _coco_result(image_id: int, pred) -> dict:
+    """One detection in pycocotools' keypoint results format (``COCO.loadRes``): visibility flag 1 for a keypoint
+    predicted from the fit (occluded), 2 otherwise; score = detector score x mean keypoint confidence."""
+    import numpy as np
+
+    vis = np.where(pred.occluded, 1, 2) if pred.occluded is not None else np.full(4, 2)
+    kp = np.column_stack([pred.keypoints_px, vis]).ravel()
+    x, y, w, h = (float(v) for v in pred.bbox_px)
+    return {"image_id": int(image_id), "category_id": 1, "keypoints": [round(float(v), 3) for v in kp],
+            "bbox": [x, y, w, h], "score": float(pred.score * float(np.mean(pred.confidence)))}
+
+
 @app.command()
 def predict(images: str = typer.Argument(..., help="Image, folder of images, video file, camera index or URL."),
             out: Path = typer.Option(..., "--out", help="JSONL output, one line per image."),
@@ -183,61 +233,93 @@ def predict(images: str = typer.Argument(..., help="Image, folder of images, vid
             camera: Path = typer.Option(None, help="YAML/JSON with 'camera' intrinsics and 'world_from_camera' "
                                                    "(4x4): enables 3D joints_m by the kinematic fit."),
             machine: str = typer.Option("midsize-20t", help="Machine preset or YAML for 3D."),
+            choose: bool = typer.Option(True, "--choose/--no-choose",
+                                        help="With --camera: choose each keypoint among candidates (heatmap peaks, "
+                                             "the detector's keypoints) by the excavator model; keypoints none "
+                                             "explains are predicted from the fit and flagged 'occluded'."),
             lift: bool = typer.Option(False, help="Also give the lifting network's 3D (joints_lifted_m)."),
             static_camera: bool = typer.Option(False, "--static-camera",
                                                help="Frames of one fixed camera with machines standing still: "
                                                     "also write OUT.sequence.jsonl, 3D by the sequence fit "
                                                     "(needs --camera)."),
+            coco_results: Path = typer.Option(None, "--coco-results",
+                                              help="Also write the detections as COCO keypoint results (JSON list "
+                                                   "for pycocotools' loadRes); image ids from an annotations.json "
+                                                   "beside the images folder, else the frame index."),
             threads: int = typer.Option(2, help="CPU threads (torch and onnxruntime).")) -> None:
-    """Keypoints of every excavator in each image: JSONL with bbox_px, keypoints_px and joints_m (with --camera)."""
+    """Keypoints of every excavator in each image: JSONL with bbox_px, keypoints_px and joints_m (with --camera).
+
+    Records follow the output contract v2 (docs/contracts.md): ``frame``, ``t_s`` with ``clock`` "stream",
+    ``name``, ``machines`` (each with ``fit``: ``swing_deg``, ``boom_abs_deg``, ``stick_rel_deg``,
+    ``bucket_rel_deg``, ``stick_abs_deg``, ``bucket_abs_deg``, ``reason``) and ``reason`` (null); a frame that
+    cannot be read gives a ``gap`` record and the stream goes on.
+    """
     import cv2
 
     from sitepose.core.machines import load_machine
-    from sitepose.io.results import JsonlWriter
+    from sitepose.io.results import JsonlWriter, write_json_atomic
     from sitepose.io.video import open_source
     from sitepose.keypoints.draw import draw_machines
     from sitepose.keypoints.modelfile import load_model
     from sitepose.keypoints.predict import Predictor
 
+    _check_range("--det-threshold", det_threshold, 0.0, 1.0)
+    _check_range("--threads", threads, 1, 256)
+    angles = _angles(rotations)
+    for a in angles or ():
+        _check_range("--rotations", a, -90.0, 90.0)
     _threads(threads)
-    predictor = Predictor(load_model(model), det_threshold=det_threshold, rotations_deg=_angles(rotations),
-                          backend=backend)
     cam, wfc = _load_camera_file(camera)
     if static_camera and (cam is None or wfc is None):
         raise fail("--static-camera needs --camera with 'camera' and 'world_from_camera'")
+    predictor = Predictor(load_model(model), det_threshold=det_threshold, rotations_deg=angles, backend=backend,
+                          choose=choose)
     geom = load_machine(machine) if cam is not None else None
     source = open_source(images)
+    total = len(source.paths) if hasattr(source, "paths") else None
+    ids = _coco_ids(images) if coco_results is not None else {}
+    results: list[dict] = []
     seen: list[tuple[int, list]] = []
     writer_video = None
     n, n_err = 0, 0
-    with JsonlWriter(out) as w:
+    with JsonlWriter(out) as w, _rate_progress() as bar:
+        task = bar.add_task("predict", total=total)
         for frame in source:
-            rec = {"frame": frame.index, "t_s": frame.t_s, "name": frame.name}
             if frame.image is None:
-                rec.update(machines=[], error=frame.error)
+                w.write({"gap": {"first_frame": frame.index, "last_frame": frame.index, "reason": frame.error},
+                         "frame": frame.index, "name": frame.name, "t_s": frame.t_s, "clock": "stream"})
                 n_err += 1
-            else:
-                preds = predictor.predict(frame.image, cam, wfc, geom, fit=cam is not None and wfc is not None,
-                                          lift=lift)
-                rec["machines"] = [p.to_dict() for p in preds]
-                if static_camera:
-                    seen.append((frame.index, preds))
-                if overlay is not None:
-                    img = draw_machines(frame.image, preds)
-                    if overlay.suffix.lower() in (".mp4", ".avi"):
-                        if writer_video is None:
-                            overlay.parent.mkdir(parents=True, exist_ok=True)
-                            writer_video = cv2.VideoWriter(str(overlay), cv2.VideoWriter_fourcc(*"mp4v"),
-                                                           source.fps or 10.0, (img.shape[1], img.shape[0]))
-                        writer_video.write(img)
-                    else:
-                        overlay.mkdir(parents=True, exist_ok=True)
-                        cv2.imwrite(str(overlay / f"{frame.index:06d}.png"), img)
-            w.write(rec)
+                n += 1
+                bar.advance(task)
+                continue
+            preds = predictor.predict(frame.image, cam, wfc, geom, fit=cam is not None and wfc is not None,
+                                      lift=lift)
+            w.write({"frame": frame.index, "t_s": frame.t_s, "clock": "stream", "name": frame.name,
+                     "machines": [p.to_dict() for p in preds], "reason": None})
+            if coco_results is not None:
+                image_id = ids.get(frame.name, frame.index)
+                results.extend(_coco_result(image_id, p) for p in preds)
+            if static_camera:
+                seen.append((frame.index, preds))
+            if overlay is not None:
+                img = draw_machines(frame.image, preds)
+                if overlay.suffix.lower() in (".mp4", ".avi"):
+                    if writer_video is None:
+                        overlay.parent.mkdir(parents=True, exist_ok=True)
+                        writer_video = cv2.VideoWriter(str(overlay), cv2.VideoWriter_fourcc(*"mp4v"),
+                                                       source.fps or 10.0, (img.shape[1], img.shape[0]))
+                    writer_video.write(img)
+                else:
+                    overlay.mkdir(parents=True, exist_ok=True)
+                    cv2.imwrite(str(overlay / f"{frame.index:06d}.png"), img)
             n += 1
+            bar.advance(task)
     if writer_video is not None:
         writer_video.release()
-    typer.echo(f"{n} frames ({n_err} unreadable) -> {out}")
+    if coco_results is not None:
+        write_json_atomic(coco_results, results)
+        typer.echo(f"{len(results)} COCO keypoint results -> {coco_results}")
+    typer.echo(f"{n} frames ({n_err} unreadable, written as gap records) -> {out}")
     if static_camera:
         _write_sequence_fits(out.with_suffix(".sequence.jsonl"), seen, cam, wfc, geom)
 

@@ -116,11 +116,12 @@ def choose_candidates(cands: Candidates, camera: PinholeCamera, world_from_camer
 
     Hypotheses, each one kinematic fit (whose joint limits and ground plane are the constraints): first each
     keypoint's best candidate; where a point of it lies more than the inlier radius from the fitted pose, the
-    four three-point fits leaving one keypoint out (worst first), each followed, where the left-out keypoint has
-    a candidate within the radius of the pose's prediction, by the four-point fit on it. The hypothesis with the
-    most inlier keypoints wins (then the one fitted on more points: a three-point fit is exactly determined and
-    can put a machine anywhere that projects right, then the larger summed score, then the smaller RMS); a keypoint
-    with no inlier candidate is occluded. Typically one fit; at most ``max_hypotheses``.
+    same with one keypoint's candidate swapped for another (the worst-fitted keypoints first, until one
+    hypothesis has every keypoint an inlier), and where none has, the three-point fits leaving one keypoint out.
+    The hypothesis with the lowest MSAC cost wins (each keypoint's distance from the fitted pose to its nearest
+    candidate, truncated at the inlier radius, squared and summed; ties: the one fitted on more points, then the
+    larger summed score); a keypoint with no inlier candidate is occluded. Typically one fit; at most
+    ``max_hypotheses``.
 
     Parameters
     ----------
@@ -128,18 +129,21 @@ def choose_candidates(cands: Candidates, camera: PinholeCamera, world_from_camer
         candidate is an inlier.
     side_px : the machine's box side, px: the inlier radius is ``inlier_frac`` of it.
     min_score : candidates below it are not used.
-    prior_px : (4, 2) where the keypoints are believed to be (the detector's own keypoints): each candidate's
-        score is weighted by a Gaussian of its distance from it, sigma ``prior_sigma`` box sides, so a peak on
-        another machine's joint loses against one on this machine's.
+    prior_px : (4, 2) where the keypoints are believed to be (the detector's own keypoints): for the order of
+        trial and the choice among equally good hypotheses each candidate's score is weighted by a Gaussian of its
+        distance from it, sigma ``prior_sigma`` box sides, so a peak on another machine's joint is tried after
+        one on this machine's.
     """
     if not (side_px > 0 and 0 < inlier_frac < 1 and max_hypotheses >= 1):
         raise InputError(f"side_px, inlier_frac, max_hypotheses: need > 0, in (0, 1), >= 1; got {side_px}, "
                          f"{inlier_frac}, {max_hypotheses}")
-    w = _weights(cands, prior_px, side_px, prior_sigma)
+    w = _weights(cands, None, side_px, prior_sigma)
     w = np.where(w >= min_score, w, 0.0)
+    near_prior = _weights(cands, prior_px, side_px, prior_sigma) if prior_px is not None else w
     is_det = np.array([n.startswith("detector") for n in cands.sources])
-    # Ranking key: heatmap candidates before the detector's, then by weight.
-    rank = np.where(w > 0, w + np.where(is_det, 0.0, 1.0), -1.0)
+    # Ranking key (which candidate to try first and report): heatmap candidates before the detector's, then by
+    # the prior-weighted score. The fits weight each point by its own score.
+    rank = np.where(w > 0, near_prior + np.where(is_det, 0.0, 1.0), -1.0)
     tau = inlier_frac * side_px
     fits: dict[tuple, tuple] = {}
 
@@ -156,27 +160,32 @@ def choose_candidates(cands: Candidates, camera: PinholeCamera, world_from_camer
         d = np.linalg.norm(cands.points_px - proj[:, None], axis=-1)                 # (4, M)
         inl = np.isfinite(d) & (np.nan_to_num(d, nan=np.inf) < tau) & (w > 0)
         pick = [int(np.argmax(np.where(inl[k], rank[k], -2.0))) if inl[k].any() else None for k in range(4)]
-        n_in = sum(p is not None for p in pick)
         n_used = sum(c is not None for c in combo)
-        score = (n_in, n_used, sum(w[k, p] for k, p in enumerate(pick) if p is not None), -f.rms_px)
+        # MSAC (Torr & Zisserman 2000): truncated squared distance of each keypoint to its nearest candidate.
+        near = np.nan_to_num(np.where(w > 0, d, np.inf), nan=np.inf).min(1)
+        cost = float(np.minimum(near, tau) @ np.minimum(near, tau)) / tau**2
+        score = (-round(cost, 6), n_used, sum(rank[k, p] for k, p in enumerate(pick) if p is not None))
         fits[combo] = (score, f, proj, pick, d)
         return fits[combo]
 
     first = tuple(int(np.argmax(rank[k])) if rank[k].max() > 0 else None for k in range(4))
     if sum(c is not None for c in first) >= 3:
         h0 = run(first)
-        if h0 is not None and h0[0][0] == 4 and tuple(h0[3]) == first:
+        if h0 is not None and all(p is not None for p in h0[3]) and tuple(h0[3]) == first:
             return _choice(cands, h0, len(fits))
-        resid = [h0[4][k, c] if h0 is not None and c is not None else np.inf for k, c in enumerate(first)]
-        for k in np.argsort(-np.nan_to_num(np.asarray(resid, float), nan=np.inf)):
-            if first[k] is None:
-                continue
-            three = tuple(None if j == k else c for j, c in enumerate(first))
-            if sum(c is not None for c in three) < 3:
-                continue
-            h = run(three)
-            if h is not None and h[3][k] is not None:
-                run(tuple(h[3][j] if j == k else c for j, c in enumerate(three)))
+        resid = np.array([h0[4][k, c] if h0 is not None and c is not None else np.inf for k, c in enumerate(first)])
+        order = np.argsort(-np.nan_to_num(resid, nan=np.inf))
+        for k in order:                           # swap in each other candidate of the worst keypoints first
+            for j in np.argsort(-rank[k]):
+                if rank[k, j] > 0 and j != first[k]:
+                    run(tuple(int(j) if i == k else c for i, c in enumerate(first)))
+            if any(h is not None and all(p is not None for p in h[3]) for h in fits.values()):
+                break
+        else:
+            for k in order:                       # no four-point consensus: leave each keypoint out
+                three = tuple(None if i == k else c for i, c in enumerate(first))
+                if sum(c is not None for c in three) >= 3:
+                    run(three)
     else:
         run(first)
     done = [h for h in fits.values() if h is not None]

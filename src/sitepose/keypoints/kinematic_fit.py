@@ -47,15 +47,19 @@ class KinematicFit:
         return self.success
 
     def to_dict(self) -> dict:
+        """Contract v2 (docs/contracts.md): boom, stick and bucket inclinations above the horizontal
+        (``*_abs_deg``) and the stick and bucket joint angles (``*_rel_deg``); ``reason`` null on success."""
         from sitepose.core.poses import jsonable
 
+        swing, boom, stick, bucket = np.degrees(self.q_rad)
+        reason = None if self.success else (self.reason or "the fit did not converge")
         return jsonable({
-            "swing_deg": np.degrees(self.q_rad[0]), "boom_deg": np.degrees(self.q_rad[1]),
-            "stick_deg": np.degrees(self.q_rad[2]), "bucket_deg": np.degrees(self.q_rad[3]),
+            "swing_deg": swing, "boom_abs_deg": boom, "stick_rel_deg": stick, "bucket_rel_deg": bucket,
+            "stick_abs_deg": boom + stick, "bucket_abs_deg": boom + stick + bucket,
             "heading_deg": np.degrees(self.heading_rad), "position_m": self.position_m,
             "joints_world_m": dict(zip(KEYPOINT_NAMES, self.keypoints_world_m, strict=True)),
             "joints_m": dict(zip(KEYPOINT_NAMES, self.keypoints_cam_m, strict=True)),
-            "rms_px": self.rms_px, "success": self.success, "reason": self.reason or None,
+            "rms_px": self.rms_px, "reason": reason,
         })
 
 
