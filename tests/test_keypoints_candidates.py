@@ -59,7 +59,7 @@ def test_heatmap_peaks_finds_both_blobs_best_first_and_the_first_is_the_plain_de
     maps = np.maximum(gaussian_targets([[10.3, 20.6]], [True], 64, 1.5)[0],
                       0.6 * gaussian_targets([[40.7, 12.2]], [True], 64, 1.5)[0])[None]
     pts, val = heatmap_peaks(maps, max_peaks=3)
-    first, conf = decode_heatmaps(maps)
+    first, _conf = decode_heatmaps(maps)
     np.testing.assert_allclose(pts[0, 0], first[0])
     np.testing.assert_allclose(pts[0, 0], [10.3, 20.6], atol=0.05)
     np.testing.assert_allclose(pts[0, 1], [40.7, 12.2], atol=0.05)
@@ -90,7 +90,7 @@ def test_a_gross_top_peak_loses_to_the_second_peak_the_model_explains(seed):
 
 @pytest.mark.parametrize("seed", [0, 1, 2, 3])
 def test_a_keypoint_no_candidate_explains_is_occluded_and_predicted_from_the_fit(seed):
-    g, cam, wfc, kc, uv, side = _scene(seed)
+    g, cam, wfc, _kc, uv, side = _scene(seed)
     # The boom foot. Its predicted position is only the fit's projection: a three-point fit is exactly determined
     # and its start (a heading sweep from the boom foot's ray) is poor without that point, so where it lands is not
     # asserted (docs/model-card.md, limits).
@@ -103,7 +103,7 @@ def test_a_keypoint_no_candidate_explains_is_occluded_and_predicted_from_the_fit
 
 
 def test_the_detector_prior_picks_this_machines_peak_among_two_the_model_explains():
-    g, cam, wfc, kc, uv, side = _scene(5)
+    g, cam, wfc, _kc, uv, side = _scene(5)
     # A second machine's bucket tip: as strong and, alone, as explainable (the bucket angle is free): where this
     # machine's tip would be with the bucket 60 deg further in.
     q2 = _scene.q + [0, 0, 0, np.radians(60)]

@@ -52,10 +52,11 @@ class KinematicFit:
         from sitepose.core.poses import jsonable
 
         swing, boom, stick, bucket = np.degrees(self.q_rad)
+        wrap = lambda a: (a + 180.0) % 360.0 - 180.0  # noqa: E731  (-180, 180]: 144 = back and up at 36 deg
         reason = None if self.success else (self.reason or "the fit did not converge")
         return jsonable({
             "swing_deg": swing, "boom_abs_deg": boom, "stick_rel_deg": stick, "bucket_rel_deg": bucket,
-            "stick_abs_deg": boom + stick, "bucket_abs_deg": boom + stick + bucket,
+            "stick_abs_deg": wrap(boom + stick), "bucket_abs_deg": wrap(boom + stick + bucket),
             "heading_deg": np.degrees(self.heading_rad), "position_m": self.position_m,
             "joints_world_m": dict(zip(KEYPOINT_NAMES, self.keypoints_world_m, strict=True)),
             "joints_m": dict(zip(KEYPOINT_NAMES, self.keypoints_cam_m, strict=True)),
