@@ -68,7 +68,7 @@ def test_predict_writes_contract_v2_angles_and_coco_results_that_pycocotools_loa
     out, coco = tmp_path / "o.jsonl", tmp_path / "res.json"
     res = CliRunner().invoke(app, ["keypoints", "predict", str(DATA / "site" / "images"), "--out", str(out),
                                    "--camera", str(cam), "--machine", r.annotations[0].machine,
-                                   "--coco-results", str(coco), "--threads", "1"])
+                                   "--coco-results", str(coco), "--threads", "1", "--choose"])
     assert res.exit_code == 0, res.output
     rows = [json.loads(x) for x in out.read_text().splitlines()]
     assert len(rows) == 3 and all(row["clock"] == "stream" and row["reason"] is None for row in rows)

@@ -233,10 +233,11 @@ def predict(images: str = typer.Argument(..., help="Image, folder of images, vid
             camera: Path = typer.Option(None, help="YAML/JSON with 'camera' intrinsics and 'world_from_camera' "
                                                    "(4x4): enables 3D joints_m by the kinematic fit."),
             machine: str = typer.Option("midsize-20t", help="Machine preset or YAML for 3D."),
-            choose: bool = typer.Option(True, "--choose/--no-choose",
+            choose: bool = typer.Option(False, "--choose/--no-choose",
                                         help="With --camera: choose each keypoint among candidates (heatmap peaks, "
                                              "the detector's keypoints) by the excavator model; keypoints none "
-                                             "explains are predicted from the fit and flagged 'occluded'."),
+                                             "explains are predicted from the fit and flagged 'occluded' (off by "
+                                             "default: measured no better, docs/keypoints.md)."),
             lift: bool = typer.Option(False, help="Also give the lifting network's 3D (joints_lifted_m)."),
             static_camera: bool = typer.Option(False, "--static-camera",
                                                help="Frames of one fixed camera with machines standing still: "
