@@ -59,6 +59,20 @@ def test_training_lowers_loss_and_is_deterministic(tmp_path):
     assert rep4.steps == 6 and len(rep4.losses) == 6
 
 
+def test_training_in_pieces_equals_one_run(tmp_path):
+    """A run stopped by its time budget and resumed (same --steps) ends with the weights of one uninterrupted run."""
+    torch.set_num_threads(1)
+    recs = load_coco(DATA / "site") + load_coco(DATA / "lab")
+    ckpt = tmp_path / "p.ckpt"
+    _, rep1 = train_network(recs, TINY, steps=5, batch=3, seed=7, checkpoint=ckpt, time_budget_s=1e-9)
+    assert rep1.steps == 1 and torch.load(ckpt, weights_only=True)["step"] == 1
+    pieces, rep = train_network(recs, TINY, steps=5, batch=3, seed=7, checkpoint=ckpt, resume=True)
+    whole, rep_whole = train_network(recs, TINY, steps=5, batch=3, seed=7)
+    assert rep.steps == 5 and rep.losses == pytest.approx(rep_whole.losses, rel=1e-5)
+    for a, b in zip(pieces.state_dict().values(), whole.state_dict().values(), strict=True):
+        torch.testing.assert_close(a, b)
+
+
 def test_detector_loss_supervises_every_stack():
     from sitepose.keypoints.train import detector_loss
 

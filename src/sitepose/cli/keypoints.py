@@ -60,8 +60,15 @@ def train(data: list[Path] = typer.Option(..., "--data", help="COCO keypoints fo
           init: Path = typer.Option(None, help="Start from this model file's networks for the parts not trained."),
           finetune: bool = typer.Option(False, help="Also start the trained parts from --init's weights (same "
                                                     "configs) instead of from scratch."),
-          threads: int = typer.Option(2, help="Torch threads.")) -> None:
-    """Train the keypoint network, the machine detector and the lifting network; write one model file."""
+          threads: int = typer.Option(2, help="Torch threads."),
+          device: str = typer.Option("cpu", help="Torch device for the keypoint network and the detector: cpu, "
+                                                 "cuda, cuda:N (benchmarks/train_gpu.sh).")) -> None:
+    """Train the keypoint network, the machine detector and the lifting network; write one model file.
+
+    Each network is checkpointed (OUT.<part>.ckpt: weights, optimiser, step and losses, every 200 steps and at the
+    end, also when --time-budget-s stops it); ``--resume`` continues from there, so a long training can run in
+    pieces of any length with the same result as one run (same seed and data).
+    """
     import time
 
     from sitepose.core.machines import load_machine
@@ -71,6 +78,19 @@ def train(data: list[Path] = typer.Option(..., "--data", help="COCO keypoints fo
     from sitepose.keypoints.modelfile import KeypointModel, load_model, save_model
     from sitepose.keypoints.train import DETECTOR_CONFIGS, train_network
 
+    _check_range("--steps", steps, 1)
+    _check_range("--detector-steps", detector_steps, 1)
+    _check_range("--batch", batch, 1)
+    _check_range("--threads", threads, 1, 256)
+    _check_range("--detector-noise-images", detector_noise_images, 0.0, 1.0)
+    if not lr > 0:
+        raise fail(f"--lr: must be > 0, got {lr}")
+    if device != "cpu":
+        import torch
+
+        if not device.startswith("cuda") or not torch.cuda.is_available():
+            raise fail(f"--device: {device!r} is not available here (torch.cuda.is_available() is "
+                       f"{torch.cuda.is_available()})")
     _threads(threads)
     wanted = {p.strip() for p in parts.split(",") if p.strip()}
     if not wanted or wanted - {"keypoints", "detector", "lifting"}:
@@ -102,6 +122,7 @@ def train(data: list[Path] = typer.Option(..., "--data", help="COCO keypoints fo
                                      checkpoint=out.with_suffix(f".{part}.ckpt"), resume=resume,
                                      time_budget_s=budget, noise_prob=detector_noise_images,
                                      init=(kp_net if part == "keypoints" else det_net) if finetune else None,
+                                     device=device,
                                      on_step=lambda s, loss, t=task, p=part: bar.update(t, completed=s,
                                                                                 description=f"{p} loss {loss:.3f}"))
         meta["train"][part] = {"config": cfg_p.to_dict(), "steps": rep.steps, "seconds": rep.seconds,

@@ -97,7 +97,8 @@ def train_network(records: list[ImageRecord], config: HourglassConfig, *, kind: 
                   checkpoint: str | Path | None = None, resume: bool = False, checkpoint_every: int = 200,
                   time_budget_s: float | None = None, augment: bool = True,
                   init: StackedHourglass | None = None, noise_prob: float = 0.0,
-                  on_step: Callable[[int, float], None] | None = None) -> tuple[StackedHourglass, TrainReport]:
+                  on_step: Callable[[int, float], None] | None = None,
+                  device: str = "cpu") -> tuple[StackedHourglass, TrainReport]:
     """Train a keypoint network (``kind="keypoints"``) or the detector (``kind="detector"``).
 
     The same seed and data give the same weights (single-threaded data, seeded torch). With ``resume`` and an
@@ -105,6 +106,8 @@ def train_network(records: list[ImageRecord], config: HourglassConfig, *, kind: 
     ``checkpoint_every`` steps and at the end. ``time_budget_s`` stops early (a checkpoint is written).
     ``init`` (a network of the same config) fine-tunes from its weights instead of a fresh start.
     ``noise_prob``: the detector's share of random-noise negatives (:class:`DetectorSampler`).
+    ``device``: a torch device ("cpu", "cuda"); the data are made on the CPU either way, the returned network
+    and the checkpoints are on the CPU.
     """
     if kind not in ("keypoints", "detector"):
         raise InputError(f"kind: must be 'keypoints' or 'detector', got {kind!r}")
@@ -121,6 +124,7 @@ def train_network(records: list[ImageRecord], config: HourglassConfig, *, kind: 
         if replace(init.config, name=config.name, n_keypoints=config.n_keypoints) != config:
             raise InputError(f"init: its config {init.config.name!r} differs from the one trained, {config.name!r}")
         grow_outputs(init, net)
+    net.to(device)
     opt = torch.optim.Adam(net.parameters(), lr=lr)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: float(0.5 * (1 + np.cos(np.pi * min(s, steps) / steps))))
     step, losses = 0, []
@@ -128,7 +132,7 @@ def train_network(records: list[ImageRecord], config: HourglassConfig, *, kind: 
     if resume and ckpt is not None and ckpt.is_file():
         state = torch.load(ckpt, map_location="cpu", weights_only=True)
         net.load_state_dict(state["net"])
-        opt.load_state_dict(state["opt"])
+        opt.load_state_dict(state["opt"])                        # Adam's state follows its parameters' device
         sched.load_state_dict(state["sched"])
         step, losses = int(state["step"]), list(state["losses"])
     loss_fn = keypoint_loss if kind == "keypoints" else detector_loss
@@ -142,7 +146,8 @@ def train_network(records: list[ImageRecord], config: HourglassConfig, *, kind: 
             from sitepose.io.results import write_bytes_atomic
 
             buf = io.BytesIO()
-            torch.save({"net": net.state_dict(), "opt": opt.state_dict(), "sched": sched.state_dict(),
+            torch.save({"net": {k: v.cpu() for k, v in net.state_dict().items()}, "opt": opt.state_dict(),
+                        "sched": sched.state_dict(),
                         "step": int(step), "losses": [float(v) for v in losses], "config": config.to_dict(),
                         "kind": kind}, buf)
             write_bytes_atomic(ckpt, buf.getvalue())
@@ -156,9 +161,9 @@ def train_network(records: list[ImageRecord], config: HourglassConfig, *, kind: 
         skip = step - epoch * len(batches)  # resuming inside an epoch
         for b in batches[max(skip, 0):]:
             items = [sampler[int(i)] for i in b]
-            x = torch.from_numpy(np.stack([it[0] for it in items]))
-            y = torch.from_numpy(np.stack([it[1] for it in items]))
-            w = torch.from_numpy(np.stack([it[2] for it in items]))
+            x = torch.from_numpy(np.stack([it[0] for it in items])).to(device)
+            y = torch.from_numpy(np.stack([it[1] for it in items])).to(device)
+            w = torch.from_numpy(np.stack([it[2] for it in items])).to(device)
             loss = loss_fn(net(x), y, w)
             opt.zero_grad()
             loss.backward()
@@ -176,5 +181,5 @@ def train_network(records: list[ImageRecord], config: HourglassConfig, *, kind: 
                 break
         epoch += 1
     save()
-    net.eval()
+    net.cpu().eval()
     return net, TrainReport(losses, step, round(time.perf_counter() - t0, 1), step * batch)
