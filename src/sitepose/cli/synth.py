@@ -37,6 +37,9 @@ def images(
     placement: str = typer.Option("beside", "--placement", help="Other machines: beside the main one in view, or "
                                   "around it anywhere (the earlier rule; most fall outside the image)."),
     jobs: int = typer.Option(0, "--jobs", help="Worker processes (0: one per CPU core)."),
+    randomise: bool = typer.Option(False, "--randomise", help="Domain randomisation: machine colours and "
+                                   "textures, real photographs as backgrounds, lighting, blur, noise, JPEG "
+                                   "(same scenes and annotations as the plain renders)."),
 ) -> None:
     """Render excavator images with exact 2D/3D keypoints and write COCO keypoint annotations."""
     from sitepose.synthetic.images import HARD_CASES, SynthOptions, parse_range, parse_size, write_dataset
@@ -51,7 +54,7 @@ def images(
         presets=tuple(preset) or None, hard=hard_cases, hard_prob=hard_prob,
         fixed_hfov_deg=hfov or None, workers_max=workers_max, gripper_prob=gripper, shadow_prob=shadows,
         sequence_frames=sequence,
-        image_format=image_format, placement=placement,
+        image_format=image_format, placement=placement, randomise=randomise,
     )
     if n < 1:
         from sitepose.errors import InputError

@@ -36,7 +36,16 @@ from sitepose.synthetic.excavator_scene import (
     sample_look,
     segment_part,
 )
-from sitepose.synthetic.render import Effects, Lighting, SceneRenderer, apply_effects, keypoint_visibility, sky_image
+from sitepose.synthetic.render import (
+    Effects,
+    Lighting,
+    SceneRenderer,
+    apply_effects,
+    background_photos,
+    keypoint_visibility,
+    randomise_appearance,
+    sky_image,
+)
 from sitepose.synthetic.trajectories import dig_cycle, sample_pose
 
 __all__ = [
@@ -112,6 +121,9 @@ class SynthOptions:
     (the earlier rule; most then fall outside the image). A machine placed as an occluder stands in front either way.
 
     ``hard`` lists the hard cases that may be applied; each is applied to an image with probability ``hard_prob``.
+    ``randomise``: domain randomisation of each finished render (:func:`randomise_appearance`: machine colours and
+    textures, real photographs as sky and ground texture, lighting, lens blur, noise, JPEG), drawn from its own
+    seed so the scene and its annotations are those of the plain render; off by default.
     ``fill`` is the fraction of the image's short side the main machine spans (the focal length follows from it,
     within ``hfov_deg``, the range of real site-camera lenses and zooms) unless ``fixed_hfov_deg`` is set.
     """
@@ -134,6 +146,7 @@ class SynthOptions:
     sequence_frames: int = 0
     image_format: str = "png"
     placement: str = "beside"
+    randomise: bool = False
 
     def __post_init__(self) -> None:
         if self.style not in STYLE_DEFAULTS:
@@ -610,6 +623,11 @@ def generate_image(index: int, seed: int, opts: SynthOptions, renderer: SceneRen
     res = renderer.render(scene.parts(), scene.camera, scene.world_from_camera, scene.lighting)
     sky = sky_image(scene.camera, scene.world_from_camera, scene.lighting) if scene.sky else None
     image = apply_effects(res.color, res.depth_m, sky, scene.effects)
+    randomised = None
+    if opts.randomise:
+        image, randomised = randomise_appearance(image, res.depth_m, res.instance,
+                                                 np.random.default_rng([int(seed), sequence, frame, 20]),
+                                                 background_photos())
     anns = annotate(scene, res.depth_m, res.instance)
     record = {
         "file_name": f"images/{index:06d}.{opts.image_format}",
@@ -623,6 +641,7 @@ def generate_image(index: int, seed: int, opts: SynthOptions, renderer: SceneRen
         "occluder": scene.extra.get("occluder"),
         "lighting": scene.lighting.to_dict(),
         "effects": scene.effects.to_dict(),
+        **({"randomised": randomised} if randomised is not None else {}),
         "seed": [int(seed), sequence],
         "sequence": sequence,
         "frame": frame,

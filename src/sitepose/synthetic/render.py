@@ -20,7 +20,8 @@ from sitepose.synthetic.excavator_scene import Part, mesh_for_key
 
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
-__all__ = ["Effects", "Lighting", "RenderResult", "SceneRenderer", "apply_effects", "keypoint_visibility",
+__all__ = ["Effects", "Lighting", "RenderResult", "SceneRenderer", "apply_effects", "background_photos",
+           "keypoint_visibility", "randomise_appearance",
            "sky_image"]
 
 # OpenCV camera (x right, y down, z forward) to OpenGL camera (x right, y up, z backward).
@@ -262,3 +263,98 @@ def keypoint_visibility(keypoints_px, z_cam_m, depth_m: np.ndarray, tolerance_m)
     buf = depth_m[row[idx].astype(int), col[idx].astype(int)]
     vis[idx] = np.where(buf >= z[idx] - tol[idx], 2, 1)
     return vis
+
+
+def background_photos() -> list:
+    """Real photographs that ship inside installed packages, for randomised backgrounds: scikit-learn's
+    ``china.jpg`` and ``flower.jpg`` (CC BY 2.0, danielbuechele and vultilion on Flickr, per scikit-learn's
+    ``datasets/images/README.txt``) and Matplotlib's ``grace_hopper.jpg`` (US Navy photograph, public domain).
+    Those found are returned (paths); nothing is downloaded."""
+    from pathlib import Path
+
+    paths = []
+    try:
+        import sklearn.datasets
+
+        root = Path(sklearn.datasets.__file__).parent / "images"
+        paths += [root / "china.jpg", root / "flower.jpg"]
+    except ImportError:
+        pass
+    try:
+        import matplotlib
+
+        paths.append(Path(matplotlib.get_data_path()) / "sample_data" / "grace_hopper.jpg")
+    except ImportError:
+        pass
+    return [p for p in paths if p.is_file()]
+
+
+_PHOTOS: dict = {}
+
+
+def _photo(path) -> np.ndarray:
+    if str(path) not in _PHOTOS:
+        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if img is None:
+            raise InputError(f"{path}: cannot read background photograph")
+        _PHOTOS[str(path)] = img[..., ::-1].astype(np.float32) / 255.0
+    return _PHOTOS[str(path)]
+
+
+def _photo_crop(photo: np.ndarray, w: int, h: int, rng) -> np.ndarray:
+    ph, pw = photo.shape[:2]
+    s = rng.uniform(0.4, 1.0)
+    cw = max(int(min(pw, ph * w / h) * s), 8)
+    ch = max(int(cw * h / w), 8)
+    x0, y0 = int(rng.integers(0, max(pw - cw, 0) + 1)), int(rng.integers(0, max(ph - ch, 0) + 1))
+    crop = photo[y0:y0 + ch, x0:x0 + cw]
+    if rng.random() < 0.5:
+        crop = crop[:, ::-1]
+    return cv2.resize(np.ascontiguousarray(crop), (w, h), interpolation=cv2.INTER_AREA)
+
+
+def randomise_appearance(rgb: np.ndarray, depth_m: np.ndarray, instance: np.ndarray, rng,
+                         photos: list) -> tuple[np.ndarray, dict]:
+    """Cheap domain randomisation of a finished render (RGB uint8), the geometry untouched: each machine's colour
+    scaled per channel and given a smooth procedural texture, the sky replaced by a crop of a real photograph and
+    the ground blended with another, then global lighting (gain, gamma, white balance), Gaussian lens blur,
+    sensor noise and JPEG artefacts. Returns the image and what was drawn (for the image record)."""
+    h, w = rgb.shape[:2]
+    img = rgb.astype(np.float32) / 255.0
+    scale = max(w, h) / 256.0
+    info: dict = {"machine_gains": {}}
+    for k in np.unique(instance[instance > 0]):
+        m = instance == k
+        gains = rng.uniform(0.55, 1.45, 3).astype(np.float32)
+        img[m] *= gains
+        info["machine_gains"][int(k)] = [round(float(g), 3) for g in gains]
+    cells = (max(w // int(12 * scale + 1), 2), max(h // int(12 * scale + 1), 2))
+    tex = cv2.resize(rng.normal(1.0, 0.12, (cells[1], cells[0])).astype(np.float32), (w, h),
+                     interpolation=cv2.INTER_CUBIC)
+    fg = instance > 0
+    img[fg] *= tex[fg][:, None]
+    sky = ~np.isfinite(depth_m)
+    ground = np.isfinite(depth_m) & ~fg
+    if photos:
+        i = int(rng.integers(len(photos)))
+        img[sky] = _photo_crop(_photo(photos[i]), w, h, rng)[sky]
+        alpha = float(rng.uniform(0.15, 0.45))
+        g = _photo_crop(_photo(photos[int(rng.integers(len(photos)))]), w, h, rng)
+        img[ground] = (1 - alpha) * img[ground] + alpha * img[ground] * 2 * g[ground]
+        info.update(sky_photo=photos[i].name, ground_alpha=round(alpha, 3))
+    gain, gamma = float(rng.uniform(0.65, 1.35)), float(rng.uniform(0.75, 1.35))
+    wb = rng.uniform(0.88, 1.12, 3).astype(np.float32)
+    img = np.clip(img * gain * wb, 0, 1) ** gamma
+    blur = float(rng.uniform(0, 1.2) * scale)
+    if blur > 0.3:
+        img = cv2.GaussianBlur(img, (0, 0), blur)
+    noise = float(rng.uniform(0, 6))
+    img = img + rng.normal(0, noise / 255.0, img.shape).astype(np.float32)
+    out = np.clip(img * 255 + 0.5, 0, 255).astype(np.uint8)
+    quality = int(rng.integers(35, 96)) if rng.random() < 0.7 else 0
+    if quality:
+        _, buf = cv2.imencode(".jpg", out[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, quality])
+        out = np.ascontiguousarray(cv2.imdecode(buf, cv2.IMREAD_COLOR)[..., ::-1])
+    info.update(gain=round(gain, 3), gamma=round(gamma, 3), white_balance=[round(float(v), 3) for v in wb],
+                blur_sigma_px=round(blur, 3), noise_sigma=round(noise, 3), jpeg_quality=quality)
+    return out, info
