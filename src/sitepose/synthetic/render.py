@@ -316,8 +316,8 @@ def _photo_crop(photo: np.ndarray, w: int, h: int, rng) -> np.ndarray:
 def randomise_appearance(rgb: np.ndarray, depth_m: np.ndarray, instance: np.ndarray, rng,
                          photos: list) -> tuple[np.ndarray, dict]:
     """Cheap domain randomisation of a finished render (RGB uint8), the geometry untouched: each machine's colour
-    scaled per channel and given a smooth procedural texture, the sky replaced by a crop of a real photograph and
-    the ground blended with another, then global lighting (gain, gamma, white balance), Gaussian lens blur,
+    scaled (brightness and a per-channel tint) and given a smooth procedural texture, the sky replaced by a crop of
+    a real photograph and the ground given another's grey-level detail, then global lighting (gain, gamma, white balance), Gaussian lens blur,
     sensor noise and JPEG artefacts. Returns the image and what was drawn (for the image record)."""
     h, w = rgb.shape[:2]
     img = rgb.astype(np.float32) / 255.0
@@ -325,7 +325,7 @@ def randomise_appearance(rgb: np.ndarray, depth_m: np.ndarray, instance: np.ndar
     info: dict = {"machine_gains": {}}
     for k in np.unique(instance[instance > 0]):
         m = instance == k
-        gains = rng.uniform(0.55, 1.45, 3).astype(np.float32)
+        gains = (rng.uniform(0.7, 1.3) * rng.uniform(0.85, 1.15, 3)).astype(np.float32)
         img[m] *= gains
         info["machine_gains"][int(k)] = [round(float(g), 3) for g in gains]
     cells = (max(w // int(12 * scale + 1), 2), max(h // int(12 * scale + 1), 2))
@@ -338,9 +338,10 @@ def randomise_appearance(rgb: np.ndarray, depth_m: np.ndarray, instance: np.ndar
     if photos:
         i = int(rng.integers(len(photos)))
         img[sky] = _photo_crop(_photo(photos[i]), w, h, rng)[sky]
-        alpha = float(rng.uniform(0.15, 0.45))
-        g = _photo_crop(_photo(photos[int(rng.integers(len(photos)))]), w, h, rng)
-        img[ground] = (1 - alpha) * img[ground] + alpha * img[ground] * 2 * g[ground]
+        alpha = float(rng.uniform(0.1, 0.35))
+        g = _photo_crop(_photo(photos[int(rng.integers(len(photos)))]), w, h, rng).mean(-1)
+        g = g / max(float(g.mean()), 1e-3)                                # the photo's detail, not its colours
+        img[ground] *= ((1 - alpha) + alpha * g[ground])[:, None]
         info.update(sky_photo=photos[i].name, ground_alpha=round(alpha, 3))
     gain, gamma = float(rng.uniform(0.65, 1.35)), float(rng.uniform(0.75, 1.35))
     wb = rng.uniform(0.88, 1.12, 3).astype(np.float32)
