@@ -3,9 +3,9 @@ of the pipeline at the camera's resolution, on small rendered held-out sets.
 
 For each set (COCO folders from `sitepose synth images`, given on the command line) the shipped model's 2D
 predictions are made once; each machine matched to the truth is then fitted three ways on the same predictions:
-``plain`` (top peaks, one kinematic fit: the earlier pipeline), ``choose`` (candidates, no detector prior) and
-``choose_prior`` (candidates ordered by the detector's own keypoints; ``--choose`` in the CLI). Reported per way: 2D error
-(px, % of the diagonal), PCK@0.1 of the box side, machines with every keypoint within PCK 0.1, 3D error of the
+``plain`` (top peaks, one kinematic fit: the default), ``choose`` (candidates, no detector prior; ``--choose``
+in the CLI) and ``choose_prior`` (candidates ordered by the detector's own keypoints). Reported per way: 2D
+error (px, % of the diagonal), PCK@0.1 of the box side, machines with every keypoint within PCK 0.1, 3D error of the
 fit at the camera's distance (mean, median, share of keypoints off by > 500 mm: the gross errors), root-relative
 3D (the study's measure), fit time; per set: the 2D rate and the full 2D+3D rate of the default.
 

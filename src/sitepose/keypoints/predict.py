@@ -151,7 +151,8 @@ class Predictor:
     choose : with a camera, choose each keypoint among candidates (the top ``max_peaks`` heatmap peaks and the
         detector's own keypoint, score ``detector_weight``) by the combination the excavator model explains
         (:func:`sitepose.keypoints.candidates.choose_candidates`, at most ``max_hypotheses`` fits, inliers within
-        ``inlier_frac`` of the box side; with ``detector_prior`` the detector's keypoints weight the candidates).
+        ``inlier_frac`` of the box side; with ``detector_prior`` the detector's keypoints order the candidates:
+        off by default, measured lower PCK on 4 of 6 small sets).
         Off (the default: on small rendered test sets it removed no gross 3D error and raised the 3D mean,
         benchmarks/results/keypoints_candidates_*.json): one fit on the top peaks.
     """
@@ -162,7 +163,8 @@ class Predictor:
     def __init__(self, model: KeypointModel, det_threshold: float | None = None, min_confidence: float | None = None,
                  flip_test: bool | None = None, duplicate_dist: float | None = None,
                  rotations_deg: tuple[float, ...] | None = None, backend: str = "onnxruntime", *,
-                 choose: bool = False, max_peaks: int = 3, detector_weight: float = 0.3, detector_prior: bool = True,
+                 choose: bool = False, max_peaks: int = 3, detector_weight: float = 0.3,
+                 detector_prior: bool = False,
                  inlier_frac: float = 0.05, max_hypotheses: int = 9) -> None:
         if backend not in BACKENDS:
             raise InputError(f"backend: expected one of {', '.join(BACKENDS)}, got {backend!r}")
