@@ -318,7 +318,8 @@ def randomise_appearance(rgb: np.ndarray, depth_m: np.ndarray, instance: np.ndar
     """Cheap domain randomisation of a finished render (RGB uint8), the geometry untouched: each machine's colour
     scaled (brightness and a per-channel tint) and given a smooth procedural texture, the sky replaced by a crop of
     a real photograph and the ground given another's grey-level detail, then global lighting (gain, gamma, white
-    balance), Gaussian lens blur, sensor noise and JPEG artefacts. Returns the image and what was drawn (for the image record)."""
+    balance), Gaussian lens blur, sensor noise and JPEG artefacts. Returns the image and what was drawn (for the
+    image record)."""
     h, w = rgb.shape[:2]
     img = rgb.astype(np.float32) / 255.0
     scale = max(w, h) / 256.0
