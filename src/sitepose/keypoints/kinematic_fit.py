@@ -45,15 +45,19 @@ class KinematicFit(Outcome):
     reason: str | None = None
 
     def to_dict(self) -> dict:
+        """Contract v2 (docs/contracts.md): boom, stick and bucket inclinations above the horizontal
+        (``*_abs_deg``) and the stick and bucket joint angles (``*_rel_deg``); ``reason`` null on success."""
         from sitepose.core.poses import jsonable
 
+        swing, boom, stick, bucket = np.degrees(self.q_rad)
+        wrap = lambda a: (a + 180.0) % 360.0 - 180.0  # noqa: E731  (-180, 180]: 144 = back and up at 36 deg
         return jsonable({
-            "swing_deg": np.degrees(self.q_rad[0]), "boom_deg": np.degrees(self.q_rad[1]),
-            "stick_deg": np.degrees(self.q_rad[2]), "bucket_deg": np.degrees(self.q_rad[3]),
+            "swing_deg": swing, "boom_abs_deg": boom, "stick_rel_deg": stick, "bucket_rel_deg": bucket,
+            "stick_abs_deg": wrap(boom + stick), "bucket_abs_deg": wrap(boom + stick + bucket),
             "heading_deg": np.degrees(self.heading_rad), "position_m": self.position_m,
             "joints_world_m": dict(zip(KEYPOINT_NAMES, self.keypoints_world_m, strict=True)),
             "joints_m": dict(zip(KEYPOINT_NAMES, self.keypoints_cam_m, strict=True)),
-            "rms_px": self.rms_px, "success": self.success, "reason": self.reason or None,
+            "rms_px": self.rms_px, "reason": self.reason,
         })
 
 
@@ -123,8 +127,11 @@ def fit_excavator(points_px, camera: PinholeCamera, world_from_camera: RigidTran
     r = residual(best.x)
     rms = float(np.sqrt(np.mean(r**2))) if len(r) else np.nan
     q = np.concatenate([[wrap_rad(heading - yaw_rad)], arm])
-    return KinematicFit(q, heading, float(yaw_rad), pos, kw, kc, rms, bool(best.success),
-                        None if best.success else f"the fit did not converge: {best.message}")
+    # status 0 (evaluation budget spent) still gives the best pose found; the RMS tells its quality. Measured on
+    # 8 lab images: 2 of 9 fits ended so (RMS 0.67 and 10.6 px) and were dropped before.
+    ok = bool(best.success) or (best.status == 0 and np.isfinite(rms))
+    return KinematicFit(q, heading, float(yaw_rad), pos, kw, kc, rms, ok,
+                        None if ok else f"the fit did not converge: {best.message}")
 
 
 @dataclass(frozen=True)
