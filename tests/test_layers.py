@@ -28,7 +28,12 @@ LAYERS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "viz": (("sitepose.viz",), ("base", "core", "io", *ESTIMATORS, "synthetic")),
     "studies": (("sitepose.studies",), ("base", "core", "io", *ESTIMATORS, "synthetic", "viz")),
     "demo": (("sitepose.demo",), ("base", "core", "io", *ESTIMATORS, "synthetic", "viz", "studies")),
-    "cli": (("sitepose.cli",), ("base", "core", "io", *ESTIMATORS, "synthetic", "viz", "studies", "demo")),
+    # The applications over the estimators: the live view (it follows and joins their outputs) and the batch
+    # runner (it runs the commands the CLI registers with it, so it imports no stage).
+    "view": (("sitepose.view",), ("base", "core", "io", *ESTIMATORS)),
+    "batch": (("sitepose.batch",), ("base", "core", "io")),
+    "cli": (("sitepose.cli",), ("base", "core", "io", *ESTIMATORS, "synthetic", "viz", "studies", "demo", "view",
+                                "batch")),
 }
 
 # Third-party packages ``core`` may import at module level; inside a function it may also import these.
