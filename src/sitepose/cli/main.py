@@ -5,7 +5,7 @@ from __future__ import annotations
 import typer
 
 from sitepose import __version__
-from sitepose.cli import demo, ergo, keypoints, machine, markers, scan, synth
+from sitepose.cli import batch, demo, ergo, keypoints, machine, markers, scan, synth
 from sitepose.cli._common import new_app
 
 app = new_app("Pose of excavators and workers on construction sites: markers, images, LiDAR, ergonomics.")
@@ -15,6 +15,7 @@ app.add_typer(scan.app, name="scan", help="LiDAR workspace modelling: segmentati
 app.add_typer(ergo.app, name="ergo", help="Worker ergonomics: 3D pose, joint angles, REBA and RULA.")
 app.add_typer(synth.app, name="synth", help="Synthetic data with exact truth: images, marker videos, scans.")
 app.add_typer(machine.app, name="machine", help="The shared excavator model: presets, kinematics, error budget.")
+app.add_typer(batch.app, name="batch", help="Many files through any stage: resumable, retried, local or on Ray.")
 app.command("demo")(demo.demo)
 
 
