@@ -74,9 +74,7 @@ def _stem(p: Path) -> str:
 
 def _option_args(cmd, options: dict[str, Any], base: Path, stage: Stage, where: str) -> tuple[list[str], list[str]]:
     """The command-line words for a job's options, and the files they name (resolved against ``base``)."""
-    import click
-
-    params = {p.name: p for p in cmd.params if isinstance(p, click.Option)}
+    params = {p.name: p for p in cmd.params if getattr(p, "param_type_name", None) == "option"}
     args, files = [], []
     for key, value in options.items():
         name = key.lstrip("-").replace("-", "_")
@@ -101,7 +99,7 @@ def _option_args(cmd, options: dict[str, Any], base: Path, stage: Stage, where: 
                 raise InputError(f"{where}.{key}: expected a single value, got {v!r}")
             text = str(v).lower() if isinstance(v, bool) else str(v)
             cand = Path(text) if Path(text).is_absolute() else base / text
-            if isinstance(p.type, click.Path) or (text and cand.exists()):
+            if _is_path(p) or (text and cand.exists()):
                 if cand.exists():
                     files.append(str(cand.resolve()))
                 text = str(cand.resolve())
@@ -109,15 +107,23 @@ def _option_args(cmd, options: dict[str, Any], base: Path, stage: Stage, where: 
     return args, files
 
 
+def _is_path(param) -> bool:
+    import typing
+
+    ann = getattr(getattr(param, "type_descriptor", None), "annotation", None)
+    return ann is Path or Path in typing.get_args(ann)
+
+
 def _check_parse(cmd, args: list[str], where: str) -> None:
     """Let the command's own parser check the option values (types, ranges) before anything runs."""
-    import click
+    import typer
+    from typer._click.exceptions import ClickException
 
     try:
         cmd.make_context(cmd.name or "sitepose", list(args), resilient_parsing=False)
-    except click.exceptions.Exit:
+    except typer.Exit:
         pass
-    except click.ClickException as exc:
+    except ClickException as exc:
         raise InputError(f"{where}: {' '.join(exc.format_message().split())}") from None
 
 

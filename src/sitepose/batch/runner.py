@@ -141,7 +141,7 @@ def _execute(todo, engine, log: JsonlWriter, result: BatchResult, run_id: str, e
             for h in engine.wait(list(running), 0.5):
                 task, spec = running.pop(h)
                 res = engine.result(h)
-                if not res["ok"] and spec["attempt"] <= task.retries:
+                if not res["ok"] and res.get("retry", True) and spec["attempt"] <= task.retries:
                     submit(task, spec)
                     continue
                 dur = round(time.perf_counter() - t_start[task.task_id], 3)

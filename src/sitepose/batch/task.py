@@ -63,7 +63,10 @@ def _move_into_place(staging: Path, out_dir: Path) -> dict[str, int]:
 
 
 def run_task(spec: dict, on_start=None) -> dict:
-    """Run one task; return ``{ok, error, duration_s, outputs, pid}``. Never raises for a failing command.
+    """Run one task; return ``{ok, error, duration_s, outputs, pid, retry}``. Never raises for a failing command.
+
+    ``retry`` is False when the command refused its input (exit code 2): a retry would fail the same way. A crash
+    (killed by a signal), an environment failure (exit 1) or the time limit leave it True.
 
     ``on_start(pid, staging)`` is called once the child process runs (local engine only: for tests and tools).
     """
@@ -75,7 +78,7 @@ def run_task(spec: dict, on_start=None) -> dict:
     env = {**os.environ, "SITEPOSE_BATCH_PARENT": str(os.getpid()), "COLUMNS": "100"}
     env.setdefault("OMP_NUM_THREADS", "1")
     t0 = time.perf_counter()
-    result = {"ok": False, "error": None, "duration_s": None, "outputs": {}, "pid": None}
+    result = {"ok": False, "error": None, "duration_s": None, "outputs": {}, "pid": None, "retry": True}
     try:
         proc = subprocess.Popen(cmd, cwd=staging, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                                 stderr=subprocess.PIPE, text=True, errors="replace", start_new_session=True)
@@ -97,6 +100,7 @@ def run_task(spec: dict, on_start=None) -> dict:
         result["duration_s"] = round(time.perf_counter() - t0, 3)
         if proc.returncode != 0:
             result["error"] = _error_line(stderr, proc.returncode)
+            result["retry"] = proc.returncode != 2   # exit 2 is bad input: the same again would fail the same
             return result
         if not any(staging.iterdir()):
             result["error"] = "the command succeeded but wrote no output"
