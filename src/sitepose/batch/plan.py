@@ -76,7 +76,7 @@ def _option_args(cmd, options: dict[str, Any], base: Path, stage: Stage, where: 
     """The command-line words for a job's options, and the files they name (resolved against ``base``)."""
     params = {p.name: p for p in cmd.params if getattr(p, "param_type_name", None) == "option"}
     args, files = [], []
-    for key, value in options.items():
+    for key, value in sorted(options.items()):   # sorted: the key does not depend on the manifest's order
         name = key.lstrip("-").replace("-", "_")
         if name == "out" or name in stage.extra_outputs:
             raise InputError(f"{where}.{key}: the batch names the output itself; "
