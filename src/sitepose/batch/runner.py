@@ -33,6 +33,7 @@ class BatchResult:
     wall_s: float = 0.0
     engine: str = "local"
     workers: int = 1
+    engine_start_s: float = 0.0
 
     def count(self, state: str) -> int:
         return sum(1 for r in self.rows if r["state"] == state)
@@ -114,7 +115,10 @@ def run_batch(manifest: Manifest, *, force: bool = False, workers: int = 2, ray:
                     todo.append((t, spec))
             emit("planned", None, {"total": len(tasks), "skipped": len(result.rows)})
             if todo:
-                _execute(todo, make_engine(ray, workers, on_start), log, result, run_id, emit)
+                t0 = time.perf_counter()
+                engine = make_engine(ray, workers, on_start)
+                result.engine_start_s = time.perf_counter() - t0
+                _execute(todo, engine, log, result, run_id, emit)
         states = latest_states(root)
         write_csv(root / "batch.csv", [states[t.task_id] for t in tasks if t.task_id in states])
     finally:
@@ -126,11 +130,10 @@ def run_batch(manifest: Manifest, *, force: bool = False, workers: int = 2, ray:
 def _execute(todo, engine, log: JsonlWriter, result: BatchResult, run_id: str, emit) -> None:
     result.engine, result.workers = engine.name, engine.workers
     running: dict = {}
-    t_start: dict[str, float] = {}
+    spent: dict[str, float] = {}   # seconds of run time over a task's attempts (not its time in the queue)
 
     def submit(task: Task, spec: dict) -> None:
         spec = {**spec, "attempt": spec["attempt"] + 1}
-        t_start.setdefault(task.task_id, time.perf_counter())
         running[engine.submit(spec)] = (task, spec)
         emit("start" if spec["attempt"] == 1 else "retry", task, None)
 
@@ -141,10 +144,11 @@ def _execute(todo, engine, log: JsonlWriter, result: BatchResult, run_id: str, e
             for h in engine.wait(list(running), 0.5):
                 task, spec = running.pop(h)
                 res = engine.result(h)
+                spent[task.task_id] = spent.get(task.task_id, 0.0) + (res.get("duration_s") or 0.0)
                 if not res["ok"] and res.get("retry", True) and spec["attempt"] <= task.retries:
                     submit(task, spec)
                     continue
-                dur = round(time.perf_counter() - t_start[task.task_id], 3)
+                dur = round(spent[task.task_id], 3)
                 row = _row(task, "done" if res["ok"] else "failed", spec["attempt"], dur,
                            None if res["ok"] else res["error"], run_id)
                 log.write(row)

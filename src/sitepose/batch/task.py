@@ -70,6 +70,7 @@ def run_task(spec: dict, on_start=None) -> dict:
 
     ``on_start(pid, staging)`` is called once the child process runs (local engine only: for tests and tools).
     """
+    t0 = time.perf_counter()
     out_dir = Path(spec["out_dir"])
     out_dir.mkdir(parents=True, exist_ok=True)
     staging = out_dir / f"{STAGING_PREFIX}{spec['out_name']}-{uuid.uuid4().hex[:8]}"
@@ -77,7 +78,6 @@ def run_task(spec: dict, on_start=None) -> dict:
     cmd = [sys.executable, "-m", "sitepose.batch._entry", *spec["args"], "--out", spec["out_name"]]
     env = {**os.environ, "SITEPOSE_BATCH_PARENT": str(os.getpid()), "COLUMNS": "100"}
     env.setdefault("OMP_NUM_THREADS", "1")
-    t0 = time.perf_counter()
     result = {"ok": False, "error": None, "duration_s": None, "outputs": {}, "pid": None, "retry": True}
     try:
         proc = subprocess.Popen(cmd, cwd=staging, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
@@ -106,6 +106,7 @@ def run_task(spec: dict, on_start=None) -> dict:
             result["error"] = "the command succeeded but wrote no output"
             return result
         sizes = _move_into_place(staging, out_dir)
+        result["duration_s"] = round(time.perf_counter() - t0, 3)
         write_json_atomic(record_path(out_dir / spec["out_name"]), {
             "key": spec["key"], "task": spec["task_id"], "stage": spec["stage"], "args": spec["args"],
             "inputs": spec["inputs"], "files": spec["files"], "outputs": sizes, "sitepose": __version__,
