@@ -10,6 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
 
+import sitepose
 from sitepose.batch import hashing
 from sitepose.batch.hashing import fingerprint, is_complete, task_key
 from sitepose.batch.manifest import load_manifest, manifest_from_dict
@@ -153,6 +154,16 @@ def test_fingerprint_equal_iff_content_equal(tmp_path_factory, a, b):
     # A known entry with the same size and mtime is trusted without re-reading the file.
     known = {str(d / "a"): {**fa, "sha256": "cached"}}
     assert fingerprint([d / "a"], known)[str(d / "a")]["sha256"] == "cached"
+
+
+def test_worker_with_another_release_refuses(site):
+    from sitepose.batch.task import run_task
+
+    (t,) = plan_tasks(_manifest(site, [{"stage": "ergo score", "inputs": ["poses"]}]))
+    res = run_task({**t.to_dict(), "key": "k", "files": {}, "run_id": "r", "attempt": 1, "sitepose": "0.0.1"})
+    assert not res["ok"] and not res["retry"]
+    assert res["error"].startswith(f"the worker has sitepose {sitepose.__version__}, the batch 0.0.1")
+    assert not (site / "results").exists()
 
 
 def test_second_batch_on_a_root_refuses(site):

@@ -16,6 +16,7 @@ from batch_inputs import poses_files, sitepose_processes, wait_for
 from sitepose.batch.hashing import RECORD_SUFFIX
 from sitepose.batch.manifest import load_manifest
 from sitepose.batch.runner import run_batch
+from sitepose.batch.status import summarise
 from sitepose.batch.task import STAGING_PREFIX
 from sitepose.io.results import read_jsonl
 
@@ -70,6 +71,7 @@ def test_kill_9_then_rerun_completes_every_task_once(tmp_path):
     wait_for(lambda: _staging(job), 60)
     _kill(proc, tmp_path)
     _assert_no_partial_output(job)
+    assert summarise(tmp_path / "out")[1] == {"scores": {"pending": len(NAMES)}}
     # Kill 2: after a task has completed, while the next one runs.
     first = len(done_lines())
     proc = _start_batch(mpath)

@@ -10,6 +10,7 @@ import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from sitepose import __version__
 from sitepose.batch.engines import make_engine
 from sitepose.batch.hashing import is_complete
 from sitepose.batch.manifest import Manifest
@@ -111,7 +112,8 @@ def run_batch(manifest: Manifest, *, force: bool = False, workers: int = 2, ray:
                     log.write(row)
                     result.rows.append(row)
                 else:
-                    spec = {**t.to_dict(), "key": key, "files": prints, "run_id": run_id, "attempt": 0}
+                    spec = {**t.to_dict(), "key": key, "files": prints, "run_id": run_id, "attempt": 0,
+                            "sitepose": __version__}
                     todo.append((t, spec))
             emit("planned", None, {"total": len(tasks), "skipped": len(result.rows)})
             if todo:

@@ -71,6 +71,10 @@ def run_task(spec: dict, on_start=None) -> dict:
     ``on_start(pid, staging)`` is called once the child process runs (local engine only: for tests and tools).
     """
     t0 = time.perf_counter()
+    if spec.get("sitepose", __version__) != __version__:   # a cluster worker with another release
+        return {"ok": False, "retry": False, "duration_s": 0.0, "outputs": {}, "pid": None,
+                "error": f"the worker has sitepose {__version__}, the batch {spec['sitepose']}; install the same "
+                         f"release on every worker"}
     out_dir = Path(spec["out_dir"])
     out_dir.mkdir(parents=True, exist_ok=True)
     staging = out_dir / f"{STAGING_PREFIX}{spec['out_name']}-{uuid.uuid4().hex[:8]}"
