@@ -102,6 +102,11 @@ def _children_cpu_s() -> float:
     return ru.ru_utime + ru.ru_stime
 
 
+def _self_cpu_s() -> float:
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    return ru.ru_utime + ru.ru_stime
+
+
 def run_singles(tasks, ref_root: Path) -> dict[str, float]:
     """Each task's command as a user runs it, one after another: ``sitepose ARGS --out NAME`` from its folder."""
     exe = Path(sys.executable).with_name("sitepose")
@@ -195,7 +200,7 @@ def main() -> None:
                 data["out"] = f"out-{name}"
                 mp = tmp / f"manifest-{name}.yaml"
                 mp.write_text(yaml.safe_dump(data))
-                cpu0 = _children_cpu_s()
+                cpu0, self0 = _children_cpu_s(), _self_cpu_s()
                 res = run_batch(load_manifest(mp), workers=w, ray=None if engine == "local" else "auto")
                 work_s = res.wall_s - res.engine_start_s
                 durations = {r["task"]: r["duration_s"] for r in res.rows}
@@ -203,7 +208,13 @@ def main() -> None:
                 run = {"wall_s": round(res.wall_s, 2), "engine_start_s": round(res.engine_start_s, 2),
                        "tasks_per_min": round(len(tasks) / work_s * 60, 2), "done": res.count("done"),
                        "failed": res.failed, "identical_outputs": identical,
-                       "cpu_s_local_children": round(_children_cpu_s() - cpu0, 2)}
+                       "cpu_s_tasks": round(_children_cpu_s() - cpu0, 2),
+                       "cpu_s_driver": round(_self_cpu_s() - self0, 2)}
+                if w == 1 and engine == "local":
+                    # CPU seconds are what a loaded, shared machine does not blur: the batch's own cost per task.
+                    cpu_over = (run["cpu_s_tasks"] + run["cpu_s_driver"] - result["single_commands"]["cpu_s"])
+                    run["overhead_cpu_s_per_task"] = round(cpu_over / len(tasks), 3)
+                    run["overhead_cpu_pct"] = round(100 * cpu_over / result["single_commands"]["cpu_s"], 1)
                 if w == 1:
                     over = (work_s - seq_s) / len(tasks)
                     long = [(durations[t] - singles[t]) / singles[t] for t in singles if singles[t] >= 5.0]
@@ -222,7 +233,10 @@ def main() -> None:
                 result[f"speedup_2_over_1_{engine}"] = round(r2["tasks_per_min"] / r1["tasks_per_min"], 2)
     result["load_average_1min"] = {"start": round(load0[0], 2), "end": round(os.getloadavg()[0], 2)}
     result["note"] = ("Ray's start (a local runtime) is excluded from tasks_per_min and given as engine_start_s. "
-                      "overhead_per_task compares a 1-worker batch with the same commands run one after another.")
+                      "overhead_per_task compares a 1-worker batch with the same commands run one after another "
+                      "(wall clock; on a shared machine the load drifts between the runs); overhead_cpu compares "
+                      "their CPU seconds (the local engine's task processes and driver; Ray's workers are not "
+                      "children of this process, so Ray has wall-clock figures only).")
     write_json_atomic(args.out, result)
     print(json.dumps(result, indent=1))
 

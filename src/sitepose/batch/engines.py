@@ -10,8 +10,13 @@ import concurrent.futures as cf
 from typing import Protocol
 
 from sitepose.batch.task import run_task
+from sitepose.errors import SiteposeError
 
-__all__ = ["Engine", "LocalEngine", "RayEngine", "make_engine"]
+__all__ = ["Engine", "EngineError", "LocalEngine", "RayEngine", "make_engine"]
+
+
+class EngineError(SiteposeError):
+    """The engine cannot start (a Ray cluster that does not answer): the environment, exit code 1."""
 
 
 class Engine(Protocol):
@@ -92,10 +97,14 @@ class RayEngine:
         self._own = not ray.is_initialized()
         if self._own:
             kw = {"include_dashboard": False, "log_to_driver": False, "configure_logging": False}
-            if address is None:
-                ray.init(num_cpus=max(1, int(workers)), **kw)
-            else:
-                ray.init(address=address, **kw)
+            try:
+                if address is None:
+                    ray.init(num_cpus=max(1, int(workers)), **kw)
+                else:
+                    ray.init(address=address, **kw)
+            except Exception as exc:  # Ray raises ConnectionError, RuntimeError, ValueError, ... by cause
+                where = address or "a local runtime"
+                raise EngineError(f"--ray: cannot start Ray on {where}: {' '.join(str(exc).split())[:300]}") from None
         self.workers = int(ray.cluster_resources().get("CPU", workers))
         self._remote = ray.remote(num_cpus=1, max_retries=0)(run_task)
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, field_validator
 
 from sitepose.errors import InputError
 
@@ -42,7 +42,12 @@ class Manifest(_Strict):
     retries: int = Field(1, ge=0)
     timeout_s: float | None = Field(None, gt=0)
     jobs: list[Job] = Field(min_length=1)
-    path: Path | None = Field(None, exclude=True)
+    _path: Path | None = PrivateAttr(None)
+
+    @property
+    def path(self) -> Path | None:
+        """The manifest file (None for a manifest made from a dict without one)."""
+        return self._path
 
     @property
     def base(self) -> Path:
@@ -69,7 +74,7 @@ def manifest_from_dict(data, source: str = "manifest", path: Path | None = None)
     except ValidationError as exc:
         err = exc.errors()[0]
         raise InputError(f"{source}: {_where(err['loc']) or 'manifest'}: {err['msg']}") from None
-    m.path = path
+    m._path = path
     return m
 
 

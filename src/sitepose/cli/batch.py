@@ -63,6 +63,7 @@ def run(manifest: Path = typer.Argument(..., help="Manifest YAML: out (the outpu
                                                     "CPUs, or a cluster address (HOST:6379, ray://HOST:10001)."),
         quiet: bool = typer.Option(False, "--quiet", help="No progress display.")) -> None:
     """Run every task of MANIFEST whose output is missing or stale; exit 1 if any task failed."""
+    from sitepose.batch.engines import EngineError
     from sitepose.batch.manifest import load_manifest
     from sitepose.batch.runner import BatchLockedError, run_batch
 
@@ -74,7 +75,7 @@ def run(manifest: Path = typer.Argument(..., help="Manifest YAML: out (the outpu
             bar, on_event = _progress_events()
             with bar:
                 res = run_batch(m, force=force, workers=workers, ray=ray, on_event=on_event)
-    except BatchLockedError as exc:
+    except (BatchLockedError, EngineError) as exc:   # the environment, not the input: exit 1
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(1) from None
     typer.echo(f"{len(res.rows)} tasks: {res.count('done')} done, {res.count('skipped')} already complete, "
