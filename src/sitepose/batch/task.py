@@ -109,6 +109,7 @@ def run_task(spec: dict, on_start=None) -> dict:
         if not any(staging.iterdir()):
             result["error"] = "the command succeeded but wrote no output"
             return result
+        record_path(out_dir / spec["out_name"]).unlink(missing_ok=True)   # a kill mid-move: no record, a rerun
         sizes = _move_into_place(staging, out_dir)
         result["duration_s"] = round(time.perf_counter() - t0, 3)
         write_json_atomic(record_path(out_dir / spec["out_name"]), {
