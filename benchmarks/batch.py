@@ -29,6 +29,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import cv2
 import yaml
 
+import sitepose.cli.batch  # noqa: F401  (registers the sitepose commands with the batch)
 from sitepose import __version__
 from sitepose.batch.manifest import load_manifest
 from sitepose.batch.plan import plan_tasks

@@ -72,7 +72,7 @@ def sitepose_processes(needle: str) -> list[int]:
                 state = (d / "stat").read_text().split(") ")[-1][:1]
             except OSError:
                 continue
-            if needle in cmd and "sitepose.batch._entry" in cmd and state != "Z":
+            if needle in cmd and "sitepose.cli.batch" in cmd and state != "Z":
                 pids.append(int(d.name))
     return pids
 

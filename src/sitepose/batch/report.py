@@ -14,6 +14,9 @@ from sitepose.io.results import read_jsonl, write_text_atomic
 __all__ = ["headline", "write_report"]
 
 REBA_RISKS = ("negligible", "low", "medium", "high", "very high")
+_CSS = ("body{font-family:sans-serif;margin:2em;max-width:1200px}table{border-collapse:collapse;font-size:0.9em}"
+        "td,th{border:1px solid #ccc;padding:2px 6px;text-align:right}td:first-child{text-align:left}"
+        "section.fail h2{color:#b00}")
 
 
 def _mean(values) -> float | None:
@@ -90,7 +93,6 @@ def headline(stage: str, output: Path) -> dict:
 def write_report(root: Path, out: Path | None = None) -> tuple[Path, Path]:
     """Write ``report.html`` and ``report.csv`` (long form: job, stage, input, output, state, figure, value)."""
     from sitepose.batch.status import summarise
-    from sitepose.viz.report import Section, render_report
 
     root = Path(root)
     rows, counts = summarise(root)
@@ -120,10 +122,13 @@ def write_report(root: Path, out: Path | None = None) -> tuple[Path, Path]:
             body.append("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in cells) + "</tr>")
         c = counts[job]
         summary = ", ".join(f"{v} {k}" for k, v in c.items())
-        sections.append(Section(f"{job} ({jrows[0]['stage']})",
-                                f"<p>{html.escape(summary)}</p><table><tr>{head}</tr>{''.join(body)}</table>",
-                                ok=not c.get("failed")))
-    render_report(out, f"sitepose batch {root}", sections,
-                  "<p>Headline figures of every output of the batch, read from the outputs themselves.</p>")
+        cls = ' class="fail"' if c.get("failed") else ""
+        sections.append(f"<section{cls}><h2>{html.escape(job)} ({html.escape(jrows[0]['stage'])})</h2>"
+                        f"<p>{html.escape(summary)}</p><table><tr>{head}</tr>{''.join(body)}</table></section>")
+    title = html.escape(f"sitepose batch {root}")
+    write_text_atomic(out, f"<!doctype html><html><head><meta charset='utf-8'><title>{title}</title>"
+                           f"<style>{_CSS}</style></head><body><h1>{title}</h1><p>Headline figures of every "
+                           f"output of the batch, read from the outputs themselves.</p>{''.join(sections)}"
+                           f"</body></html>")
     csv_path = write_text_atomic(out.with_suffix(".csv"), buf.getvalue())
     return out, csv_path

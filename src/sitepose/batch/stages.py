@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["STAGES", "Stage", "get_stage"]
+__all__ = ["STAGES", "Stage", "click_command", "get_stage", "register_commands"]
 
 VIDEO_EXT = (".mp4", ".avi", ".mov", ".mkv", ".m4v", ".webm")
 CLOUD_EXT = (".ply", ".pcd", ".las", ".laz", ".npy", ".pcap", ".mcap", ".db3")
@@ -55,16 +55,22 @@ def get_stage(name: str) -> Stage:
     return STAGES[key]
 
 
+_LOOKUP: list = []
+
+
+def register_commands(lookup) -> None:
+    """Tell the batch how to find a stage's click command: ``lookup(words) -> command or None``.
+
+    The CLI layer (``sitepose.cli.batch``) registers the ``sitepose`` command tree when it is imported; the batch
+    package itself imports no CLI (it sits below it).
+    """
+    _LOOKUP[:] = [lookup]
+
+
 def click_command(stage: Stage):
     """The click command behind ``stage``, or None when this sitepose lacks it (e.g. ``safety`` not installed)."""
-    import typer
+    from sitepose.errors import InputError
 
-    from sitepose.cli.main import app
-
-    cmd = typer.main.get_command(app)
-    for word in stage.command:
-        sub = getattr(cmd, "commands", {}).get(word)
-        if sub is None:
-            return None
-        cmd = sub
-    return cmd
+    if not _LOOKUP:
+        raise InputError("the sitepose commands are not registered with the batch; import sitepose.cli.batch first")
+    return _LOOKUP[0](stage.command)

@@ -79,7 +79,7 @@ def run_task(spec: dict, on_start=None) -> dict:
     out_dir.mkdir(parents=True, exist_ok=True)
     staging = out_dir / f"{STAGING_PREFIX}{spec['out_name']}-{uuid.uuid4().hex[:8]}"
     staging.mkdir()
-    cmd = [sys.executable, "-m", "sitepose.batch._entry", *spec["args"], "--out", spec["out_name"]]
+    cmd = [sys.executable, "-m", "sitepose.cli.batch", *spec["args"], "--out", spec["out_name"]]
     env = {**os.environ, "SITEPOSE_BATCH_PARENT": str(os.getpid()), "COLUMNS": "100"}
     env.setdefault("OMP_NUM_THREADS", "1")
     result = {"ok": False, "error": None, "duration_s": None, "outputs": {}, "pid": None, "retry": True}

@@ -1,14 +1,38 @@
-"""``sitepose batch``: run a manifest of jobs (resumable, retried, local processes or Ray), its status and report."""
+"""``sitepose batch``: run a manifest of jobs (resumable, retried, local processes or Ray), its status and report.
+
+Run as ``python -m sitepose.cli.batch ARGS`` it is the whole ``sitepose`` command in a batch task's process, one
+that dies with its parent (Linux ``PR_SET_PDEATHSIG``): a killed batch or worker leaves no task running that could
+later move an output into place behind a rerun's back.
+"""
 
 from __future__ import annotations
 
+import os
+import signal
+import sys
 from pathlib import Path
 
 import typer
 
+from sitepose.batch.stages import register_commands
 from sitepose.cli._common import console, err_console, new_app
 
 app = new_app("sitepose batch")
+
+
+def _command_of(words: tuple[str, ...]):
+    """The click command ``sitepose WORDS``, or None where this sitepose lacks it."""
+    from sitepose.cli.main import app as root
+
+    cmd = typer.main.get_command(root)
+    for word in words:
+        cmd = getattr(cmd, "commands", {}).get(word)
+        if cmd is None:
+            return None
+    return cmd
+
+
+register_commands(_command_of)
 
 
 def _progress_events():
@@ -117,3 +141,24 @@ def report(root: Path = typer.Argument(..., help="The output root of a batch."),
 
     html, csv = write_report(root, out)
     typer.echo(f"report: {html} and {csv}")
+
+
+def _die_with_parent() -> None:
+    parent = os.environ.get("SITEPOSE_BATCH_PARENT")
+    if not parent or not sys.platform.startswith("linux"):
+        return
+    import ctypes
+
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    if os.getppid() != int(parent):  # the parent died before prctl took hold
+        os._exit(1)
+
+
+if __name__ == "__main__":
+    _die_with_parent()
+    from sitepose.cli.main import app as _sitepose
+
+    _sitepose(args=sys.argv[1:], prog_name="sitepose")
