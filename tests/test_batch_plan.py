@@ -68,6 +68,20 @@ def test_inputs_folders_globs_and_option_words(site):
     assert t.out_name == "b" and t.retries == 0     # ergo video writes a folder
 
 
+def test_name_or_file_options(site):
+    """`machine` is a preset name or a YAML: a file is resolved and hashed, a name passed as it is."""
+    (site / "machines").mkdir()
+    (site / "machines" / "big.yaml").write_text("name: big\n")
+    (site / "midsize-20t").write_text("a file that happens to share a preset's name")
+    (a,) = plan_tasks(_manifest(site, [{"stage": "scan process", "inputs": ["vids/a.mp4"],
+                                        "options": {"machine": "machines/big.yaml"}}]))
+    big = str((site / "machines" / "big.yaml").resolve())
+    assert a.args[-2:] == ("--machine", big) and a.option_files == (big,)
+    (b,) = plan_tasks(_manifest(site, [{"stage": "scan process", "inputs": ["vids/a.mp4"],
+                                        "options": {"machine": "midsize-20t"}}]))
+    assert b.args[-2:] == ("--machine", "midsize-20t") and b.option_files == ()
+
+
 @pytest.mark.parametrize(("jobs", "match"), [
     ([{"stage": "markers dance", "inputs": ["vids"]}], r"jobs\[0\]\.stage: unknown stage 'markers dance'"),
     ([{"stage": "markers track", "inputs": ["vids"], "options": {"rgi": "rig.yaml"}}],

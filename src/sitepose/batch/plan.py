@@ -99,7 +99,8 @@ def _option_args(cmd, options: dict[str, Any], base: Path, stage: Stage, where: 
                 raise InputError(f"{where}.{key}: expected a single value, got {v!r}")
             text = str(v).lower() if isinstance(v, bool) else str(v)
             cand = Path(text) if Path(text).is_absolute() else base / text
-            if _is_path(p) or (text and cand.exists()):
+            # A Path option, or a name-or-file option (machine: a preset or a YAML) given a file that exists.
+            if _is_path(p) or (text and ("/" in text or Path(text).suffix) and cand.is_file()):
                 if cand.exists():
                     files.append(str(cand.resolve()))
                 text = str(cand.resolve())
