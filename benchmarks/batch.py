@@ -189,11 +189,13 @@ def main() -> None:
         t0 = time.perf_counter()
         singles = run_singles(tasks, tmp / "ref")
         seq_s = time.perf_counter() - t0
+        seq_cpu_s = _children_cpu_s() - cpu0
         result = {"sitepose": __version__, "jobs": len(tasks), "cpus": os.cpu_count(),
                   "kinds": {name: sum(1 for t in tasks if t.job == name) for name, _, _ in KINDS},
-                  "single_commands": {"wall_s": round(seq_s, 2), "cpu_s": round(_children_cpu_s() - cpu0, 2),
+                  "single_commands": {"wall_s": round(seq_s, 2), "cpu_s": round(seq_cpu_s, 2),
                                       "per_task_mean_s": round(seq_s / len(tasks), 3)},
                   "runs": {}}
+        runs = []
         for engine in args.engines.split(","):
             for w in (1, 2):
                 name = f"{engine}-{w}"
@@ -211,31 +213,46 @@ def main() -> None:
                        "failed": res.failed, "identical_outputs": identical,
                        "cpu_s_tasks": round(_children_cpu_s() - cpu0, 2),
                        "cpu_s_driver": round(_self_cpu_s() - self0, 2)}
-                if w == 1 and engine == "local":
-                    # CPU seconds are what a loaded, shared machine does not blur: the batch's own cost per task.
-                    cpu_over = (run["cpu_s_tasks"] + run["cpu_s_driver"] - result["single_commands"]["cpu_s"])
-                    run["overhead_cpu_s_per_task"] = round(cpu_over / len(tasks), 3)
-                    run["overhead_cpu_pct"] = round(100 * cpu_over / result["single_commands"]["cpu_s"], 1)
-                if w == 1:
-                    over = (work_s - seq_s) / len(tasks)
-                    long = [(durations[t] - singles[t]) / singles[t] for t in singles if singles[t] >= 5.0]
-                    run["overhead_per_task_s"] = round(over, 3)
-                    run["overhead_per_task_pct"] = round(100 * over / (seq_s / len(tasks)), 1)
-                    run["tasks_5s_or_more"] = len(long)
-                    if long:
-                        run["overhead_5s_tasks_pct_median"] = round(100 * statistics.median(long), 1)
-                        run["overhead_5s_tasks_pct_max"] = round(100 * max(long), 1)
+                if engine != "local":   # Ray's workers are not this process's children: their CPU is not seen
+                    run.pop("cpu_s_tasks")
+                runs.append((name, engine, w, work_s, durations))
                 result["runs"][name] = run
                 print(name, run, flush=True)
                 shutil.rmtree(tmp / f"out-{name}", ignore_errors=True)
+        # The single commands once more, after the batches: the baseline is each task's faster of the two passes,
+        # so a load that drifts during the benchmark counts against the batch, never for it.
+        cpu0 = _children_cpu_s()
+        t0 = time.perf_counter()
+        again = run_singles(tasks, tmp / "ref2")
+        seq2_s, seq2_cpu_s = time.perf_counter() - t0, _children_cpu_s() - cpu0
+        result["single_commands_after"] = {"wall_s": round(seq2_s, 2), "cpu_s": round(seq2_cpu_s, 2)}
+        best = {k: min(singles[k], again[k]) for k in singles}
+        base_s, base_cpu_s = sum(best.values()), min(seq_cpu_s, seq2_cpu_s)
+        for name, engine, w, work_s, durations in runs:
+            run = result["runs"][name]
+            if w == 1 and engine == "local":
+                # CPU seconds are what a loaded, shared machine does not blur: the batch's own cost per task.
+                cpu_over = run["cpu_s_tasks"] + run["cpu_s_driver"] - base_cpu_s
+                run["overhead_cpu_s_per_task"] = round(cpu_over / len(tasks), 3)
+                run["overhead_cpu_pct"] = round(100 * cpu_over / base_cpu_s, 1)
+            if w == 1:
+                over = (work_s - base_s) / len(tasks)
+                long = [(durations[t] - best[t]) / best[t] for t in best if best[t] >= 5.0]
+                run["overhead_per_task_s"] = round(over, 3)
+                run["overhead_per_task_pct"] = round(100 * over / (base_s / len(tasks)), 1)
+                run["tasks_5s_or_more"] = len(long)
+                if long:
+                    run["overhead_5s_tasks_pct_median"] = round(100 * statistics.median(long), 1)
+                    run["overhead_5s_tasks_pct_max"] = round(100 * max(long), 1)
         for engine in args.engines.split(","):
             r1, r2 = result["runs"].get(f"{engine}-1"), result["runs"].get(f"{engine}-2")
             if r1 and r2:
                 result[f"speedup_2_over_1_{engine}"] = round(r2["tasks_per_min"] / r1["tasks_per_min"], 2)
     result["load_average_1min"] = {"start": round(load0[0], 2), "end": round(os.getloadavg()[0], 2)}
     result["note"] = ("Ray's start (a local runtime) is excluded from tasks_per_min and given as engine_start_s. "
-                      "overhead_per_task compares a 1-worker batch with the same commands run one after another "
-                      "(wall clock; on a shared machine the load drifts between the runs); overhead_cpu compares "
+                      "overhead_per_task compares a 1-worker batch with the same commands run one after another, "
+                      "before and after the batches, each task's faster pass (wall clock; on a shared machine the "
+                      "load drifts between the runs); overhead_cpu compares "
                       "their CPU seconds (the local engine's task processes and driver; Ray's workers are not "
                       "children of this process, so Ray has wall-clock figures only).")
     write_json_atomic(args.out, result)
