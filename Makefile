@@ -7,7 +7,7 @@ STAMP := $(VENV)/.sitepose-installed
 APT_PKGS := libusb-1.0-0 libegl1 libgl1 libglib2.0-0 libgles2 libegl-mesa0 libgl1-mesa-dri chromium
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 JOBS ?= 2
-EXTRAS := all,dev
+EXTRAS := all,ray,dev
 
 .PHONY: demo test lint fuzz bench constraints clean
 
