@@ -17,10 +17,10 @@ def test_machine_file_loads(tmp_path):
 
 
 @pytest.mark.parametrize(("text", "message"), [
-    ("name: a\nboom_m: -2\nstick_m: 1\nbucket_m: 1\n", "key 'boom_m': Input should be greater than 0"),
-    ("name: a\nboom_m: 2\nstick_m: 1\n", "key 'bucket_m': Field required"),
-    ("name: a\nboom_m: 2\nstick_m: 1\nbucket_m: 1\nbom_m: 3\n", "key 'bom_m': Extra inputs are not permitted"),
-    ("name: a\nboom_m: 2\nstick_m: 1\nbucket_m: 1\nlimits_deg: {boom: [60, -30]}\n", "key 'limits_deg.boom'"),
+    ("name: a\nboom_m: -2\nstick_m: 1\nbucket_m: 1\n", "boom_m: Input should be greater than 0"),
+    ("name: a\nboom_m: 2\nstick_m: 1\n", "bucket_m: Field required"),
+    ("name: a\nboom_m: 2\nstick_m: 1\nbucket_m: 1\nbom_m: 3\n", "bom_m: Extra inputs are not permitted"),
+    ("name: a\nboom_m: 2\nstick_m: 1\nbucket_m: 1\nlimits_deg: {boom: [60, -30]}\n", "limits_deg.boom"),
     ("name: [a\n", "not valid YAML"),
     ("- 1\n- 2\n", "expected a mapping"),
 ])

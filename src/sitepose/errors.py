@@ -1,12 +1,24 @@
-"""The exceptions sitepose raises. The CLI turns each into one line on stderr and exit code 2."""
+"""The exceptions sitepose raises. The CLI turns each into one line on stderr and its ``exit_code``.
+
+Exit codes (docs/cli.md): 0 done, 1 the environment failed (an output that cannot be written, a lock held by
+another run, a killed worker), 2 bad input (a missing or malformed file, a value out of range, a bad option).
+"""
 
 
 class SiteposeError(Exception):
     """Base of every error sitepose raises on purpose."""
 
+    exit_code = 2
+
 
 class InputError(SiteposeError, ValueError):
     """Bad input: a file that cannot be read, a parameter outside its rule, a malformed config."""
+
+
+class OutputError(SiteposeError, OSError):
+    """An output that cannot be written: read-only, disk full, no permission, locked by another run (exit 1)."""
+
+    exit_code = 1
 
 
 class EstimationError(SiteposeError):

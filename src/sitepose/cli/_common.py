@@ -1,6 +1,20 @@
-"""Shared CLI pieces: the error-to-one-line group, the console and a progress bar."""
+"""Shared CLI pieces: the error-to-one-line group, the shared options, the console and a progress bar.
+
+Every command of a group made by :func:`new_app` gets, without an edit of its own:
+
+- ``--quiet/-q`` (no progress bars, no ``info`` lines) and ``--verbose/-v`` (more detail; on an internal error
+  the traceback), read through :func:`verbosity`;
+- one ``error: <file>: <key>: <what is wrong>`` line on stderr for every failure, never a traceback: sitepose's
+  own errors with their ``exit_code`` (2 bad input, 1 an output that cannot be written), any other ``OSError`` at
+  write time with 1, a bad option or choice with 2 (one wording: ``error: --opt: 'x' is not one of 'a', 'b'``).
+"""
 
 from __future__ import annotations
+
+import errno
+import os
+import sys
+import traceback
 
 import typer
 from rich.console import Console
@@ -8,46 +22,207 @@ from rich.progress import (
     BarColumn,
     MofNCompleteColumn,
     Progress,
+    ProgressColumn,
+    TaskProgressColumn,
     TextColumn,
     TimeElapsedColumn,
     TimeRemainingColumn,
 )
+from rich.text import Text
 from typer import _click as click
+from typer._click import exceptions as _ce
+from typer.exceptions import Abort as _Abort
+from typer.exceptions import Exit as _Exit
 from typer.core import TyperGroup
+from typer.main import get_command as _get_command
 
-from sitepose.errors import SiteposeError
+from sitepose.errors import InputError, SiteposeError
 
-__all__ = ["SiteposeGroup", "console", "err_console", "fail", "new_app", "progress"]
+__all__ = ["SiteposeGroup", "check_choice", "console", "err_console", "fail", "info", "new_app", "progress",
+           "verbosity"]
 
 console = Console()
 err_console = Console(stderr=True)
 
+_STATE = {"verbosity": 0}
 
-def fail(message: str) -> typer.Exit:
-    """Print ``error: message`` as one line on stderr and return the exit (code 2) to raise."""
-    typer.echo(f"error: {' '.join(str(message).split())}", err=True)
-    return typer.Exit(2)
+
+def verbosity() -> int:
+    """-1 with ``--quiet``, 0 normally, 1 with ``--verbose``."""
+    return _STATE["verbosity"]
+
+
+def info(message: str) -> None:
+    """An information line on stderr, silenced by ``--quiet``."""
+    if _STATE["verbosity"] >= 0:
+        typer.echo(message, err=True)
+
+
+def _one_line(message: str) -> str:
+    return " ".join(str(message).split())
+
+
+def fail(message: str, code: int = 2) -> typer.Exit:
+    """Print ``error: message`` as one line on stderr and return the exit (code 2 unless told) to raise."""
+    typer.echo(f"error: {_one_line(message)}", err=True)
+    return typer.Exit(code)
+
+
+def check_choice(option: str, value: str, choices) -> str:
+    """``value`` if it is one of ``choices``, else InputError in the one wording every command uses."""
+    choices = list(choices)
+    if value not in choices:
+        raise InputError(f"{option}: {value!r} is not one of {', '.join(repr(c) for c in choices)}")
+    return value
+
+
+def _set_quiet(value: bool) -> None:
+    if value:
+        _STATE["verbosity"] = -1
+
+
+def _set_verbose(value: bool) -> None:
+    if value and _STATE["verbosity"] >= 0:
+        _STATE["verbosity"] = 1
+
+
+def _shared_source(
+    quiet: bool = typer.Option(False, "--quiet", "-q", callback=_set_quiet, expose_value=False,
+                               help="No progress bars or information lines; errors and results only."),
+    verbose: bool = typer.Option(False, "--verbose", "-v", callback=_set_verbose, expose_value=False,
+                                 help="More detail (and the traceback of an internal error)."),
+) -> None:
+    """Carrier of the shared options (its click parameters are copied into every command)."""
+
+
+def _shared_options() -> list:
+    t = typer.Typer()
+    t.command()(_shared_source)
+    return list(_get_command(t).params)
+
+
+def _inject(cmd: click.Command) -> None:
+    names = {o for p in cmd.params for o in getattr(p, "opts", [])}
+    if "--quiet" in names or "-q" in names or "--verbose" in names or "-v" in names:
+        return
+    cmd.params.extend(_shared_options())
+
+
+def _param_hint(exc: _ce.UsageError, ctx) -> str:
+    opt = getattr(exc, "option_name", None)
+    if opt:
+        return opt
+    param = getattr(exc, "param", None)
+    if param is not None:
+        opts = getattr(param, "opts", None) or []
+        if getattr(param, "param_type_name", "") == "option" and opts:
+            return max(opts, key=len)
+        return str(param.name or "argument").upper()
+    hint = getattr(exc, "param_hint", None)
+    if isinstance(hint, str) and hint:
+        return hint.strip("'\"")
+    return ctx.command_path if ctx is not None else "sitepose"
+
+
+def _usage_message(exc: _ce.UsageError) -> str:
+    msg = str(exc.message if hasattr(exc, "message") else exc)
+    if type(exc).__name__ == "NoSuchOption":
+        poss = getattr(exc, "possibilities", None)
+        return "no such option" + (f" (did you mean {', '.join(sorted(poss))}?)" if poss else "")
+    if type(exc).__name__ == "MissingParameter":
+        return "missing (required)"
+    return msg[:1].lower() + msg[1:] if msg[:2] != msg[:2].upper() else msg
 
 
 class SiteposeGroup(TyperGroup):
-    """A command group that turns sitepose's own errors (and unreadable files) into one line and exit 2."""
+    """A command group that turns every failure into one ``error:`` line and adds the shared options."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        for cmd in self.commands.values():
+            if not isinstance(cmd, TyperGroup):
+                _inject(cmd)
+
+    def add_command(self, cmd: click.Command, name: str | None = None) -> None:
+        if not isinstance(cmd, TyperGroup):
+            _inject(cmd)
+        super().add_command(cmd, name)
 
     def invoke(self, ctx: click.Context):
+        if ctx.parent is None:
+            _STATE["verbosity"] = 0
         try:
             return super().invoke(ctx)
+        except (_Exit, _Abort, KeyboardInterrupt):
+            raise
+        except _ce.UsageError as exc:
+            if type(exc).__name__ == "NoArgsIsHelpError":
+                raise
+            sub = exc.ctx or ctx
+            raise fail(f"{_param_hint(exc, sub)}: {_usage_message(exc)} (see '{sub.command_path} --help')",
+                       2) from None
         except SiteposeError as exc:
-            raise fail(str(exc)) from None
-        except (FileNotFoundError, IsADirectoryError, PermissionError) as exc:
-            raise fail(f"{exc.filename or ''}: {exc.strerror or exc}") from None
+            raise fail(str(exc), getattr(exc, "exit_code", 2)) from None
+        except (FileNotFoundError, IsADirectoryError, NotADirectoryError) as exc:
+            raise fail(f"{exc.filename or ''}: {exc.strerror or exc}", 2) from None
+        except OSError as exc:
+            if exc.errno == errno.EPIPE:  # `| head`: the reader left; nothing to say
+                _silence_stdout()
+                raise typer.Exit(1) from None
+            where = f"{exc.filename}: " if exc.filename else ""
+            raise fail(f"{where}{exc.strerror or exc}", 1) from None
+        except _ce.ClickException:
+            raise
+        except Exception as exc:  # a bug: still one line, the traceback only with --verbose
+            if _STATE["verbosity"] > 0:
+                traceback.print_exc()
+            name = ctx.invoked_subcommand or ctx.command_path
+            raise fail(f"{name}: internal error (a bug, please report it with the command line): "
+                       f"{type(exc).__name__}: {exc}", 1) from None
+
+
+def _silence_stdout() -> None:
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError, AttributeError):
+        pass
 
 
 def new_app(help_text: str) -> typer.Typer:
-    """A typer app with sitepose's error handling and no pretty tracebacks."""
+    """A typer app with sitepose's error handling, the shared options and no pretty tracebacks."""
     return typer.Typer(help=help_text, cls=SiteposeGroup, no_args_is_help=True, pretty_exceptions_enable=False,
                        add_completion=False)
 
 
+class _RateColumn(ProgressColumn):
+    """Items per second (or seconds per item when slow)."""
+
+    def render(self, task) -> Text:
+        speed = task.finished_speed or task.speed
+        if not speed:
+            return Text("-- /s", style="progress.data.speed")
+        return Text(f"{speed:.1f} /s" if speed >= 1 else f"{1 / speed:.1f} s each", style="progress.data.speed")
+
+
+class _CountColumn(ProgressColumn):
+    """``done/total``, or ``done`` when the total is unknown (no ``40/?``)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._mofn = MofNCompleteColumn()
+
+    def render(self, task) -> Text:
+        if task.total is None:
+            return Text(f"{int(task.completed)}", style="progress.download")
+        return self._mofn.render(task)
+
+
 def progress(transient: bool = False) -> Progress:
-    """The rich progress bar used for long work (to stderr)."""
-    return Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                    TimeRemainingColumn(), console=err_console, transient=transient)
+    """The progress bar for long work (on stderr): count of a total where known, percent, rate, elapsed, ETA.
+
+    Silent under ``--quiet``; pass ``total=`` to ``add_task`` whenever the amount of work is known.
+    """
+    return Progress(TextColumn("[bold]{task.description}"), BarColumn(), _CountColumn(), TaskProgressColumn(),
+                    _RateColumn(), TimeElapsedColumn(), TextColumn("eta"), TimeRemainingColumn(),
+                    console=err_console, transient=transient, disable=_STATE["verbosity"] < 0)
