@@ -38,7 +38,7 @@ from typer.main import get_command as _get_command
 
 from sitepose.errors import InputError, SiteposeError
 
-__all__ = ["SiteposeGroup", "check_choice", "console", "err_console", "fail", "info", "new_app", "progress",
+__all__ = ["SiteposeGroup", "check_choice", "check_range", "console", "err_console", "fail", "info", "new_app", "progress",
            "verbosity"]
 
 console = Console()
@@ -73,6 +73,25 @@ def check_choice(option: str, value: str, choices) -> str:
     choices = list(choices)
     if value not in choices:
         raise InputError(f"{option}: {value!r} is not one of {', '.join(repr(c) for c in choices)}")
+    return value
+
+
+def check_range(option: str, value: float, lo: float | None = None, hi: float | None = None, *,
+                lo_open: bool = False) -> float:
+    """``value`` if finite and within [lo, hi] (``(lo, hi]`` with ``lo_open``), else InputError naming the option."""
+    import math
+
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"{option}: must be a number, got {value!r}") from None
+    if not math.isfinite(v):
+        raise InputError(f"{option}: must be a finite number, got {value}")
+    below = lo is not None and (v <= lo if lo_open else v < lo)
+    if below or (hi is not None and v > hi):
+        lo_txt = "" if lo is None else f"{'>' if lo_open else '>='} {lo:g}"
+        hi_txt = "" if hi is None else f"<= {hi:g}"
+        raise InputError(f"{option}: must be {' and '.join(t for t in (lo_txt, hi_txt) if t)}, got {value}")
     return value
 
 

@@ -28,7 +28,12 @@ STAGES = (
 
 def run_demo(out: Path, seed: int = 0, stages=STAGES) -> tuple[Path, list[Section]]:
     """Run the stages, write ``out/index.html`` and ``out/summary.json``; a failed stage is shown, not hidden."""
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        from sitepose.errors import OutputError
+
+        raise OutputError(f"{out}: cannot create the report folder: {exc.strerror or exc}") from None
     sections, summary = [], {}
     with progress() as bar:
         task = bar.add_task("demo", total=len(stages))
@@ -54,6 +59,11 @@ def run_demo(out: Path, seed: int = 0, stages=STAGES) -> tuple[Path, list[Sectio
 def demo(out: Path = typer.Option(Path("out/demo"), "--out", help="Folder for index.html and figures."),
          seed: int = typer.Option(0, help="Seed of every synthetic scene.")) -> None:
     """Run every stage on built-in synthetic data and write OUT/index.html."""
+    from sitepose.cli._common import check_range
+    from sitepose.io.results import check_output_dir
+
+    check_range("--seed", seed, 0, 2**63 - 1)
+    check_output_dir(out, "report folder")
     index, sections = run_demo(out, seed)
     typer.echo(f"report: {index}")
     if not all(s.ok for s in sections):

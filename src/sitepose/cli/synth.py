@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 
 from sitepose.cli import synth_scan
-from sitepose.cli._common import new_app, progress
+from sitepose.cli._common import check_choice, check_range, new_app, progress
 
 app = new_app("sitepose synth")
 
@@ -38,30 +38,54 @@ def images(
                                   "around it anywhere (the earlier rule; most fall outside the image)."),
     jobs: int = typer.Option(0, "--jobs", help="Worker processes (0: one per CPU core)."),
 ) -> None:
-    """Render excavator images with exact 2D/3D keypoints and write COCO keypoint annotations."""
+    """Render excavator images with exact 2D/3D keypoints and write COCO keypoint annotations.
+
+    Each image's annotations are appended to OUT/annotations.partial.jsonl as it is written, so a killed run
+    keeps what it did; OUT/annotations.json is written whole at the end and the partial file removed.
+    """
+    from sitepose.io.results import JsonlWriter, check_output_dir
     from sitepose.synthetic.images import HARD_CASES, SynthOptions, parse_range, parse_size, write_dataset
 
+    check_range("--n", n, 1, 10_000_000)
+    check_choice("--style", style, ("site", "lab"))
+    check_choice("--format", image_format, ("png", "jpg"))
+    check_choice("--placement", placement, ("beside", "around"))
+    check_range("--hard-prob", hard_prob, 0, 1)
+    check_range("--hfov", hfov, 0, 170)
+    check_range("--workers-max", workers_max, 0, 50)
+    check_range("--gripper", gripper, 0, 1)
+    check_range("--shadows", shadows, 0, 1)
+    check_range("--sequence", sequence, 0, 100_000)
+    check_range("--jobs", jobs, 0, 256)
     w, h = parse_size(size)
     hard_cases = HARD_CASES if hard == "all" else () if hard == "none" else tuple(
         s.strip() for s in hard.split(",") if s.strip())
     opts = SynthOptions(
         style=style, width_px=w, height_px=h, machines=parse_range(machines, "machines", integer=True),
-        distance_m=parse_range(distance, "distance") if distance else None,
-        height_m=parse_range(height, "height") if height else None,
+        distance_m=_finite_range(parse_range(distance, "distance"), "--distance") if distance else None,
+        height_m=_finite_range(parse_range(height, "height"), "--height") if height else None,
         presets=tuple(preset) or None, hard=hard_cases, hard_prob=hard_prob,
         fixed_hfov_deg=hfov or None, workers_max=workers_max, gripper_prob=gripper, shadow_prob=shadows,
         sequence_frames=sequence,
         image_format=image_format, placement=placement,
     )
-    if n < 1:
-        from sitepose.errors import InputError
-
-        raise InputError(f"--n: must be >= 1, got {n}")
-    with progress() as bar:
+    check_output_dir(out)
+    out.mkdir(parents=True, exist_ok=True)
+    partial = out / "annotations.partial.jsonl"
+    with JsonlWriter(partial, fsync=False) as log, progress() as bar:
         task = bar.add_task("rendering", total=n)
         path = write_dataset(out, n, opts, seed=seed, workers=jobs,
-                             on_progress=lambda k: bar.update(task, completed=k))
+                             on_progress=lambda k: bar.update(task, completed=k),
+                             on_result=lambda i, rec, anns: log.write({"index": i, "image": rec,
+                                                                       "annotations": anns}))
+    partial.unlink(missing_ok=True)
     typer.echo(f"wrote {n} images and {path}")
+
+
+def _finite_range(r: tuple[float, float], option: str) -> tuple[float, float]:
+    for v in r:
+        check_range(option, v, 0, 10_000)
+    return r
 
 
 app.command("scan")(synth_scan.scan)

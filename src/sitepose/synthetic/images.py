@@ -653,6 +653,13 @@ def _init_worker(opts: SynthOptions, seed: int, out: str) -> None:
     _WORKER.update(opts=opts, seed=seed, out=Path(out), renderer=SceneRenderer(opts.width_px, opts.height_px))
 
 
+def _init_pool_worker(opts: SynthOptions, seed: int, out: str) -> None:
+    from sitepose.io.workers import exit_with_parent
+
+    exit_with_parent()  # a killed parent leaves no worker behind
+    _init_worker(opts, seed, out)
+
+
 def _work(index: int) -> tuple[int, dict, list[dict]]:
     opts, out = _WORKER["opts"], _WORKER["out"]
     image, record, anns, _, _ = generate_image(index, _WORKER["seed"], opts, _WORKER["renderer"])
@@ -679,11 +686,12 @@ def coco_dataset(records: list[dict], anns_per_image: list[list[dict]], opts: Sy
 
 
 def write_dataset(out: str | Path, n: int, opts: SynthOptions, seed: int = 0, workers: int = 0,
-                  on_progress=None) -> Path:
+                  on_progress=None, on_result=None) -> Path:
     """Render ``n`` images into ``out/images`` and write ``out/annotations.json``; returns the JSON path.
 
     ``workers`` processes (0: one per CPU core) each keep their own renderer; ``on_progress(k)`` is called after
-    each image with the number done. Workers are spawned, so a script that calls this with ``workers != 1`` must
+    each image with the number done, ``on_result(index, record, anns)`` with each image's annotations as it is
+    written (so a caller can keep them incrementally). Workers are spawned, so a script that calls this with ``workers != 1`` must
     do so under ``if __name__ == "__main__":``.
     """
     if n < 1:
@@ -701,6 +709,8 @@ def write_dataset(out: str | Path, n: int, opts: SynthOptions, seed: int = 0, wo
             for i in range(n):
                 idx, rec, anns = _work(i)
                 results[idx] = (rec, anns)
+                if on_result:
+                    on_result(idx, rec, anns)
                 if on_progress:
                     on_progress(len(results))
         finally:
@@ -713,7 +723,7 @@ def write_dataset(out: str | Path, n: int, opts: SynthOptions, seed: int = 0, wo
         for k in _ONE_THREAD:
             os.environ.setdefault(k, "1")
         try:
-            pool = ctx.Pool(workers, initializer=_init_worker, initargs=(opts, seed, str(out)))
+            pool = ctx.Pool(workers, initializer=_init_pool_worker, initargs=(opts, seed, str(out)))
         finally:
             for k, v in saved.items():
                 if v is None:
@@ -723,6 +733,8 @@ def write_dataset(out: str | Path, n: int, opts: SynthOptions, seed: int = 0, wo
         with pool:
             for idx, rec, anns in pool.imap_unordered(_work, range(n), chunksize=2):
                 results[idx] = (rec, anns)
+                if on_result:
+                    on_result(idx, rec, anns)
                 if on_progress:
                     on_progress(len(results))
     order = sorted(results)
