@@ -190,7 +190,7 @@ def test_cli_images_writes_dataset_and_reports_bad_input(tmp_path):
     assert res.exit_code == 2 and "--n" in res.output
     (tmp_path / "file").write_text("x")
     res = runner.invoke(app, ["synth", "images", "--n", "1", "--out", str(tmp_path / "file")])
-    assert res.exit_code == 2 and "must be a folder" in res.output
+    assert res.exit_code == 1 and "expected a folder" in res.output  # an output that cannot be written: exit 1
 
 
 def test_hard_cases_recorded_match_the_effects_applied(dataset):

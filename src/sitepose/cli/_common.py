@@ -4,6 +4,8 @@ Every command of a group made by :func:`new_app` gets, without an edit of its ow
 
 - ``--quiet/-q`` (no progress bars, no ``info`` lines) and ``--verbose/-v`` (more detail; on an internal error
   the traceback), read through :func:`verbosity`;
+- a check, before the command runs, of every output it names (``--out``, ``--overlay``, ``--ply-dir``,
+  ``--snapshot``, ``--record``): no file in the way, a writable folder, not read-only (exit 1 otherwise);
 - one ``error: <file>: <key>: <what is wrong>`` line on stderr for every failure, never a traceback: sitepose's
   own errors with their ``exit_code`` (2 bad input, 1 an output that cannot be written), any other ``OSError`` at
   write time with 1, a bad option or choice with 2 (one wording: ``error: --opt: 'x' is not one of 'a', 'b'``).
@@ -12,9 +14,11 @@ Every command of a group made by :func:`new_app` gets, without an edit of its ow
 from __future__ import annotations
 
 import errno
+import functools
 import os
 import sys
 import traceback
+from pathlib import Path, PurePath
 
 import typer
 from rich.console import Console
@@ -120,11 +124,30 @@ def _shared_options() -> list:
     return list(_get_command(t).params)
 
 
-def _inject(cmd: click.Command) -> None:
+#: Parameters that name an output (a file or a folder): checked before the command starts.
+OUTPUT_PARAMS = frozenset({"out", "overlay", "ply_dir", "snapshot", "record", "report", "csv"})
+
+
+def _check_outputs(callback):
+    @functools.wraps(callback)
+    def checked(*args, **kwargs):
+        from sitepose.io.results import check_output_parent
+
+        for name, value in kwargs.items():
+            if name in OUTPUT_PARAMS and isinstance(value, (Path, PurePath)):
+                check_output_parent(value, f"--{name.replace('_', '-')} output")
+        return callback(*args, **kwargs)
+
+    checked.__sitepose_checked__ = True
+    return checked
+
+
+def _inject(cmd) -> None:
     names = {o for p in cmd.params for o in getattr(p, "opts", [])}
-    if "--quiet" in names or "-q" in names or "--verbose" in names or "-v" in names:
-        return
-    cmd.params.extend(_shared_options())
+    if not names & {"--quiet", "-q", "--verbose", "-v"}:
+        cmd.params.extend(_shared_options())
+    if cmd.callback is not None and not getattr(cmd.callback, "__sitepose_checked__", False):
+        cmd.callback = _check_outputs(cmd.callback)
 
 
 def _param_hint(exc: _ce.UsageError, ctx) -> str:

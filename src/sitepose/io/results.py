@@ -19,7 +19,7 @@ from pathlib import Path
 from sitepose.core.poses import jsonable
 from sitepose.errors import OutputError
 
-__all__ = ["JsonlWriter", "check_output_dir", "check_output_path", "read_jsonl", "write_bytes_atomic",
+__all__ = ["JsonlWriter", "check_output_dir", "check_output_parent", "check_output_path", "read_jsonl", "write_bytes_atomic",
            "write_json_atomic", "write_text_atomic"]
 
 STDOUT = "-"
@@ -55,6 +55,18 @@ def _check_parent(path: Path, shown: str) -> None:
             raise OutputError(f"{shown}: cannot write: {anc} is on a read-only file system")
     except (AttributeError, OSError):
         pass
+
+
+def check_output_parent(path: str | Path | None, what: str = "output") -> Path | None:
+    """The part of the output check that holds for a file and a folder alike: no file in the way of the parent
+    folders, the nearest existing one writable and not read-only, ``path`` itself writable if it exists."""
+    if path is None or str(path) == STDOUT:
+        return None if path is None else Path(STDOUT)
+    path = Path(path)
+    if path.exists() and not os.access(path, os.W_OK):
+        raise OutputError(f"{path}: cannot write the {what}: not writable")
+    _check_parent(path, str(path))
+    return path
 
 
 def check_output_path(path: str | Path | None, what: str = "output") -> Path | None:
