@@ -35,15 +35,15 @@ from rich.progress import (
 from rich.text import Text
 from typer import _click as click
 from typer._click import exceptions as _ce
+from typer.core import TyperGroup
 from typer.exceptions import Abort as _Abort
 from typer.exceptions import Exit as _Exit
-from typer.core import TyperGroup
 from typer.main import get_command as _get_command
 
 from sitepose.errors import InputError, SiteposeError
 
-__all__ = ["SiteposeGroup", "check_choice", "check_range", "console", "err_console", "fail", "info", "new_app", "progress",
-           "verbosity"]
+__all__ = ["SiteposeGroup", "check_choice", "check_range", "console", "err_console", "fail", "info", "new_app",
+           "progress", "verbosity"]
 
 console = Console()
 err_console = Console(stderr=True)

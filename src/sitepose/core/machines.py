@@ -6,11 +6,11 @@ module pulls in neither YAML nor pydantic.
 
 from __future__ import annotations
 
-__all__ = ["MachineSpec", "load_machine", "machine_from_spec", "preset_names"]
+_MOVED = ("MachineSpec", "load_machine", "machine_from_spec", "preset_names")
 
 
 def __getattr__(name: str):
-    if name in __all__:
+    if name in _MOVED:
         from sitepose.io import machines
 
         return getattr(machines, name)

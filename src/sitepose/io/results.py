@@ -19,8 +19,8 @@ from pathlib import Path
 from sitepose.core.poses import jsonable
 from sitepose.errors import OutputError
 
-__all__ = ["JsonlWriter", "check_output_dir", "check_output_parent", "check_output_path", "read_jsonl", "write_bytes_atomic",
-           "write_json_atomic", "write_text_atomic"]
+__all__ = ["JsonlWriter", "check_output_dir", "check_output_parent", "check_output_path", "read_jsonl",
+           "write_bytes_atomic", "write_json_atomic", "write_text_atomic"]
 
 STDOUT = "-"
 
@@ -51,10 +51,18 @@ def _check_parent(path: Path, shown: str) -> None:
         raise OutputError(f"{shown}: cannot write: folder {anc} is not writable")
     try:
         st = os.statvfs(anc)
-        if st.f_flag & os.ST_RDONLY:
-            raise OutputError(f"{shown}: cannot write: {anc} is on a read-only file system")
     except (AttributeError, OSError):
-        pass
+        st = None
+    if st is not None and st.f_flag & os.ST_RDONLY:
+        raise OutputError(f"{shown}: cannot write: {anc} is on a read-only file system")
+    # Permission bits do not bind root, and some file systems refuse new files whatever the bits say (/proc,
+    # sysfs, a full quota): try, with a probe file removed at once.
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".sitepose-probe-", dir=anc)
+    except OSError as exc:
+        raise OutputError(f"{shown}: cannot write in {anc}: {_why(exc)}") from None
+    os.close(fd)
+    os.unlink(probe)
 
 
 def check_output_parent(path: str | Path | None, what: str = "output") -> Path | None:
@@ -156,6 +164,7 @@ class JsonlWriter:
     def __init__(self, path: str | Path, *, append: bool = False, fsync: bool = True) -> None:
         self.count = 0
         self._fsync = fsync
+        self._failed = False
         if str(path) == STDOUT:
             self.path = Path(STDOUT)
             self._fh = sys.stdout
@@ -200,6 +209,7 @@ class JsonlWriter:
             if self._fsync:
                 os.fsync(self._fh.fileno())
         except OSError as exc:
+            self._failed = True
             raise OutputError(f"{self.path}: cannot write record {self.count + 1}: {_why(exc)} "
                               f"({self.count} records written before it are intact)") from None
         self.count += 1
@@ -216,6 +226,8 @@ class JsonlWriter:
             try:
                 self._fh.close()
             except OSError as exc:
+                if self._failed:  # already reported by write(); the unwritten buffer is dropped
+                    return
                 raise OutputError(f"{self.path}: cannot write: {_why(exc)}") from None
 
     def __enter__(self) -> JsonlWriter:

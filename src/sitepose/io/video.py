@@ -277,8 +277,18 @@ class VideoSource:
             return Frame(first, float(t), None, f"frames{first}-{index - 1}",
                          f"frames {first}-{index - 1} lost: {reason}", "stream", (first, index - 1))
 
+        tainted = False  # after lost data, frames up to the next key frame are built on it: lost too
+
         def emit(vf):
-            nonlocal index
+            nonlocal index, tainted
+            if vf.key_frame and not getattr(vf, "is_corrupt", False):
+                tainted = False
+            if getattr(vf, "is_corrupt", False) or tainted:
+                tainted = True
+                if vf.pts is not None:
+                    pending[vf.pts] = pending.get(vf.pts) or ("built on lost data (frames up to the next key "
+                                                              "frame decode with errors)")
+                return None
             try:
                 img = vf.to_ndarray(format="bgr24")
             except (av.error.FFmpegError, ValueError) as exc:
@@ -314,6 +324,7 @@ class VideoSource:
                     key = pkt.pts if pkt.pts is not None else (max(pending) + 1 if pending else index)
                     frames, err = self._decode(pkt)
                     pending[key] = f"undecodable data: {err}" if err else pending.get(key, "")
+                    tainted = tainted or bool(err)
                 for vf in frames:
                     gap = flush_lost_before(vf.pts) if vf.pts is not None else None
                     if gap is not None:

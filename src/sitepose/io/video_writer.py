@@ -41,7 +41,7 @@ class VideoWriter:
         self._stream = None
         self.count = 0
 
-    def isOpened(self) -> bool:  # noqa: N802 - OpenCV's name
+    def isOpened(self) -> bool:  # OpenCV's name
         return True
 
     def _open(self, w: int, h: int) -> None:
