@@ -119,7 +119,7 @@ def _shared_source(
 
 
 def _shared_options() -> list:
-    t = typer.Typer()
+    t = typer.Typer(add_completion=False)
     t.command()(_shared_source)
     return list(_get_command(t).params)
 

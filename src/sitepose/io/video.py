@@ -345,7 +345,8 @@ class VideoSource:
             gap = flush_lost_before(None)
             if gap is not None:
                 if not yielded_any:
-                    raise InputError(f"{spec}: no frame of the video could be decoded ({gap.error.split(' lost: ')[-1]})")
+                    why = gap.error.split(" lost: ")[-1]
+                    raise InputError(f"{spec}: no frame of the video could be decoded ({why})")
                 yield gap
             elif not yielded_any:
                 raise InputError(f"{spec}: video holds no frames (empty or corrupt)")
