@@ -35,3 +35,94 @@ def test_bad_machine_yaml_one_line_exit_2(tmp_path):
         lines = [line for line in r.output.splitlines() if line.strip()]
         assert len(lines) == 1 and lines[0].startswith("error: ") and target in lines[0]
         assert "Traceback" not in r.output
+
+
+def _commands():
+    from typer.main import get_command
+
+    out = {}
+
+    def walk(group, path):
+        for name, cmd in group.commands.items():
+            if hasattr(cmd, "commands"):
+                walk(cmd, [*path, name])
+            else:
+                out[" ".join([*path, name])] = cmd
+
+    walk(get_command(app), [])
+    return out
+
+
+def test_every_command_has_quiet_and_verbose():
+    cmds = _commands()
+    assert len(cmds) >= 20
+    for name, cmd in cmds.items():
+        opts = {o for p in cmd.params for o in getattr(p, "opts", [])}
+        assert {"--quiet", "-q", "--verbose", "-v"} <= opts, name
+        assert "--install-completion" not in opts, name
+
+
+def test_usage_errors_are_one_error_line_exit_2():
+    cases = [(["machine", "tip-error", "--samples", "abc"], "error: --samples: input should be a valid integer"),
+             (["machine", "show"], "error: MACHINE: missing (required)"),
+             (["machine", "show", "midsize-20t", "--nope"], "error: --nope: no such option"),
+             (["machine", "nope"], "error: sitepose machine: no such command 'nope'"),
+             (["machine", "tip-error", "--point", "tip"], "error: --point: 'tip' is not one of 'boom_foot'"),
+             (["machine", "tip-error", "--samples", "2000000000"], "error: --samples: must be >= 2 and <= 1e+07"),
+             (["machine", "show", "midsize-20t", "--boom-deg", "nan"], "error: --boom-deg: must be a finite")]
+    for argv, want in cases:
+        r = runner.invoke(app, argv)
+        lines = [line for line in r.output.splitlines() if line.strip()]
+        assert r.exit_code == 2 and len(lines) == 1 and lines[0].startswith(want), (argv, r.output)
+
+
+def test_output_under_a_file_is_exit_1_before_work(tmp_path):
+    (tmp_path / "f").write_text("x")
+    r = runner.invoke(app, ["ergo", "synth", "lifting", "--out", str(tmp_path / "f" / "p.json")])
+    assert r.exit_code == 1 and r.output.startswith(f"error: {tmp_path / 'f' / 'p.json'}: cannot write")
+    r = runner.invoke(app, ["synth", "images", "--n", "1", "--out", "/proc/sitepose-x"])
+    assert r.exit_code == 1 and "error: /proc/sitepose-x: cannot write" in r.output
+
+
+def test_internal_error_is_one_line_and_verbose_shows_traceback(monkeypatch):
+    import sitepose.cli.machine as m
+
+    def boom(*a, **k):
+        raise KeyError("planted")
+
+    monkeypatch.setattr(m, "load_machine", boom)
+    r = runner.invoke(app, ["machine", "show", "midsize-20t"])
+    assert r.exit_code == 1 and "Traceback" not in r.output
+    assert r.output.startswith("error: sitepose machine show: internal error (a bug") and "KeyError" in r.output
+    r = runner.invoke(app, ["machine", "show", "midsize-20t", "-v"])
+    assert r.exit_code == 1 and "Traceback" in r.output
+
+
+def test_quiet_silences_progress_and_info(capsys):
+    from sitepose.cli import _common
+
+    @_common.new_app("t").command("x")
+    def _x() -> None:
+        pass
+
+    r = runner.invoke(app, ["machine", "list", "-q"])
+    assert r.exit_code == 0 and "midsize-20t" in r.output  # results still print
+    _common._STATE["verbosity"] = -1
+    try:
+        with _common.progress() as bar:
+            assert bar.disable
+        _common.info("hidden")
+        assert capsys.readouterr().err == ""
+    finally:
+        _common._STATE["verbosity"] = 0
+    with _common.progress() as bar:
+        assert not bar.disable
+        t = bar.add_task("work", total=None)
+        bar.advance(t, 40)
+        text = str(bar.columns[2].render(bar.tasks[0]))
+        assert text == "40"  # no '40/?' for an unknown total
+
+
+def test_machine_show_json_is_strict(tmp_path):
+    r = runner.invoke(app, ["machine", "show", "backhoe"])
+    json.loads(r.output, parse_constant=lambda c: (_ for _ in ()).throw(ValueError(c)))

@@ -14,8 +14,8 @@ import time
 from collections import Counter, defaultdict
 from pathlib import Path
 
-from tests.fuzz import cases as C
-from tests.fuzz import corpus
+from . import cases as C
+from . import corpus
 
 
 def sweep(root: Path, heavy: bool = False) -> tuple[list, dict]:

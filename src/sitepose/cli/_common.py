@@ -201,8 +201,10 @@ class SiteposeGroup(TyperGroup):
             if type(exc).__name__ == "NoArgsIsHelpError":
                 raise
             sub = exc.ctx or ctx
-            raise fail(f"{_param_hint(exc, sub)}: {_usage_message(exc)} (see '{sub.command_path} --help')",
-                       2) from None
+            path = " ".join(["sitepose", *sub.command_path.split()[1:]])
+            hint = _param_hint(exc, sub)
+            raise fail(f"{path if hint == sub.command_path else hint}: {_usage_message(exc)} "
+                       f"(see '{path} --help')", 2) from None
         except SiteposeError as exc:
             raise fail(str(exc), getattr(exc, "exit_code", 2)) from None
         except (FileNotFoundError, IsADirectoryError, NotADirectoryError) as exc:
@@ -218,7 +220,7 @@ class SiteposeGroup(TyperGroup):
         except Exception as exc:  # a bug: still one line, the traceback only with --verbose
             if _STATE["verbosity"] > 0:
                 traceback.print_exc()
-            name = ctx.invoked_subcommand or ctx.command_path
+            name = " ".join(["sitepose", *ctx.command_path.split()[1:], ctx.invoked_subcommand or ""]).strip()
             raise fail(f"{name}: internal error (a bug, please report it with the command line): "
                        f"{type(exc).__name__}: {exc}", 1) from None
 
