@@ -282,6 +282,14 @@ def test_limits():
     assert image_size_problem(None) == "no image"
     with pytest.raises(InputError, match=r"c.pcd: 10000000000 points is over the limit"):
         check_cloud_size(10**10, "c.pcd")
+    from sitepose.io.limits import check_int_range, short_read_reason
+
+    assert short_read_reason("c.pcd", 100, 100) is None
+    assert short_read_reason("c.pcd", 100, 40) == "c.pcd: truncated: header declares 100 points, file holds 40 (60 lost)"
+    with pytest.raises(InputError, match="nthreads: must be between 1 and 64, got 1000000000"):
+        check_int_range("nthreads", 1e9, 1, 64)
+    with pytest.raises(InputError, match="must be an integer"):
+        check_int_range("n", float("nan"))
 
 
 def test_read_image_refuses_header_lie(tmp_path):

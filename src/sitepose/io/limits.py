@@ -11,7 +11,7 @@ import numpy as np
 from sitepose.errors import InputError
 
 __all__ = ["MAX_CLOUD_POINTS", "MAX_IMAGE_PIXELS", "MAX_IMAGE_SIDE_PX", "MIN_IMAGE_SIDE_PX", "check_cloud_size",
-           "check_image_dims", "check_int_range", "image_size_problem"]
+           "check_image_dims", "check_int_range", "image_size_problem", "short_read_reason"]
 
 #: Largest image side read, pixels (a 16K frame; beyond is a header lie or a mistake).
 MAX_IMAGE_SIDE_PX = 16_384
@@ -75,3 +75,11 @@ def check_int_range(name: str, value, lo: int | None = None, hi: int | None = No
             f">= {lo}" if lo is not None else f"<= {hi}")
         raise InputError(f"{name}: must be {rng}, got {v}")
     return v
+
+
+def short_read_reason(source: str, declared: int, got: int, unit: str = "points") -> str | None:
+    """The reason to record when a file holds fewer items than its header declares (a truncated cloud, a capture
+    cut short), or None when it holds them all. Readers keep what they got and report this, never silently."""
+    if got >= declared:
+        return None
+    return f"{source}: truncated: header declares {declared} {unit}, file holds {got} ({declared - got} lost)"
