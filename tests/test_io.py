@@ -285,7 +285,8 @@ def test_limits():
     from sitepose.io.limits import check_int_range, short_read_reason
 
     assert short_read_reason("c.pcd", 100, 100) is None
-    assert short_read_reason("c.pcd", 100, 40) == "c.pcd: truncated: header declares 100 points, file holds 40 (60 lost)"
+    want = "c.pcd: truncated: header declares 100 points, file holds 40 (60 lost)"
+    assert short_read_reason("c.pcd", 100, 40) == want
     with pytest.raises(InputError, match="nthreads: must be between 1 and 64, got 1000000000"):
         check_int_range("nthreads", 1e9, 1, 64)
     with pytest.raises(InputError, match="must be an integer"):

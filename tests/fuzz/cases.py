@@ -130,8 +130,15 @@ def build_cases(entries: dict, valid: dict[str, Path], out_root: Path, *, heavy:
             v = _stand_in(command, p, valid, out_root / "ok")
             if v is not None and p.required:
                 base[p.name] = v
+        def unmet(skip: str, command=command, params=params) -> bool:
+            """A required input other than ``skip`` has no valid stand-in: its error would hide the case's."""
+            return any(q.required and q.name != skip and ROLE_OF.get(q.name) and ROLE_OF[q.name] not in valid
+                       and not _is_output(command, q) and _ann(q) == "Path" for q in params)
+
         if command not in HEAVY or heavy:
             for p in params:
+                if unmet(p.name):
+                    continue
                 role = ROLE_OF.get(p.name)
                 if role is None or _is_output(command, p) or _ann(p) not in ("Path", "str"):
                     continue
@@ -156,7 +163,7 @@ def build_cases(entries: dict, valid: dict[str, Path], out_root: Path, *, heavy:
                     cases.append(Case(cid, command, tuple(_argv(command, cmd, values)), str(e.path), e.name,
                                       e.damaged_stream))
         for p in params:
-            if not _is_output(command, p) or _flag(p) is None:
+            if not _is_output(command, p) or _flag(p) is None or unmet(""):
                 continue
             for label, bad in (("under_a_file", blocker / "sub" / "out.jsonl"),
                                ("proc", Path("/proc/sitepose-fuzz/out.jsonl"))):

@@ -16,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from sitepose.core.skeleton import JOINTS
+
 ROLES = ("rig", "yaml", "poses", "coco", "coco_dir", "frames", "cloud", "model", "csv", "ground")
 
 
@@ -33,8 +35,7 @@ class Entry:
 
 VALID_RIG = {"family": "tag36h11", "tag_size_m": 0.15,
              "links": {"boom": {"tags": [0, 1]}, "stick": {"tags": [2, 3]}}, "machine": "midsize-20t"}
-JOINTS_18 = ["nose", "neck", "r_shoulder", "r_elbow", "r_wrist", "l_shoulder", "l_elbow", "l_wrist", "r_hip",
-             "r_knee", "r_ankle", "l_hip", "l_knee", "l_ankle", "r_eye", "l_eye", "r_ear", "l_ear"]
+JOINTS_18 = list(JOINTS)
 
 
 def _png(w: int, h: int, value: int = 128) -> bytes:

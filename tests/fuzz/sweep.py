@@ -18,12 +18,21 @@ from . import cases as C
 from . import corpus
 
 
-def sweep(root: Path, heavy: bool = False) -> tuple[list, dict]:
+def sweep(root: Path, heavy: bool = False, core: bool = False, log: Path | None = None,
+          only: str = "") -> tuple[list, dict]:
     entries = corpus.build(root / "corpus")
     valid = corpus.valid_inputs(root / "valid")
     (root / "out").mkdir(parents=True, exist_ok=True)
     (root / "out" / "a_file").write_text("a file where a folder is needed\n")
     all_cases = C.build_cases(entries, valid, root / "out", heavy=heavy)
+    if core:
+        from .test_fuzz_cli import CORE
+
+        all_cases = [c for c in all_cases if c.entry in CORE]
+    if only:
+        all_cases = [c for c in all_cases if c.command.startswith(tuple(only.split(",")))]
+    # The slowest commands last, so a partial sweep has the most commands.
+    all_cases.sort(key=lambda c: (c.command == "keypoints predict", c.command in C.SUBPROCESS))
     results: dict[str, dict] = {}
     by_cmd = defaultdict(list)
     for c in all_cases:
@@ -36,16 +45,25 @@ def sweep(root: Path, heavy: bool = False) -> tuple[list, dict]:
             for c in cs:
                 results[c.id] = C.run_inprocess(c)
         print(f"# {command}: {len(cs)} cases, {time.perf_counter() - t0:.1f} s", flush=True)
+        if log is not None:
+            with open(log, "a") as fh:
+                for c in cs:
+                    r = results[c.id]
+                    fh.write(json.dumps({"id": c.id, "command": c.command, "rc": r["rc"],
+                                         "problems": C.problems(c, r), "out": r["out"][-600:]}) + "\n")
     return all_cases, results
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--heavy", action="store_true")
+    ap.add_argument("--core", action="store_true", help="the default run's subset of the corpus")
+    ap.add_argument("--only", default="", help="comma list of command prefixes")
     ap.add_argument("--json", type=Path)
+    ap.add_argument("--log", type=Path, help="append each command's results as JSON lines as they finish")
     a = ap.parse_args()
     with tempfile.TemporaryDirectory(prefix="sitepose-fuzz-") as tmp:
-        cases, results = sweep(Path(tmp), a.heavy)
+        cases, results = sweep(Path(tmp), a.heavy, a.core, a.log, a.only)
     rows = []
     per = defaultdict(Counter)
     for c in cases:

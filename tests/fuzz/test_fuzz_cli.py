@@ -1,7 +1,8 @@
 """Every CLI command on the fuzz corpus: exit 0, 1 or 2, no traceback, one ``error:`` line naming the file.
 
-The default run (``make test``) takes every in-process case and, for the commands that may crash a C library or
-run long (``cases.SUBPROCESS``), a core subset of entries run in one crash-safe runner subprocess. Set
+The default run (``make test``) takes a core subset of the corpus (``CORE``) on every command, in process through
+typer's runner, and in one crash-safe runner subprocess for the commands that may crash a C library or run long
+(``cases.SUBPROCESS``). Set
 ``SITEPOSE_FUZZ=long`` (``make fuzz``) for every entry on every command, the heavy commands included.
 Known failures of other stages are ``xfail(strict=True)`` with the command named: fixing one turns it into an
 XPASS failure, so the mark must then go.
@@ -22,12 +23,16 @@ from . import corpus
 
 LONG = os.environ.get("SITEPOSE_FUZZ", "") == "long"
 
-#: The entries the default run gives the subprocess commands (the full run gives them all).
-CORE = {"missing.yaml", "random.bin", "a_folder", "img_1x1.png", "img_1x8000.png", "dir_1x1", "img_header_lie.png",
-        "video_corrupt_middle.mp4", "video_truncated.mp4", "bomb.yaml", "deep.yaml", "rig_nan.yaml",
-        "rig_decimate.yaml", "json_truncated.json", "json_deep.json", "coco_short_keypoints.json",
-        "coco_dir_short", "cloud_nan.pcd", "cloud_zero.pcd", "cloud_one.pcd", "cloud_header_lie.pcd",
-        "cloud_truncated.ply", "short_udp.pcap", "model_random.onnx", "under_a_file", "proc"}
+#: The entries the default run uses (the full run, SITEPOSE_FUZZ=long, uses them all): per role, the ones that
+#: found distinct failures in the sweep.
+CORE = {"missing.yaml", "random.bin",  # any file
+        "bomb.yaml", "deep.yaml", "rig_nan.yaml", "rig_decimate.yaml", "machine_huge_links.yaml",  # configs
+        "json_truncated.json", "json_nan.json", "poses_string_frame.json", "poses_collapsed.json",  # poses
+        "coco_short_keypoints.json", "coco_string_bbox.json", "coco_dir_short", "coco_dir_missing_image",
+        "img_1x1.png", "img_1x8000.png", "img_header_lie.png", "video_corrupt_middle.mp4",  # frames
+        "cloud_nan.pcd", "cloud_zero.pcd", "cloud_header_lie.pcd", "cloud_truncated.ply", "short_udp.pcap",
+        "model_random.onnx", "mocap_text_values.csv",
+        "under_a_file", "proc"}  # outputs
 
 #: Known failures in other stages' commands, by case id (measured by ``python -m tests.fuzz.sweep``), each with the
 #: problem seen. The stage owner fixes the command and removes the line.
@@ -51,7 +56,7 @@ def _selected(case: C.Case) -> bool:
         return True
     if case.id in SLOW_OR_CRASHING:
         return False
-    return not case.subprocess or case.entry in CORE
+    return case.entry in CORE
 
 
 CASES = [c for c in _ALL if _selected(c)]
