@@ -248,13 +248,15 @@ def run_batch(cases: list[Case], workdir: Path, timeout_s: int = CASE_TIMEOUT_S)
                 r = json.loads(line[7:])
                 results[r.pop("id")] = r
                 started = None
+        before = len(todo)
         if started is not None:  # the process died in this case
             rc = proc.returncode
             results[started] = {"rc": 128 - rc if rc < 0 else rc, "out": proc.stderr[-3000:]}
-        elif proc.returncode != 0 and len(results) < len(cases):
-            for c in todo:
-                results.setdefault(c.id, {"rc": proc.returncode, "out": proc.stderr[-3000:]})
         todo = [c for c in todo if c.id not in results]
+        if len(todo) == before:  # died between cases, twice in a row: give up on the rest, say why
+            for c in todo:
+                results[c.id] = {"rc": proc.returncode, "out": "runner died between cases\n" + proc.stderr[-3000:]}
+            todo = []
     return results
 
 

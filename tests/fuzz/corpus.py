@@ -255,7 +255,7 @@ def _zip_with(name: str, text: str) -> bytes:
 
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w") as z:
-        z.writestr(name, text)
+        z.writestr(zipfile.ZipInfo(name, date_time=(2020, 1, 1, 0, 0, 0)), text)  # fixed time: deterministic
     return buf.getvalue()
 
 

@@ -34,13 +34,43 @@ CORE = {"missing.yaml", "random.bin",  # any file
         "model_random.onnx", "mocap_text_values.csv",
         "under_a_file", "proc"}  # outputs
 
-#: Known failures in other stages' commands, by case id (measured by ``python -m tests.fuzz.sweep``), each with the
-#: problem seen. The stage owner fixes the command and removes the line.
-KNOWN: dict[str, str] = {}
+#: The subprocess commands get fewer entries by default (each case there costs a model load or a C library run).
+SUB_CORE = {"random.bin", "bomb.yaml", "img_1x1.png", "video_corrupt_middle.mp4", "cloud_header_lie.pcd",
+            "short_udp.pcap", "coco_dir_short", "model_random.onnx", "under_a_file", "proc"}
 
-#: Cases kept out of the default run: they crash the process (each crash costs a runner restart) or run long.
-#: They stay in ``SITEPOSE_FUZZ=long``.
-SLOW_OR_CRASHING: set[str] = set()
+_UNI = "internal error: UnicodeDecodeError on a binary file (read it with sitepose.io.config.load_yaml_file)"
+_DEEP = "internal error: RecursionError on a YAML nested 10,000 deep (use sitepose.io.config.load_yaml_file)"
+#: Known failures in other stages' commands, by case id (measured with this suite on 2026-12-18), each with the
+#: problem seen. The stage owner fixes the command and removes the line (strict: a fixed case fails until then).
+KNOWN: dict[str, str] = {
+    "ergo evaluate:pred=poses_string_frame.json": "internal error: ValueError int('zero') on a string frame",
+    "ergo evaluate:gt=poses_string_frame.json": "internal error: ValueError int('zero') on a string frame",
+    "ergo score:poses=poses_string_frame.json": "internal error: ValueError int('zero') on a string frame",
+    "ergo evaluate:context_file=random.bin": _UNI,
+    "ergo score:context_file=random.bin": _UNI,
+    "ergo video:context_file=random.bin": _UNI,
+    "ergo mocap:markers=random.bin": _UNI,
+    "ergo train-lifter:train=random.bin": _UNI,
+    "ergo evaluate:context_file=deep.yaml": _DEEP,
+    "ergo score:context_file=deep.yaml": _DEEP,
+    "ergo video:context_file=deep.yaml": _DEEP,
+    "keypoints evaluate:data=random.bin": _UNI,
+    "keypoints evaluate:data=coco_dir_short": "internal error: ValueError cannot reshape (short 'keypoints')",
+    "keypoints predict:images=video_corrupt_middle.mp4": "exit 0 on a damaged video without saying what was lost",
+    "markers track:source=video_corrupt_middle.mp4": "exit 0 on a damaged video without saying what was lost",
+}
+
+#: Cases kept out of the default run: they crash the process (each crash costs a runner restart). They stay in
+#: ``SITEPOSE_FUZZ=long``, where they fail until fixed.
+SLOW_OR_CRASHING: dict[str, str] = {
+    "markers track:source=img_1x1.png": "segfault (exit 139) in the AprilTag detector",
+    "markers track:source=img_1x8000.png": "segfault (exit 139) in the AprilTag detector",
+    "markers calibrate-ground:source=img_1x1.png": "segfault (exit 139) in the AprilTag detector",
+    "markers calibrate-ground:source=img_1x8000.png": "segfault (exit 139) in the AprilTag detector",
+    "ergo video:source=img_1x1.png": "abort (exit 134) in the pose backend",
+    "ergo video:source=img_1x8000.png": "internal error: OpenCV error on a 1x8000 frame",
+    "ergo video:source=video_corrupt_middle.mp4": "segfault (exit 139)",
+}
 
 _ROOT = Path(tempfile.mkdtemp(prefix="sitepose-fuzz-"))
 atexit.register(shutil.rmtree, _ROOT, True)
@@ -56,7 +86,7 @@ def _selected(case: C.Case) -> bool:
         return True
     if case.id in SLOW_OR_CRASHING:
         return False
-    return case.entry in CORE
+    return case.entry in (SUB_CORE if case.subprocess else CORE)
 
 
 CASES = [c for c in _ALL if _selected(c)]
