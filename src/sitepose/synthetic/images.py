@@ -691,8 +691,8 @@ def write_dataset(out: str | Path, n: int, opts: SynthOptions, seed: int = 0, wo
 
     ``workers`` processes (0: one per CPU core) each keep their own renderer; ``on_progress(k)`` is called after
     each image with the number done, ``on_result(index, record, anns)`` with each image's annotations as it is
-    written (so a caller can keep them incrementally). Workers are spawned, so a script that calls this with ``workers != 1`` must
-    do so under ``if __name__ == "__main__":``.
+    written (so a caller can keep them incrementally). Workers are spawned (and exit with their parent), so a
+    script that calls this with ``workers != 1`` must do so under ``if __name__ == "__main__":``.
     """
     if n < 1:
         raise InputError(f"n: must be >= 1, got {n}")
