@@ -98,7 +98,7 @@ def fit_noise_floor(tmp: Path, sigmas_px=(0.5, 1.0, 2.0)) -> dict:
     import json
 
     from sitepose.core.camera import PinholeCamera
-    from sitepose.core.machines import load_machine
+    from sitepose.io.machines import load_machine
     from sitepose.core.transforms import RigidTransform
     from sitepose.keypoints.kinematic_fit import fit_excavator
 
@@ -133,7 +133,7 @@ def fit_speed(tmp: Path, sigma_px: float = 1.0) -> dict:
     import json
 
     from sitepose.core.camera import PinholeCamera
-    from sitepose.core.machines import load_machine
+    from sitepose.io.machines import load_machine
     from sitepose.core.transforms import RigidTransform
     from sitepose.keypoints.kinematic_fit import fit_excavator
 
@@ -168,7 +168,7 @@ def pipeline_rate(model, tmp: Path, det_threshold: float | None = None, backend:
     import cv2
 
     from sitepose.core.camera import PinholeCamera
-    from sitepose.core.machines import load_machine
+    from sitepose.io.machines import load_machine
     from sitepose.core.transforms import RigidTransform
     from sitepose.keypoints.dataset import load_coco
 

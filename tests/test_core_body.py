@@ -24,7 +24,7 @@ from hypothesis import strategies as st
 
 from sitepose.core.body import MachineBody
 from sitepose.core.kinematics import MachineGeometry
-from sitepose.core.machines import load_machine, preset_names
+from sitepose.io.machines import load_machine, preset_names
 from sitepose.core.shapes import BODY_PARTS, body_boxes
 from sitepose.errors import InputError
 from sitepose.lidar.machine_model import default_machine, machine_boxes

@@ -15,7 +15,7 @@ from sitepose.core.kinematics import (
     relative_from_absolute,
     tip_error,
 )
-from sitepose.core.machines import load_machine, preset_names
+from sitepose.io.machines import load_machine, preset_names
 from sitepose.errors import EstimationError, InputError
 
 MID = load_machine("midsize-20t")

@@ -1,6 +1,6 @@
 import pytest
 
-from sitepose.core.machines import load_machine
+from sitepose.io.machines import load_machine
 from sitepose.errors import InputError
 
 

@@ -17,7 +17,7 @@ DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]
 USER_DOCS = [d for d in DOCS if "lab-notes" not in d.parts]
 
 _TOP = ("src/", "tests/", "benchmarks/", "docs/", "examples/", ".ci/")
-_PATH = re.compile(r"(?<![\w./-])((?:src|tests|benchmarks|docs|examples|\.ci)/[\w./*-]*[\w*])")
+_PATH = re.compile(r"(?<![\w./-])((?:src|tests|benchmarks|docs|examples|\.ci)/[\w./*{},-]*[\w*}])")
 _LINK = re.compile(r"\]\(([^)\s#]+)(?:#[^)]*)?\)")
 _CODE = re.compile(r"`([^`\n]+)`|```[a-z]*\n(.*?)```", re.S)
 

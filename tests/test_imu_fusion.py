@@ -1,7 +1,7 @@
 import numpy as np
 
 from sitepose.core.kinematics import forward_kinematics
-from sitepose.core.machines import load_machine
+from sitepose.io.machines import load_machine
 from sitepose.imu.fuse import fuse_imus
 from sitepose.imu.simulate import ImuNoise, link_rotations, simulate_imus, waypoint_trajectory
 from sitepose.studies.imu_compare import compare_trajectory, study_points

@@ -147,8 +147,8 @@ def test_machine_file_errors_name_file_and_key(tmp_path, text, match):
 
 
 def test_core_reexports_still_import():
-    from sitepose.core.config import parse_yaml_mapping
-    from sitepose.core.machines import load_machine as old_load
+    from sitepose.io.config import parse_yaml_mapping
+    from sitepose.io.machines import load_machine as old_load
 
     assert old_load("midsize-20t").boom_m == 5.6
     with pytest.raises(InputError, match="aliases"):

@@ -6,7 +6,7 @@ import pytest
 
 from sitepose.core.camera import PinholeCamera
 from sitepose.core.kinematics import forward_kinematics
-from sitepose.core.machines import load_machine
+from sitepose.io.machines import load_machine
 from sitepose.core.transforms import RigidTransform
 from sitepose.errors import InputError
 from sitepose.keypoints.candidates import Candidates, choose_candidates, heatmap_peaks

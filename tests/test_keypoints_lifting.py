@@ -1,7 +1,7 @@
 import numpy as np
 import torch
 
-from sitepose.core.machines import load_machine
+from sitepose.io.machines import load_machine
 from sitepose.keypoints.lifting import (
     UNIT_CAMERA,
     LiftingConfig,

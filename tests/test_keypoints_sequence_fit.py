@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from sitepose.core.camera import PinholeCamera
-from sitepose.core.machines import load_machine
+from sitepose.io.machines import load_machine
 from sitepose.core.transforms import look_at
 from sitepose.errors import InputError
 from sitepose.keypoints.kinematic_fit import fit_excavator, keypoints_world

@@ -39,8 +39,6 @@ LAYERS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
 # Third-party packages ``core`` may import at module level; inside a function it may also import these.
 CORE_THIRD_PARTY = {"numpy", "scipy"}
 CORE_LAZY = {"cv2"}  # distortion (core.camera)
-# Known exception, removed at merge: YAML/pydantic loading moves from core into io on the `reliability` branch.
-CORE_EXCEPTIONS = {"sitepose.core.config": {"yaml", "pydantic"}, "sitepose.core.machines": {"yaml", "pydantic"}}
 
 
 def layer_of(module: str) -> str | None:
@@ -101,7 +99,7 @@ def check_module(module: str, source: str, is_package: bool = False) -> list[str
         elif own == "core":
             top_name = name.partition(".")[0]
             ok = top_name in stdlib or top_name in CORE_THIRD_PARTY or (not at_top and top_name in CORE_LAZY)
-            if not ok and top_name not in CORE_EXCEPTIONS.get(module, ()):
+            if not ok:
                 where = "at module level" if at_top else "in a function"
                 problems.append(f"{module}:{line}: imports {name} {where}; core imports only NumPy/SciPy "
                                 f"(and {', '.join(sorted(CORE_LAZY))} inside a function)")
@@ -199,22 +197,9 @@ HEAVY = ("torch", "open3d", "mediapipe", "pupil_apriltags", "apriltag", "cv2", "
 
 
 def test_core_imports_numpy_scipy_only():
-    mods = [m for m, _, _ in all_modules() if m.startswith("sitepose.core") and m not in CORE_EXCEPTIONS]
+    mods = [m for m, _, _ in all_modules() if m.startswith("sitepose.core")]
     assert "sitepose.core.camera" in mods and "sitepose.core.body" in mods
     assert _loaded_after("import " + ", ".join(mods), HEAVY + ("yaml", "pydantic")) == []
-
-
-def test_core_exceptions_are_still_needed():
-    # Each exception names a module that exists and still imports what it is excused for: once the loading has
-    # moved to io, this fails until the exception is removed.
-    modules = {m: (p, pkg) for m, p, pkg in all_modules()}
-    for module, excused in CORE_EXCEPTIONS.items():
-        assert module in modules, f"{module}: gone; remove it from CORE_EXCEPTIONS"
-        p, pkg = modules[module]
-        used = {name.partition(".")[0] for name, _, _ in imports_of(p.read_text(), module, pkg)}
-        assert used & excused, f"{module}: imports none of {sorted(excused)}; remove it from CORE_EXCEPTIONS"
-    # ...and loads nothing heavier than YAML and pydantic.
-    assert _loaded_after("import " + ", ".join(CORE_EXCEPTIONS), HEAVY) == []
 
 
 def test_score_reba_is_light():

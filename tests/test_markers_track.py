@@ -12,7 +12,7 @@ from typer.testing import CliRunner
 
 from sitepose.cli.main import app
 from sitepose.core.kinematics import forward_kinematics, relative_from_absolute
-from sitepose.core.machines import load_machine
+from sitepose.io.machines import load_machine
 from sitepose.io.results import read_jsonl
 from sitepose.io.video import ListSource
 from sitepose.markers.kinematics import calibrate_ground, pins_from_inclinations

@@ -4,7 +4,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from sitepose.core.kinematics import forward_kinematics
-from sitepose.core.machines import load_machine
+from sitepose.io.machines import load_machine
 from sitepose.core.shapes import link_cross_section_m
 from sitepose.demo.safety import _STANDING
 from sitepose.errors import InputError

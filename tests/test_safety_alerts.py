@@ -11,7 +11,7 @@ from typer.testing import CliRunner
 
 from sitepose.cli.main import app
 from sitepose.cli.safety import geometry_lookup
-from sitepose.core.machines import load_machine
+from sitepose.io.machines import load_machine
 from sitepose.errors import InputError
 from sitepose.safety.records import V1Warner, read_records
 from sitepose.safety.site import SiteFile, load_site

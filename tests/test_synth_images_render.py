@@ -5,7 +5,7 @@ import open3d as o3d
 import pytest
 
 from sitepose.core.camera import PinholeCamera
-from sitepose.core.machines import load_machine
+from sitepose.io.machines import load_machine
 from sitepose.core.transforms import look_at
 from sitepose.synthetic.excavator_scene import (
     MachineInstance,

@@ -71,7 +71,7 @@ def train(data: list[Path] = typer.Option(..., "--data", help="COCO keypoints fo
     """
     import time
 
-    from sitepose.core.machines import load_machine
+    from sitepose.io.machines import load_machine
     from sitepose.keypoints.dataset import load_coco
     from sitepose.keypoints.hourglass import get_config
     from sitepose.keypoints.lifting import LiftingConfig, train_lifting
@@ -278,7 +278,7 @@ def predict(images: str = typer.Argument(..., help="Image, folder of images, vid
     """
     import cv2
 
-    from sitepose.core.machines import load_machine
+    from sitepose.io.machines import load_machine
     from sitepose.io.results import JsonlWriter, write_json_atomic
     from sitepose.io.video import open_source
     from sitepose.keypoints.draw import draw_machines
@@ -443,7 +443,7 @@ def imu_compare(out: Path = typer.Option(..., "--out", help="Folder for trajecto
                                                       "model are used (default: shipped)."),
                 seed: int = typer.Option(0, help="Seed.")) -> None:
     """The study's 16-point x 10-repeat trajectory: vision (fit, lifting) against four fused IMUs and the truth."""
-    from sitepose.core.machines import load_machine
+    from sitepose.io.machines import load_machine
     from sitepose.io.report import save_figure
     from sitepose.io.results import write_json_atomic
     from sitepose.keypoints.lifting import NoiseModel

@@ -14,7 +14,7 @@ def geometry_lookup(default: str | None = None):
     (LiDAR: its shipped small excavator; markers and keypoints: midsize-20t)."""
     from functools import cache
 
-    from sitepose.core.machines import load_machine
+    from sitepose.io.machines import load_machine
 
     @cache
     def get(name: str | None, kind: str | None = None):

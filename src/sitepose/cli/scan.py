@@ -56,7 +56,7 @@ def process(
     if machine:
         from dataclasses import replace
 
-        from sitepose.core.machines import load_machine
+        from sitepose.io.machines import load_machine
 
         cfg = replace(cfg, geometry=load_machine(machine), geometry_is_the_machine=True)
     sideways = None

@@ -17,7 +17,7 @@ def demo_section(out_dir: Path, rng: np.random.Generator) -> Section:
     import torch
 
     from sitepose.core.camera import PinholeCamera
-    from sitepose.core.machines import load_machine
+    from sitepose.io.machines import load_machine
     from sitepose.core.transforms import RigidTransform
     from sitepose.keypoints.dataset import load_coco
     from sitepose.keypoints.draw import draw_machines
@@ -104,7 +104,7 @@ def _sequence_figure(out_dir: Path, folder: Path, seed: int, predictor) -> dict:
     import matplotlib.pyplot as plt
 
     from sitepose.core.camera import PinholeCamera
-    from sitepose.core.machines import load_machine
+    from sitepose.io.machines import load_machine
     from sitepose.core.transforms import RigidTransform
     from sitepose.keypoints.dataset import load_coco
     from sitepose.keypoints.kinematic_fit import fit_excavator

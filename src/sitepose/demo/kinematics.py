@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from sitepose.core.kinematics import tip_error
-from sitepose.core.machines import load_machine
+from sitepose.io.machines import load_machine
 from sitepose.io.report import Section, save_figure, table_html
 from sitepose.viz.kinematics import arm_poses_figure, tip_error_figure, tip_error_grid
 

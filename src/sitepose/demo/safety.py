@@ -8,7 +8,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from sitepose.core.kinematics import forward_kinematics, inverse_kinematics
-from sitepose.core.machines import load_machine
+from sitepose.io.machines import load_machine
 from sitepose.io.report import Section, save_figure, table_html
 from sitepose.safety.depth import depth_below_plane_m, plane_from_touch
 from sitepose.safety.proximity import machine_shape, proximity

@@ -24,7 +24,7 @@ from scipy.optimize import linear_sum_assignment
 
 from sitepose.core.camera import PinholeCamera
 from sitepose.core.kinematics import KEYPOINT_NAMES
-from sitepose.core.machines import load_machine
+from sitepose.io.machines import load_machine
 from sitepose.core.transforms import RigidTransform
 from sitepose.errors import InputError
 from sitepose.keypoints.dataset import ImageRecord

@@ -27,7 +27,7 @@ SUPERSTRUCTURE = ("house", "cab")
 @lru_cache(maxsize=1)
 def default_machine() -> MachineGeometry:
     """The study-sized compact excavator shipped with the LiDAR stage (``models/small_excavator.yaml``)."""
-    from sitepose.core.machines import load_machine
+    from sitepose.io.machines import load_machine
 
     return load_machine(str(resources.files("sitepose.lidar") / "models" / "small_excavator.yaml"))
 

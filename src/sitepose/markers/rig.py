@@ -38,9 +38,9 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from sitepose.core.camera import PinholeCamera
-from sitepose.core.config import parse_yaml_mapping, validate_config
+from sitepose.io.config import parse_yaml_mapping, validate_config
 from sitepose.core.kinematics import MachineGeometry
-from sitepose.core.machines import load_machine
+from sitepose.io.machines import load_machine
 from sitepose.errors import InputError
 from sitepose.markers.detect import MAX_DECIMATE, DetectorConfig
 

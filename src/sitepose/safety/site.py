@@ -22,7 +22,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from sitepose.core.config import parse_yaml_mapping, validate_config
+from sitepose.io.config import parse_yaml_mapping, validate_config
 from sitepose.errors import InputError
 
 __all__ = ["KINDS", "MachinePlacement", "SiteFile", "Source", "Thresholds", "Utility", "load_site"]

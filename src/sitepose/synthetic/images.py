@@ -20,7 +20,7 @@ import numpy as np
 from sitepose import __version__
 from sitepose.core.camera import PinholeCamera
 from sitepose.core.kinematics import JOINT_NAMES, KEYPOINT_NAMES, MachineGeometry, forward_kinematics
-from sitepose.core.machines import load_machine
+from sitepose.io.machines import load_machine
 from sitepose.core.rotations import rot_z
 from sitepose.core.transforms import look_at
 from sitepose.errors import InputError

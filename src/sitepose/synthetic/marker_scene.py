@@ -24,7 +24,7 @@ import numpy as np
 
 from sitepose.core.camera import PinholeCamera
 from sitepose.core.kinematics import MachineGeometry, forward_kinematics, relative_from_absolute
-from sitepose.core.machines import load_machine
+from sitepose.io.machines import load_machine
 from sitepose.core.transforms import RigidTransform, look_at
 from sitepose.errors import InputError
 
