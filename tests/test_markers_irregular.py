@@ -183,3 +183,15 @@ def test_pair_resolution_exact_corners_hypothesis(yaw, pitch, dist, f, along, in
     (pa, pb), _, _ = resolve_pair(*cands)
     for p in (pa, pb):
         assert np.degrees(np.arccos(np.clip(p.normal @ rot[:, 2], -1, 1))) < 1.0
+
+
+def test_face_on_pair_gives_finite_poses():
+    """A pair seen exactly face-on (IPPE's two solutions coincide, OpenCV returns NaN): finite, true poses."""
+    cam = PinholeCamera(601.0, 601.0, 640.0, 360.0, 1280, 720)
+    h = 0.08
+    local = np.array([[-h, h, 0], [h, h, 0], [h, -h, 0], [-h, -h, 0]])
+    cands = [tag_pose_candidates(cam.project(local + [x, 0.0, 5.0]), cam, 2 * h) for x in (-0.375, 0.375)]
+    assert all(cands)
+    (pa, pb), _, _ = resolve_pair(*cands)
+    for p in (pa, pb):
+        assert np.all(np.isfinite(p.translation_m)) and p.normal @ [0, 0, 1] > np.cos(np.radians(1.0))

@@ -132,8 +132,17 @@ def tag_pose_candidates(corners_px, camera, tag_size_m: float, tag_id: int = -1,
                                                     flags=cv2.SOLVEPNP_IPPE_SQUARE)
     except cv2.error:
         return []
-    out = [TagPose(tag_id, cv2.Rodrigues(rvecs[i])[0], tvecs[i].reshape(3), float(np.ravel(errs)[i]))
-           for i in range(n)]
+    # A tag seen face-on makes IPPE's two solutions coincide, and OpenCV may then return them as NaN: SQPnP's
+    # single solution stands in.
+    ok = [i for i in range(n) if np.all(np.isfinite(rvecs[i])) and np.all(np.isfinite(tvecs[i]))]
+    if not ok:
+        try:
+            n, rvecs, tvecs, errs = cv2.solvePnPGeneric(obj, img, camera.K, camera.dist_array,
+                                                        flags=cv2.SOLVEPNP_SQPNP)
+        except cv2.error:
+            return []
+        ok = [i for i in range(n) if np.all(np.isfinite(rvecs[i])) and np.all(np.isfinite(tvecs[i]))]
+    out = [TagPose(tag_id, cv2.Rodrigues(rvecs[i])[0], tvecs[i].reshape(3), float(np.ravel(errs)[i])) for i in ok]
     if refine:
         out = [refine_pose(p, corners_px, camera, tag_size_m) for p in out]
     return sorted(out, key=lambda p: p.reproj_px)
