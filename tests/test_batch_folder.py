@@ -25,10 +25,10 @@ def test_folder_output_move_skip_force(tmp_path):
     folder = m.root / "ergo-video" / "clip"
     ref = single_command(["ergo", "video", str(tmp_path / "vids" / "clip.avi"), "--no-overlay"], tmp_path / "ref",
                          "clip")
-    for name in ("poses.jsonl", "scores.csv"):
+    for name in ("poses.jsonl", "poses.csv"):
         assert (folder / name).read_bytes() == (ref / name).read_bytes()
     rec = json.loads(record_path(folder).read_text())
-    assert {"poses.jsonl", "scores.csv", "report.html"} <= {k.split("/")[-1] for k in rec["outputs"]}
+    assert {"poses.jsonl", "poses.csv", "report.html"} <= {k.split("/")[-1] for k in rec["outputs"]}
     assert all(k.startswith("clip/") for k in rec["outputs"])
     fig = headline("ergo video", folder)
     assert fig["frames"] == 3 and fig["scored_poses"] == 0 and fig["reba_high"] == 0   # no worker in the clip

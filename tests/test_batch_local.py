@@ -54,10 +54,10 @@ def test_outputs_identical_to_single_commands_and_resume(site, tmp_path):
                              tmp_path / "ref", f"{name}.jsonl")
         assert (out / "scores" / f"{name}.jsonl").read_bytes() == ref.read_bytes()
     assert sorted(p.name for p in (out / "markers-track").iterdir()) == [
-        "a.jsonl", "a.jsonl.sitepose-task.json", "a.summary.json", "b.jsonl", "b.jsonl.sitepose-task.json",
-        "b.summary.json"]
+        "a.csv", "a.jsonl", "a.jsonl.sitepose-task.json", "a.summary.json", "b.csv", "b.jsonl",
+        "b.jsonl.sitepose-task.json", "b.summary.json"]
     rec = json.loads(record_path(out / "markers-track" / "a.jsonl").read_text())
-    assert set(rec["outputs"]) == {"a.jsonl", "a.summary.json"} and rec["attempt"] == 1
+    assert set(rec["outputs"]) == {"a.csv", "a.jsonl", "a.summary.json"} and rec["attempt"] == 1
     log = read_jsonl(out / "batch.jsonl")
     assert len(log) == 4 and all(r["error"] is None and r["clock"] == "epoch" for r in log)
     assert (out / "batch.csv").read_text().splitlines()[0].startswith("task,job,stage,input,output,state")

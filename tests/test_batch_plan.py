@@ -124,14 +124,14 @@ def test_safety_stage_schema(site):
 def test_manifest_file_errors(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("out: [unclosed\n")
-    with pytest.raises(InputError, match=r"bad.yaml: cannot read the manifest"):
+    with pytest.raises(InputError, match=r"bad.yaml: \(top level\): not valid YAML at line 2"):
         load_manifest(bad)
     with pytest.raises(InputError, match=r"m: expected a mapping with 'out' and 'jobs', got list"):
         manifest_from_dict([1], "m")
     with pytest.raises(InputError, match=r"m: jobs: Field required"):
         manifest_from_dict({"out": "x"}, "m")
     res = runner.invoke(app, ["batch", "run", str(tmp_path / "none.yaml")])
-    assert res.exit_code == 2 and res.output.strip() == f"error: {tmp_path / 'none.yaml'}: no such manifest"
+    assert res.exit_code == 2 and res.output.strip() == f"error: {tmp_path / 'none.yaml'}: no such manifest file"
     res = runner.invoke(app, ["batch", "status", str(tmp_path)])
     assert res.exit_code == 2 and "not a batch output root" in res.output and "Traceback" not in res.output
 

@@ -24,7 +24,7 @@ from sitepose.cli.main import app
 ROLE_OF = {"rig": "rig", "machine": "yaml", "context_file": "yaml", "camera": "yaml", "poses": "poses",
            "pred": "poses", "gt": "poses", "train": "coco", "test": "coco", "data": "coco_dir", "markers": "csv",
            "ground": "ground", "source": "frames", "images": "frames", "input": "cloud", "model": "model",
-           "init": "model"}
+           "init": "model", "machines": "stream", "workers": "workers", "manifest": "yaml", "root": "coco_dir"}
 #: Parameters that name an output (and are not inputs even when their name says so).
 OUTPUTS = {"out", "overlay", "ply_dir", "snapshot", "record"}
 OUTPUT_OVERRIDES = {("ergo", "mocap"): {"poses"}}
@@ -39,6 +39,8 @@ SUBPROCESS = {"markers track", "markers calibrate-ground", "ergo video", "keypoi
 HEAVY = {"demo", "markers sensitivity", "scan evaluate", "synth images", "synth scan", "keypoints imu-compare",
          "keypoints export", "keypoints train"}
 CASE_TIMEOUT_S = 60
+#: Commands that serve until stopped (their bad inputs are checked by their own tests: tests/test_view_server.py).
+SERVERS = {"view"}
 
 
 @dataclass(frozen=True)
@@ -124,6 +126,8 @@ def build_cases(entries: dict, valid: dict[str, Path], out_root: Path, *, heavy:
     blocker = out_root / "a_file"
     cases: list[Case] = []
     for command, cmd in commands().items():
+        if command in SERVERS:
+            continue
         params = [p for p in cmd.params if p.name not in ("quiet", "verbose", "help")]
         base = {}
         for p in params:

@@ -18,7 +18,7 @@ import numpy as np
 
 from sitepose.core.skeleton import JOINTS
 
-ROLES = ("rig", "yaml", "poses", "coco", "coco_dir", "frames", "cloud", "model", "csv", "ground")
+ROLES = ("rig", "yaml", "poses", "coco", "coco_dir", "frames", "cloud", "model", "csv", "ground", "stream", "workers")
 
 
 @dataclass(frozen=True)
@@ -161,7 +161,7 @@ def build(root: Path) -> dict[str, Entry]:
     add("machine_huge_links.yaml", "name: big\nboom_m: 1e300\nstick_m: 1e300\nbucket_m: 1\n", ("yaml",))
 
     # JSON documents: pose files, COCO files, ground calibrations.
-    json_roles = ("poses", "coco", "ground")
+    json_roles = ("poses", "coco", "ground", "stream", "workers")
     poses = {"joints": JOINTS_18, "poses": [{"frame": 0, "person": 0, "xyz_m": [[0.0, 0.0, 1.0]] * 18}]}
     text = json.dumps(poses)
     add("json_truncated.json", text[: len(text) // 2], json_roles)
@@ -273,4 +273,12 @@ def valid_inputs(root: Path) -> dict[str, Path]:
     poses.write_text(json.dumps({"joints": JOINTS_18, "poses": [
         {"frame": 0, "person": 0, "xyz_m": (np.random.default_rng(1).normal(size=(18, 3)) * 0.3
                                             + [0, 0, 1]).round(4).tolist()}]}))
-    return {"rig": rig, "frames": img, "poses": poses}
+    stream = root / "valid_stream.jsonl"  # one markers track record (contract v2): a machine stream
+    stream.write_text(json.dumps({"frame": 0, "t_s": 0.0, "clock": "stream", "boom_abs_deg": 30.0,
+                                  "stick_abs_deg": -40.0, "bucket_abs_deg": -90.0, "stick_rel_deg": -70.0,
+                                  "bucket_rel_deg": -50.0, "links": {}, "reason": None}) + "\n")
+    workers = root / "valid_workers.jsonl"  # one ergo video record: a worker stream
+    workers.write_text(json.dumps({"frame": 0, "t_s": 0.0, "clock": "stream", "person": 0, "joints": JOINTS_18,
+                                   "xyz_m": (np.random.default_rng(2).normal(size=(18, 3)) * 0.3
+                                             + [5, 0, 1]).round(4).tolist()}) + "\n")
+    return {"rig": rig, "frames": img, "poses": poses, "stream": stream, "workers": workers}

@@ -119,7 +119,7 @@ def test_every_command_is_fuzzed() -> None:
     fuzzed = {c.command for c in _ALL}
     no_files = {name for name, cmd in C.commands().items()
                 if not any(C.ROLE_OF.get(p.name) or p.name in C.OUTPUTS for p in cmd.params)}
-    assert set(C.commands()) - no_files <= fuzzed
+    assert set(C.commands()) - no_files - C.SERVERS <= fuzzed
     assert no_files <= {"ergo activities", "machine list"}, no_files
 
 

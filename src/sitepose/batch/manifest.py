@@ -79,14 +79,9 @@ def manifest_from_dict(data, source: str = "manifest", path: Path | None = None)
 
 
 def load_manifest(path: str | Path) -> Manifest:
-    """Read and validate a manifest YAML (or JSON) file."""
-    import yaml
+    """Read and validate a manifest YAML (or JSON) file (the safe loader: no alias bombs, bounded nesting)."""
+    from sitepose.io.config import load_yaml_file
 
     path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such manifest") from None
-    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
-        raise InputError(f"{path}: cannot read the manifest ({' '.join(str(exc).split())})") from None
+    data = load_yaml_file(path, "manifest")
     return manifest_from_dict(data, str(path), path.resolve())

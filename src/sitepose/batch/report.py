@@ -55,7 +55,7 @@ def _reba_dist(risks, scores) -> dict:
 
 
 def _ergo_video(out: Path) -> dict:
-    with open(out / "scores.csv", encoding="utf-8", newline="") as fh:
+    with open(out / "poses.csv", encoding="utf-8", newline="") as fh:
         rows = list(csv.DictReader(fh))
     scored = [r for r in rows if r.get("reba")]
     return {"frames": len({r["frame"] for r in rows}), "scored_poses": len(scored),

@@ -15,7 +15,7 @@ from pathlib import Path
 import typer
 
 from sitepose.batch.stages import register_commands
-from sitepose.cli._common import console, err_console, new_app
+from sitepose.cli._common import console, err_console, new_app, verbosity
 
 app = new_app("sitepose batch")
 
@@ -84,8 +84,8 @@ def run(manifest: Path = typer.Argument(..., help="Manifest YAML: out (the outpu
         workers: int = typer.Option(2, "--workers", min=1, help="Tasks at once (local processes, or the CPUs of "
                                                                   "a local Ray runtime)."),
         ray: str = typer.Option(None, "--ray", help="Run on Ray: 'auto' for a local Ray runtime of --workers "
-                                                    "CPUs, or a cluster address (HOST:6379, ray://HOST:10001)."),
-        quiet: bool = typer.Option(False, "--quiet", help="No progress display.")) -> None:
+                                                    "CPUs, or a cluster address (HOST:6379, ray://HOST:10001).")
+        ) -> None:
     """Run every task of MANIFEST whose output is missing or stale; exit 1 if any task failed."""
     from sitepose.batch.engines import EngineError
     from sitepose.batch.manifest import load_manifest
@@ -93,7 +93,7 @@ def run(manifest: Path = typer.Argument(..., help="Manifest YAML: out (the outpu
 
     m = load_manifest(manifest)
     try:
-        if quiet:
+        if verbosity() < 0:  # the shared --quiet: no progress display
             res = run_batch(m, force=force, workers=workers, ray=ray)
         else:
             bar, on_event = _progress_events()

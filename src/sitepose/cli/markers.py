@@ -7,6 +7,7 @@ from pathlib import Path
 import typer
 
 from sitepose.cli._common import fail, new_app, progress
+from sitepose.errors import CalibrationError
 from sitepose.io.results import JsonlWriter, write_json_atomic, write_text_atomic
 from sitepose.io.video import open_source
 
@@ -251,7 +252,10 @@ def calibrate_cmd(
                 bar.advance(task)
                 yield v
 
-        cal = calibrate_views(views(), spec)
+        try:
+            cal = calibrate_views(views(), spec)
+        except CalibrationError as exc:  # name the views' source, as every error line names its file
+            raise CalibrationError(f"{source}: {str(exc).removeprefix('calibrate: ')}") from None
     data = cal.to_dict()
     data["calibration"]["source"] = str(source)
     write_text_atomic(out, yaml.safe_dump(data, sort_keys=False))
