@@ -41,30 +41,31 @@ from sitepose.lidar.shape import machine_shape_reason
 
 __all__ = ["GEOMETRY_KEYS", "GeometryPrior", "contradiction", "estimate_any_excavator", "scaled_geometry"]
 
-GEOMETRY_KEYS = ("body_scale", "boom_m", "stick_m", "tool_m", "boom_foot_z_m")
+GEOMETRY_KEYS = ("body_scale", "boom_m", "stick_m", "tool_m", "boom_foot_z_m", "boom_foot_x_m")
 SCALES = (0.8, 1.15, 1.6, 2.2)            # x the small excavator's 2.6 m boom: 2.1 to 5.7 m, refined after
 
 
 def scaled_geometry(base: MachineGeometry, body_scale: float, boom_m: float | None = None,
                     stick_m: float | None = None, tool_m: float | None = None,
-                    boom_foot_z_m: float | None = None) -> MachineGeometry:
+                    boom_foot_z_m: float | None = None, boom_foot_x_m: float | None = None) -> MachineGeometry:
     """``base`` with its body and boom foot scaled by ``body_scale`` and the given link lengths (default: scaled)."""
     s = float(body_scale)
     b = base.body
     body = MachineBody(**{f: getattr(b, f) * s for f in b.__dataclass_fields__})
     return replace(base, name=f"{base.name} x{s:.2f}", boom_m=boom_m or base.boom_m * s,
                    stick_m=stick_m or base.stick_m * s, bucket_m=tool_m or base.bucket_m * s,
-                   boom_foot_x_m=base.boom_foot_x_m * s, boom_foot_z_m=boom_foot_z_m or base.boom_foot_z_m * s,
+                   boom_foot_x_m=base.boom_foot_x_m * s if boom_foot_x_m is None else boom_foot_x_m,
+                   boom_foot_z_m=boom_foot_z_m or base.boom_foot_z_m * s,
                    body=body)
 
 
 def _geometry_of(base, g):
-    return scaled_geometry(base, g[0], g[1], g[2], g[3], g[4])
+    return scaled_geometry(base, g[0], g[1], g[2], g[3], g[4], g[5])
 
 
 def _vector(geometry: MachineGeometry, base: MachineGeometry) -> np.ndarray:
     return np.array([geometry.body.track_length_m / base.body.track_length_m, geometry.boom_m, geometry.stick_m,
-                     geometry.bucket_m, geometry.boom_foot_z_m])
+                     geometry.bucket_m, geometry.boom_foot_z_m, geometry.boom_foot_x_m])
 
 
 @dataclass
@@ -87,8 +88,8 @@ class GeometryPrior:
         self.n += 1
 
 
-_LO = np.array([0.5, 1.6, 0.8, 0.3, 0.4])
-_HI = np.array([3.0, 7.5, 3.8, 2.0, 4.5])
+_LO = np.array([0.5, 1.6, 0.8, 0.3, 0.4, -0.5])
+_HI = np.array([3.0, 7.5, 3.8, 2.0, 4.5, 2.5])
 
 
 def _refine(x0, g0, pts, base, tool, prior: GeometryPrior | None, max_nfev: int = 15):
@@ -114,7 +115,7 @@ def _refine(x0, g0, pts, base, tool, prior: GeometryPrior | None, max_nfev: int 
 
     u0 = np.r_[x0, np.clip(g0, _LO, _HI)]
     res = least_squares(fun, u0, method="trf", diff_step=eps / np.maximum(np.abs(u0), 1e-3),
-                        x_scale=np.r_[_X_SCALE[:npose], 0.1, 0.3, 0.2, 0.1, 0.2], max_nfev=max_nfev,
+                        x_scale=np.r_[_X_SCALE[:npose], 0.1, 0.3, 0.2, 0.1, 0.2, 0.2], max_nfev=max_nfev,
                         bounds=(np.r_[np.full(npose, -np.inf), _LO], np.r_[np.full(npose, np.inf), _HI]))
     x, g = res.x[:npose], res.x[npose:]
     r = residuals(res.x)
@@ -138,7 +139,7 @@ class AnyMachineResult:
     estimate: ExcavatorEstimate
     geometry: MachineGeometry
     vector: np.ndarray
-    std: np.ndarray = field(default_factory=lambda: np.full(5, np.nan))
+    std: np.ndarray = field(default_factory=lambda: np.full(len(GEOMETRY_KEYS), np.nan))
 
     def geometry_dict(self) -> dict:
         g = {"body_scale": float(self.vector[0]), "boom_m": self.geometry.boom_m, "stick_m": self.geometry.stick_m,
@@ -160,31 +161,33 @@ def estimate_any_excavator(points_m, base: MachineGeometry, ground_normal=(0, 0,
     p = np.asarray(points_m, float)
     r_g, o_g = ground_frame(ground_normal, ground_offset_m)
     pg = (p - o_g) @ r_g.T
-    best = None
+    rng_ = np.random.default_rng(rng)
+    sub = pg if len(pg) <= max_points else pg[rng_.choice(len(pg), max_points, replace=False)]
     scales = SCALES if prior is None or prior.mean is None else (float(prior.mean[0]),)
     if base_is_the_machine and (prior is None or prior.mean is None):
         scales = (1.0,)
+    best = None
     for s in scales:
         g = scaled_geometry(base, s) if prior is None or prior.mean is None else _geometry_of(base, prior.mean)
         e = estimate_excavator(p, g, ground_normal, ground_offset_m, scanner_xy_m=scanner_xy_m, rng=rng,
                                max_points=max_points)
         if not e:
             continue
-        bx = machine_boxes(g, *fit_pose(e.params), e.tool, e.params[7] if e.tool == "gripper" else 0.0)
+        # Each size's pose fit is refined with the geometry freed; the refined fits compete on their shape
+        # (a machine's, :mod:`sitepose.lidar.shape`) first, then on their robust cost.
+        x, gv, r, jac, std = _refine(e.params, _vector(g, base), sub, base, e.tool, prior)
+        geom = _geometry_of(base, gv)
+        bx = machine_boxes(geom, *fit_pose(x), e.tool, x[7] if e.tool == "gripper" else 0.0)
         shape_ok = not machine_shape_reason(pg, bx)
-        score = (0 if shape_ok else 1, e.rms_m)
+        score = (0 if shape_ok else 1, float(np.minimum(np.abs(r), 0.3).mean()))
         if best is None or score < best[0]:
-            best = (score, e, g)
+            best = (score, e.tool, x, gv, r, jac, std, geom)
     if best is None:
         return None
-    _, e, g = best
-    rng_ = np.random.default_rng(rng)
-    sub = pg if len(pg) <= max_points else pg[rng_.choice(len(pg), max_points, replace=False)]
-    x, gv, r, jac, std = _refine(e.params, _vector(g, base), sub, base, e.tool, prior)
-    geom = _geometry_of(base, gv)
+    _, tool, x, gv, r, jac, std, geom = best
     from types import SimpleNamespace
 
-    est = _estimate(SimpleNamespace(x=x, fun=r, jac=jac), e.tool, geom, r_g, o_g, len(p))
+    est = _estimate(SimpleNamespace(x=x, fun=r, jac=jac), tool, geom, r_g, o_g, len(p))
     est = replace(est, method="kinematic fit, geometry estimated")
     return AnyMachineResult(est, geom, gv, std)
 

@@ -155,7 +155,8 @@ def process_update(points, config: WorkspaceConfig | None = None, *, update: int
         bottom = feats[:, 10]
         g = cfg.geometry
         reach = g.boom_foot_x_m + g.boom_m + g.stick_m + g.bucket_m
-        labels, cls = _merge_fragments(v, labels, cls, bottom, reach * (max(SCALES) if cfg.estimate_geometry else 1))
+        labels, cls = _merge_fragments(v, labels, cls, bottom, reach * (max(SCALES) if cfg.estimate_geometry else 1),
+                                       ground_pieces_apart=cfg.estimate_geometry)
         seg_of = np.array([_SEG[CLASSES[c]] if c >= 0 else _SEG["unclustered"] for c in cls] + [_SEG["unclustered"]],
                           np.int8)
         vseg = seg_of[labels]                               # label -1 picks the last entry: unclustered
@@ -165,10 +166,11 @@ def process_update(points, config: WorkspaceConfig | None = None, *, update: int
     fallback = (ground.normal, ground.offset_m)
     excavators, bases, excavator_points, rejected = [], [], [], []
     unused = [e for e in previous if e] if cfg.warm_start else []
-    geometries = []
+    geometries, not_machines = [], []
     for c in np.flatnonzero(cls == CLASSES.index("excavator")):
         pts = v[labels == c]
         if len(pts) < cfg.min_excavator_voxels:
+            not_machines.append(c)
             continue
         normal, offset = local_plane(ground_pts, pts[:, :2].mean(0), 6.0, fallback)
         warm = _nearest(unused, np.median(pts[:, :2], 0), cfg.warm_start_gate_m)
@@ -192,11 +194,14 @@ def process_update(points, config: WorkspaceConfig | None = None, *, update: int
                 and not _shape_reason(pts, est, geometry, normal, offset)):
             est = _line_fit_fallback(est, pts, geometry, normal, offset, max_rms)
         if est and est.rms_m > max_rms and not est.method.startswith("model-free"):
+            not_machines.append(c)
             rejected.append({"centroid_m": pts.mean(0), "n_points": len(pts),
                              "reason": f"machine model fits at {est.rms_m:.2f} m rms > {max_rms} m"})
         elif not est:
+            not_machines.append(c)
             rejected.append({"centroid_m": pts.mean(0), "n_points": len(pts), "reason": est.reason})
         elif why := _shape_reason(pts, est, geometry, normal, offset):
+            not_machines.append(c)
             rejected.append({"centroid_m": pts.mean(0), "n_points": len(pts), "reason": why})
         else:
             excavators.append((est, normal, offset))
@@ -206,7 +211,12 @@ def process_update(points, config: WorkspaceConfig | None = None, *, update: int
     timing["excavator"] = time.perf_counter() - t
     t = time.perf_counter()
     targets = []
-    for c in np.flatnonzero(cls == CLASSES.index("target")):
+    target_clusters = np.flatnonzero(cls == CLASSES.index("target"))
+    if cfg.estimate_geometry:
+        # Machines of unknown size: the shape gate decides what is a machine, so an object on the ground that the
+        # classifier took for one and the gate refused is a target like any other.
+        target_clusters = np.union1d(target_clusters, np.asarray(not_machines, int))
+    for c in target_clusters:
         idx = labels == c
         pts = v[idx]
         if len(pts) < 3 or heights[idx].min() > 0.3:
@@ -282,13 +292,17 @@ def _nearest(estimates: list, xy, gate_m: float):
     return estimates.pop(i) if d[i] <= gate_m else None
 
 
-def _merge_fragments(points, labels, cls, bottom, reach_m: float = 5.5):
+def _merge_fragments(points, labels, cls, bottom, reach_m: float = 5.5, ground_pieces_apart: bool = False):
     """Clusters above the ground within 1 m of an excavator cluster are parts of it (a tool cut off by occlusion).
 
     Returns new (labels, classes): each fragment takes the label of the nearest excavator cluster; excavator pieces
     within 0.8 m of each other form one machine (the largest piece's label); a smaller piece within arm's reach of
     a larger one's centre is its arm or tool. Merged clusters get class -1. Works on a cluster-to-cluster map, so
     each step costs the points involved, not the whole cloud.
+
+    ``ground_pieces_apart``: a piece standing on the ground (bottom under 0.25 m) is not taken for an arm or tool
+    by the reach rule (for machines of unknown size, whose reach is only bounded by the largest class: a target
+    box beside the bucket would otherwise join the machine and pull its stick onto it).
     """
     exc_cls, scanner_cls = CLASSES.index("excavator"), CLASSES.index("scanner")
     exc = np.flatnonzero(cls == exc_cls)
@@ -349,6 +363,8 @@ def _merge_fragments(points, labels, cls, bottom, reach_m: float = 5.5):
     mapped = owner[labels[clustered]]
     cent = {c: points[clustered[mapped == c], :2].mean(0) for c in exc}
     for c in sorted(exc, key=lambda c: size[c]):
+        if ground_pieces_apart and bottom[c] < 0.25:
+            continue
         bigger = [b for b in exc if size[b] > size[c] and cls[b] >= 0 and np.hypot(*(cent[b] - cent[c])) <= reach_m]
         if bigger:
             b = min(bigger, key=lambda b: np.hypot(*(cent[b] - cent[c])))
