@@ -19,6 +19,7 @@ When the fit fails, the model-free line fit of the study stays as the fallback (
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from types import SimpleNamespace
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -29,6 +30,7 @@ from sitepose.lidar.excavator import (
     _SOFT_L1_SCALE_M,
     _X_SCALE,
     ExcavatorEstimate,
+    _choose_tool,
     _estimate,
     _residuals_batch,
     estimate_excavator,
@@ -36,7 +38,8 @@ from sitepose.lidar.excavator import (
     ground_frame,
     soft_l1_residuals,
 )
-from sitepose.lidar.machine_model import machine_boxes
+from sitepose.lidar.arm_geometry import arm_plane_points, fit_arm_chain
+from sitepose.lidar.machine_model import BODY_PARTS, machine_boxes, signed_distance_boxes
 from sitepose.lidar.shape import machine_shape_reason
 
 __all__ = ["GEOMETRY_KEYS", "GeometryPrior", "contradiction", "estimate_any_excavator", "scaled_geometry"]
@@ -185,11 +188,62 @@ def estimate_any_excavator(points_m, base: MachineGeometry, ground_normal=(0, 0,
     if best is None:
         return None
     _, tool, x, gv, r, jac, std, geom = best
-    from types import SimpleNamespace
-
+    # The tool is the least seen link and its choice (bucket or gripper, its angle) was made at the scaled size:
+    # made again with the refined geometry, and the geometry refined once more where that changed the tool.
+    res, tool2 = _choose_tool(SimpleNamespace(x=x, fun=r, jac=jac), sub, geom, None, 12)
+    if tool2 != tool or not np.array_equal(res.x[:7], x[:7]):
+        x2, gv2, r2, jac2, std2 = _refine(res.x, gv, sub, base, tool2, prior)
+        if np.minimum(np.abs(r2), 0.3).mean() < np.minimum(np.abs(r), 0.3).mean():
+            tool, x, gv, r, jac, std = tool2, x2, gv2, r2, jac2, std2
+            geom = _geometry_of(base, gv)
+    # The arm's own geometry (model-free chain in the arm plane: boom foot, joints, tool reach) seeds one more
+    # joint fit; the better of the two is kept.
+    seed = _chain_seed(pg, x, gv, base, tool)
+    if seed is not None:
+        x2, gv2, r2, jac2, std2 = _refine(seed[0], seed[1], sub, base, tool, prior)
+        if np.minimum(np.abs(r2), 0.3).mean() < np.minimum(np.abs(r), 0.3).mean():
+            x, gv, r, jac, std = x2, gv2, r2, jac2, std2
+            geom = _geometry_of(base, gv)
     est = _estimate(SimpleNamespace(x=x, fun=r, jac=jac), tool, geom, r_g, o_g, len(p))
     est = replace(est, method="kinematic fit, geometry estimated")
     return AnyMachineResult(est, geom, gv, std)
+
+
+def _chain_seed(pg, x, gv, base, tool):
+    """(pose x, geometry g) of the arm chain (:func:`sitepose.lidar.arm_geometry.fit_arm_chain`) fitted to the arm
+    points off the fitted body, started from the fit (``x``, ``gv``); None where the arm has too few points."""
+    geom = _geometry_of(base, gv)
+    opening = x[7] if tool == "gripper" else 0.0
+    body = machine_boxes(geom, *fit_pose(x), tool, opening).subset(BODY_PARTS)
+    off_body = signed_distance_boxes(pg, body).min(0) > 0.12
+    sz = arm_plane_points(pg, x[:2], x[3], off_body, max(0.8, 1.5 * geom.body.link_width_m))
+    lo_q, hi_q = geom.limits.lower_rad, geom.limits.upper_rad
+    start = [geom.boom_foot_x_m, geom.boom_foot_z_m, x[4], geom.boom_m, x[5], geom.stick_m, x[6], geom.bucket_m]
+    lower = [_LO[5], _LO[4], lo_q[1], _LO[1], lo_q[2], _LO[2], lo_q[3], _LO[3]]
+    upper = [_HI[5], _HI[4], hi_q[1], _HI[1], hi_q[2], _HI[2], hi_q[3], _HI[3]]
+    starts = [start]
+    if len(sz) >= 15:
+        # A start from the points alone: the elbow at the arm's highest point (the stick hangs down from it in
+        # most working poses), the wrist at the stick's proportion of the boom towards the outermost point.
+        foot = np.array(start[:2])
+        elbow, outer = sz[np.argmax(sz[:, 1])], sz[np.argmax(sz[:, 0])]
+        l1 = float(np.linalg.norm(elbow - foot))
+        a1 = float(np.arctan2(*(elbow - foot)[::-1]))
+        to_outer = outer - elbow
+        reach = float(np.linalg.norm(to_outer))
+        if reach > 0.3 and l1 > 1.0:
+            b2 = float(np.arctan2(*to_outer[::-1]))
+            l2 = min(0.48 * l1, 0.8 * reach)
+            starts.append([*foot, a1, l1, b2 - a1, l2, -0.5, max(reach - l2, 0.3)])
+    chains = [c for c in (fit_arm_chain(sz, s0, lower, upper) for s0 in starts) if c is not None]
+    if not chains:
+        return None
+    chain = min(chains, key=lambda c: c.cost_m)
+    x_new = np.array(x, float)
+    x_new[4:7] = chain.boom_rad, chain.stick_rel_rad, chain.tool_rel_rad
+    g_new = np.array(gv, float)
+    g_new[1:6] = chain.boom_m, chain.stick_m, chain.tool_m, chain.foot_z_m, chain.foot_s_m
+    return x_new, np.clip(g_new, _LO, _HI)
 
 
 def contradiction(result: AnyMachineResult, machine: MachineGeometry, min_m: float = 0.3, sigmas: float = 3.0) -> str:
