@@ -8,9 +8,9 @@ from hypothesis import strategies as st
 
 from lidar_boxes_scene import build_scene, machine_boxes, random_machine, ray_boxes
 from sitepose.lidar.any_machine import GeometryPrior, estimate_any_excavator, scaled_geometry
-from sitepose.lidar.excavator import estimate_excavator
+from sitepose.lidar.excavator import estimate_excavator, keypoints_scan
 from sitepose.lidar.ground import voxel_downsample
-from sitepose.synthetic.lidar_scene import LABELS, random_scene, simulate_update, small_excavator
+from sitepose.studies.lidar_scene import LABELS, random_scene, simulate_update, small_excavator
 
 
 def _box_sdf(p, box):
@@ -72,7 +72,7 @@ def test_geometry_estimate_on_the_projects_own_machine():
     res = estimate_any_excavator(pts, small_excavator(), rng=0)
     assert res is not None and res.estimate
     g = res.geometry_dict()
-    assert set(g["std"]) == {"body_scale", "boom_m", "stick_m", "tool_m", "boom_foot_z_m"}
+    assert set(g["std"]) == {"body_scale", "boom_m", "stick_m", "tool_m", "boom_foot_z_m", "boom_foot_x_m"}
     assert all(np.isfinite(v) and v >= 0 for v in g["std"].values())
     assert res.estimate.method == "kinematic fit, geometry estimated"
     err = float(np.linalg.norm(res.estimate.end_effector_m - tr["end_effector_m"]))
@@ -97,7 +97,7 @@ def _issue_machine_points():
 
 
 def test_a_machine_file_the_points_contradict_is_reported():
-    from sitepose.lidar.any_machine import AnyMachineResult, _vector, contradiction
+    from sitepose.lidar.any_machine import GEOMETRY_KEYS, AnyMachineResult, _vector, contradiction
 
     _, pts = _issue_machine_points()
     small = small_excavator()                                      # 2.6 m boom, 1.4 m stick: not this machine
@@ -106,7 +106,7 @@ def test_a_machine_file_the_points_contradict_is_reported():
     msg = contradiction(res, small)
     assert msg.startswith("machine file 'small-excavator' contradicted by the points") and "boom_m" in msg
     assert res.geometry.boom_m > small.boom_m + 1.0               # the fit moved towards the real 5.6 m boom
-    same = AnyMachineResult(res.estimate, small, _vector(small, small), np.zeros(5))
+    same = AnyMachineResult(res.estimate, small, _vector(small, small), np.zeros(len(GEOMETRY_KEYS)))
     assert contradiction(same, small) == ""
 
 
@@ -117,8 +117,17 @@ def test_the_issues_machine_without_a_machine_file():
     res = estimate_any_excavator(pts, small_excavator(), rng=0)
     e = res.estimate
     assert e.rms_m < 0.15 and abs(e.boom_deg - 31.0) < 2 and abs(e.arm_deg + 77.0) < 3
-    assert abs(res.geometry.boom_m - 5.6) < 0.4                    # measured 5.82 m, std 0.03 m
-    assert np.linalg.norm(e.end_effector_m - m.pins()[3]) < 1.0    # measured 0.71 m: the tool length is loose
+    # The boom foot is hidden in the house: it is found on the boom's line but may slide along it (measured
+    # 6.23 m for the 5.6 m boom, the foot 0.12 m off the true boom line); the joints beyond it are pinned.
+    assert abs(res.geometry.boom_m - 5.6) < 0.8
+    kp, pins = keypoints_scan(e, res.geometry), m.pins()
+    along = (kp[1] - kp[0]) / np.linalg.norm(kp[1] - kp[0])
+    off = pins[0] - kp[0]
+    assert np.linalg.norm(off - (off @ along) * along) < 0.25      # the true foot lies on the fitted boom line
+    assert np.linalg.norm(kp[1] - pins[1]) < 0.15                  # elbow: measured 0.02 m
+    assert np.linalg.norm(kp[2] - pins[2]) < 0.2                   # wrist: measured 0.08 m
+    assert abs(res.geometry.stick_m - 2.7) < 0.2 and abs(res.geometry.bucket_m - 1.0) < 0.2   # 2.76, 1.02 m
+    assert np.linalg.norm(e.end_effector_m - m.pins()[3]) < 0.3    # measured 0.07 m (0.71 m before the chain seed)
     assert np.all(res.std > 0)
 
 
@@ -134,3 +143,43 @@ def test_the_model_free_line_fit_is_the_fallback_and_says_so():
     d = fb.to_dict()
     assert d["boom_abs_deg"] is None and d["stick_rel_deg"] is None and d["tip_m"] is not None
     np.testing.assert_allclose(fb.base_m, res.estimate.base_m)
+
+
+@settings(max_examples=15, deadline=None)
+@given(st.integers(0, 10_000))
+def test_the_arm_chain_recovers_a_known_chain_from_its_points(seed):
+    """Points on the surface of a three-link chain (each link a 2D strip of its own depth), fitted from a start 15 %
+    off and from the points' apex: the joints come back within a link's depth or two and the tool length from the tool's reach."""
+    from sitepose.lidar.arm_geometry import ArmChain, apex_start, fit_arm_chain
+
+    rng = np.random.default_rng(seed)
+    boom = rng.uniform(2, 7)
+    truth = ArmChain(rng.uniform(0.1, 1.0), rng.uniform(0.8, 2.0), np.radians(rng.uniform(5, 45)), boom,
+                     np.radians(rng.uniform(-120, -50)), boom * rng.uniform(0.42, 0.55),
+                     np.radians(rng.uniform(-100, -30)), boom * rng.uniform(0.16, 0.22), 0.0, 0)
+    j = truth.joints()
+    pts = []
+    for k, depth in enumerate((0.12, 0.1, 0.08)):
+        a, b = j[k], j[k + 1]
+        u = (b - a) / np.linalg.norm(b - a)
+        n = np.array([-u[1], u[0]])
+        t = rng.uniform(0.15 if k == 0 else 0, 1, 60)[:, None]     # the boom's root hidden, as in the house
+        pts.append(a + t * (b - a) + rng.choice([-1, 1], (60, 1)) * depth * n + rng.normal(0, 0.01, (60, 2)))
+    sz = np.concatenate(pts)
+    u_true = np.array([truth.foot_s_m, truth.foot_z_m, truth.boom_rad, truth.boom_m, truth.stick_rel_rad,
+                       truth.stick_m, truth.tool_rel_rad, truth.tool_m])
+    start = u_true * np.array([1, 1, 1.15, 0.85, 1.15, 1.15, 1.15, 1.15])
+    lo = np.array([-0.5, 0.4, 0.0, 1.6, -2.6, 0.8, -2.0, 0.3])
+    hi = np.array([2.5, 4.5, 1.3, 7.5, -0.5, 3.8, 0.5, 2.0])
+    fit = fit_arm_chain(sz, [start, apex_start(sz, start[:2])], lo, hi)
+    assert fit is not None and fit.n_points == len(sz) and fit.cost_m < 0.1
+    got = fit.joints()
+    assert np.linalg.norm(got[1] - j[1]) < 0.3                     # the elbow (links 0.16-0.24 m deep)
+    assert np.linalg.norm(got[2] - j[2]) < 0.4 and np.linalg.norm(got[3] - j[3]) < 0.4     # wrist and tip
+    assert abs(fit.tool_m - truth.tool_m) < 0.25
+
+
+def test_the_arm_chain_needs_points():
+    from sitepose.lidar.arm_geometry import fit_arm_chain
+
+    assert fit_arm_chain(np.zeros((14, 2)), np.ones(8), np.zeros(8), np.full(8, 2.0)) is None

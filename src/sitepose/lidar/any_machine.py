@@ -38,7 +38,7 @@ from sitepose.lidar.excavator import (
     ground_frame,
     soft_l1_residuals,
 )
-from sitepose.lidar.arm_geometry import arm_plane_points, fit_arm_chain
+from sitepose.lidar.arm_geometry import apex_start, arm_plane_points, fit_arm_chain
 from sitepose.lidar.machine_model import BODY_PARTS, machine_boxes, signed_distance_boxes
 from sitepose.lidar.shape import machine_shape_reason
 
@@ -176,13 +176,13 @@ def estimate_any_excavator(points_m, base: MachineGeometry, ground_normal=(0, 0,
                                max_points=max_points)
         if not e:
             continue
-        # Each size's pose fit is refined with the geometry freed; the refined fits compete on their shape
-        # (a machine's, :mod:`sitepose.lidar.shape`) first, then on their robust cost.
+        # Each size's pose fit is refined with the geometry freed; the refined fits compete on their robust
+        # cost, doubled for a fit whose boxes do not have a machine's shape (:mod:`sitepose.lidar.shape`).
         x, gv, r, jac, std = _refine(e.params, _vector(g, base), sub, base, e.tool, prior)
         geom = _geometry_of(base, gv)
         bx = machine_boxes(geom, *fit_pose(x), e.tool, x[7] if e.tool == "gripper" else 0.0)
         shape_ok = not machine_shape_reason(pg, bx)
-        score = (0 if shape_ok else 1, float(np.minimum(np.abs(r), 0.3).mean()))
+        score = float(np.minimum(np.abs(r), 0.3).mean()) * (1 if shape_ok else 2)
         if best is None or score < best[0]:
             best = (score, e.tool, x, gv, r, jac, std, geom)
     if best is None:
@@ -221,24 +221,10 @@ def _chain_seed(pg, x, gv, base, tool):
     start = [geom.boom_foot_x_m, geom.boom_foot_z_m, x[4], geom.boom_m, x[5], geom.stick_m, x[6], geom.bucket_m]
     lower = [_LO[5], _LO[4], lo_q[1], _LO[1], lo_q[2], _LO[2], lo_q[3], _LO[3]]
     upper = [_HI[5], _HI[4], hi_q[1], _HI[1], hi_q[2], _HI[2], hi_q[3], _HI[3]]
-    starts = [start]
-    if len(sz) >= 15:
-        # A start from the points alone: the elbow at the arm's highest point (the stick hangs down from it in
-        # most working poses), the wrist at the stick's proportion of the boom towards the outermost point.
-        foot = np.array(start[:2])
-        elbow, outer = sz[np.argmax(sz[:, 1])], sz[np.argmax(sz[:, 0])]
-        l1 = float(np.linalg.norm(elbow - foot))
-        a1 = float(np.arctan2(*(elbow - foot)[::-1]))
-        to_outer = outer - elbow
-        reach = float(np.linalg.norm(to_outer))
-        if reach > 0.3 and l1 > 1.0:
-            b2 = float(np.arctan2(*to_outer[::-1]))
-            l2 = min(0.48 * l1, 0.8 * reach)
-            starts.append([*foot, a1, l1, b2 - a1, l2, -0.5, max(reach - l2, 0.3)])
-    chains = [c for c in (fit_arm_chain(sz, s0, lower, upper) for s0 in starts) if c is not None]
-    if not chains:
+    apex = apex_start(sz, start[:2])
+    chain = fit_arm_chain(sz, [start] if apex is None else [start, apex], lower, upper)
+    if chain is None:
         return None
-    chain = min(chains, key=lambda c: c.cost_m)
     x_new = np.array(x, float)
     x_new[4:7] = chain.boom_rad, chain.stick_rel_rad, chain.tool_rel_rad
     g_new = np.array(gv, float)

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import least_squares
 
-__all__ = ["ArmChain", "arm_plane_points", "fit_arm_chain"]
+__all__ = ["ArmChain", "apex_start", "arm_plane_points", "fit_arm_chain"]
 
 
 @dataclass(frozen=True)
@@ -70,34 +70,56 @@ def _distances(u, sz):
     return np.sqrt((e * e).sum(-1)).min(1)
 
 
-def fit_arm_chain(sz, start, lower, upper, scale_m: float = 0.15) -> ArmChain | None:
-    """Fit the chain (:class:`ArmChain`) to arm-plane points ``sz`` (M, 2) from ``start`` (8,: foot s, foot z,
-    boom angle, boom length, stick angle, stick length, tool angle, tool length) within ``lower``/``upper`` (8,).
+def apex_start(sz, foot_m) -> np.ndarray | None:
+    """A chain start (8,) from the points alone: the elbow at the arm's highest point (the stick hangs from it in
+    most working poses), the stick at the usual 0.48 of the boom towards the outermost point, the tool beyond;
+    None where the points give no arm."""
+    sz = np.asarray(sz, float)
+    if len(sz) < 15:
+        return None
+    foot = np.asarray(foot_m, float)
+    elbow, outer = sz[np.argmax(sz[:, 1])], sz[np.argmax(sz[:, 0])]
+    l1, reach = float(np.linalg.norm(elbow - foot)), float(np.linalg.norm(outer - elbow))
+    if reach < 0.3 or l1 < 1.0:
+        return None
+    a1 = float(np.arctan2(elbow[1] - foot[1], elbow[0] - foot[0]))
+    b2 = float(np.arctan2(outer[1] - elbow[1], outer[0] - elbow[0]))
+    l2 = min(0.48 * l1, 0.8 * reach)
+    return np.array([*foot, a1, l1, b2 - a1, l2, -0.5, max(reach - l2, 0.3)])
+
+
+def fit_arm_chain(sz, starts, lower, upper, scale_m: float = 0.15) -> ArmChain | None:
+    """Fit the chain (:class:`ArmChain`) to arm-plane points ``sz`` (M, 2) from each of ``starts`` ((K, 8) or (8,):
+    foot s, foot z, boom angle, boom length, stick angle, stick length, tool angle, tool length) within
+    ``lower``/``upper`` (8,); the fit of least cost is returned.
 
     The soft-L1 scale ``scale_m`` is about the links' half depth: the points lie on the links' surfaces, not on
-    their axes. The tool length is then read from the points: the farthest arm point from the wrist pin that lies
-    beyond the stick. Returns None with fewer than 15 points.
+    their axes. The tool length is then read from the points (the tool cluster's reach from the wrist pin). Returns None with fewer than 15 points.
     """
     sz = np.asarray(sz, float)
     if len(sz) < 15:
         return None
     lo, hi = np.asarray(lower, float), np.asarray(upper, float)
-    u0 = np.clip(np.asarray(start, float), lo + 1e-6, hi - 1e-6)
-    res = least_squares(lambda u: _distances(u, sz), u0, bounds=(lo, hi), loss="soft_l1", f_scale=scale_m,
-                        max_nfev=60, x_scale=np.array([0.3, 0.3, 0.2, 0.5, 0.2, 0.3, 0.3, 0.2]))
-    u = res.x.copy()
-    j = _joints(u)
-    # The tool's reach: arm points beyond the wrist pin (past the stick's end along the stick) nearer the tool
-    # segment than the stick; their farthest distance from the pin is the tool length.
-    stick_dir = (j[2] - j[1]) / max(np.linalg.norm(j[2] - j[1]), 1e-9)
-    rel = sz - j[2]
-    d_tool = _seg(sz, j[2], j[3])
-    d_stick = _seg(sz, j[1], j[2])
-    tool_pts = (d_tool < d_stick) & (d_tool < 0.5) & ((rel @ stick_dir > 0) | (d_tool < 0.2))
-    if tool_pts.sum() >= 3:
-        u[7] = float(np.clip(np.linalg.norm(rel[tool_pts], axis=1).max(), lo[7], hi[7]))
-    cost = float(np.minimum(_distances(u, sz), 0.3).mean())
-    return ArmChain(*map(float, u), cost_m=cost, n_points=len(sz))
+    best = None
+    for start in np.atleast_2d(np.asarray(starts, float)):
+        u0 = np.clip(start, lo + 1e-6, hi - 1e-6)
+        res = least_squares(lambda u: _distances(u, sz), u0, bounds=(lo, hi), loss="soft_l1", f_scale=scale_m,
+                            max_nfev=60, x_scale=np.array([0.3, 0.3, 0.2, 0.5, 0.2, 0.3, 0.3, 0.2]))
+        u = res.x.copy()
+        j = _joints(u)
+        # The tool's points: nearer the tool than the other links, and beyond the wrist pin along the stick (or on
+        # the tool's axis); the farthest of them from the pin gives the tool's length.
+        d_tool = _seg(sz, j[2], j[3])
+        stick_dir = (j[2] - j[1]) / max(np.linalg.norm(j[2] - j[1]), 1e-9)
+        rel = sz - j[2]
+        tool_pts = ((d_tool < np.minimum(_seg(sz, j[0], j[1]), _seg(sz, j[1], j[2]))) & (d_tool < 0.5)
+                    & ((rel @ stick_dir > 0) | (d_tool < 0.2)))
+        if tool_pts.sum() >= 3:
+            u[7] = float(np.clip(np.linalg.norm(rel[tool_pts], axis=1).max(), lo[7], hi[7]))
+        cost = float(np.minimum(_distances(u, sz), 0.3).mean())
+        if best is None or cost < best.cost_m:
+            best = ArmChain(*map(float, u), cost_m=cost, n_points=len(sz))
+    return best
 
 
 def _seg(p, a, b):
