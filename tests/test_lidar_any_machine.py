@@ -149,7 +149,8 @@ def test_the_model_free_line_fit_is_the_fallback_and_says_so():
 @given(st.integers(0, 10_000))
 def test_the_arm_chain_recovers_a_known_chain_from_its_points(seed):
     """Points on the surface of a three-link chain (each link a 2D strip of its own depth), fitted from a start 15 %
-    off and from the points' apex: the joints come back within a link's depth or two and the tool length from the tool's reach."""
+    off and from the points' apex: the joints come back within a link's depth or two, the tool length from the
+    tool's reach."""
     from sitepose.lidar.arm_geometry import ArmChain, apex_start, fit_arm_chain
 
     rng = np.random.default_rng(seed)

@@ -26,6 +26,7 @@ from scipy.optimize import least_squares
 
 from sitepose.core.body import MachineBody
 from sitepose.core.kinematics import MachineGeometry
+from sitepose.lidar.arm_geometry import apex_start, arm_plane_points, fit_arm_chain
 from sitepose.lidar.excavator import (
     _SOFT_L1_SCALE_M,
     _X_SCALE,
@@ -38,7 +39,6 @@ from sitepose.lidar.excavator import (
     ground_frame,
     soft_l1_residuals,
 )
-from sitepose.lidar.arm_geometry import apex_start, arm_plane_points, fit_arm_chain
 from sitepose.lidar.machine_model import BODY_PARTS, machine_boxes, signed_distance_boxes
 from sitepose.lidar.shape import machine_shape_reason
 

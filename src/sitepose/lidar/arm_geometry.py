@@ -94,7 +94,8 @@ def fit_arm_chain(sz, starts, lower, upper, scale_m: float = 0.15) -> ArmChain |
     ``lower``/``upper`` (8,); the fit of least cost is returned.
 
     The soft-L1 scale ``scale_m`` is about the links' half depth: the points lie on the links' surfaces, not on
-    their axes. The tool length is then read from the points (the tool cluster's reach from the wrist pin). Returns None with fewer than 15 points.
+    their axes. The tool length is then read from the points (the tool cluster's reach from the wrist pin).
+    Returns None with fewer than 15 points.
     """
     sz = np.asarray(sz, float)
     if len(sz) < 15:
