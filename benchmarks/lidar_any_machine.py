@@ -2,8 +2,10 @@
 builder (tests/lidar_boxes_scene.py), processed without a machine file: with the shipped machine's fixed geometry
 and with the geometry estimated from the points (``estimate_geometry``), in the same run.
 
-Per mode: machines found (an estimate whose base lies within 2 m of the true base), tool-point error of the found
-ones, target centroid error (nearest estimated target), and the update time on one core. Bars of issue #17: >= 95 %
+Per mode: machines found (an estimate whose base lies within 2 m of the true base), phantom machines (estimates
+within 2 m of no true base), tool-point error of the found ones, targets found (an estimated target within 1 m of
+the true centre: a target hidden behind a machine is missed) and their centroid error, and the update time on one
+core. Bars of issue #17: >= 95 %
 found, tool within 0.3 m, target centroid within 0.2 m. Writes benchmarks/results/lidar_any_machine.json.
 ``python benchmarks/lidar_any_machine.py [scenes]`` (default 10).
 """
@@ -41,11 +43,13 @@ def run(n_scenes: int) -> dict:
     out["masses_t"] = [round(m["mass_t"], 1) for _, t in scenes for m in t["machines"]]
     for name, cfg in modes.items():
         found, tip, tgt, ms, boom_err = 0, [], [], [], []
-        total = 0
+        total = phantoms = 0
         for pts, truth in scenes:
             t = time.perf_counter()
             r = process_update(pts, cfg)
             ms.append(1e3 * (time.perf_counter() - t))
+            phantoms += sum(all(np.hypot(*(e.base_m[:2] - m["base_m"][:2])) >= 2.0 for m in truth["machines"])
+                            for _, e in r.excavators)
             for m in truth["machines"]:
                 total += 1
                 near = [e for _, e in r.excavators if np.hypot(*(e.base_m[:2] - m["base_m"][:2])) < 2.0]
@@ -58,8 +62,9 @@ def run(n_scenes: int) -> dict:
                 d = [float(np.linalg.norm(x.centroid_m - tg["centroid_m"])) for _, x in r.targets]
                 tgt.append(min(d) if d else None)
         tip_a = np.array(tip)
-        tg_a = np.array([d for d in tgt if d is not None])
+        tg_a = np.array([d for d in tgt if d is not None and d < 1.0])      # found: an estimate within 1 m
         out[name] = {"found": found, "machines": total, "found_fraction": found / total,
+                     "phantom_machines": phantoms,
                      "tip_error_m_median": float(np.median(tip_a)) if len(tip_a) else None,
                      "tip_within_0.3m_of_found": float(np.mean(tip_a < 0.3)) if len(tip_a) else None,
                      "targets_found": len(tg_a), "targets": len(tgt),

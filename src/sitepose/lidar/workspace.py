@@ -170,7 +170,6 @@ def process_update(points, config: WorkspaceConfig | None = None, *, update: int
     for c in np.flatnonzero(cls == CLASSES.index("excavator")):
         pts = v[labels == c]
         if len(pts) < cfg.min_excavator_voxels:
-            not_machines.append(c)
             continue
         normal, offset = local_plane(ground_pts, pts[:, :2].mean(0), 6.0, fallback)
         warm = _nearest(unused, np.median(pts[:, :2], 0), cfg.warm_start_gate_m)
