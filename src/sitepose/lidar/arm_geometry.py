@@ -91,7 +91,7 @@ def apex_start(sz, foot_m) -> np.ndarray | None:
 def fit_arm_chain(sz, starts, lower, upper, scale_m: float = 0.15) -> ArmChain | None:
     """Fit the chain (:class:`ArmChain`) to arm-plane points ``sz`` (M, 2) from each of ``starts`` ((K, 8) or (8,):
     foot s, foot z, boom angle, boom length, stick angle, stick length, tool angle, tool length) within
-    ``lower``/``upper`` (8,); the fit of least cost is returned.
+    ``lower``/``upper`` (8,); the fit of least cost is returned (None entries are skipped).
 
     The soft-L1 scale ``scale_m`` is about the links' half depth: the points lie on the links' surfaces, not on
     their axes. The tool length is then read from the points (the tool cluster's reach from the wrist pin).
@@ -102,7 +102,9 @@ def fit_arm_chain(sz, starts, lower, upper, scale_m: float = 0.15) -> ArmChain |
         return None
     lo, hi = np.asarray(lower, float), np.asarray(upper, float)
     best = None
-    for start in np.atleast_2d(np.asarray(starts, float)):
+    if isinstance(starts, np.ndarray) and starts.ndim == 1:
+        starts = [starts]
+    for start in (np.asarray(s0, float) for s0 in starts if s0 is not None):
         u0 = np.clip(start, lo + 1e-6, hi - 1e-6)
         res = least_squares(lambda u: _distances(u, sz), u0, bounds=(lo, hi), loss="soft_l1", f_scale=scale_m,
                             max_nfev=60, x_scale=np.array([0.3, 0.3, 0.2, 0.5, 0.2, 0.3, 0.3, 0.2]))
