@@ -8,9 +8,9 @@ from hypothesis import strategies as st
 
 from lidar_boxes_scene import build_scene, machine_boxes, random_machine, ray_boxes
 from sitepose.lidar.any_machine import GeometryPrior, estimate_any_excavator, scaled_geometry
-from sitepose.lidar.excavator import estimate_excavator
+from sitepose.lidar.excavator import estimate_excavator, keypoints_scan
 from sitepose.lidar.ground import voxel_downsample
-from sitepose.synthetic.lidar_scene import LABELS, random_scene, simulate_update, small_excavator
+from sitepose.studies.lidar_scene import LABELS, random_scene, simulate_update, small_excavator
 
 
 def _box_sdf(p, box):
@@ -72,7 +72,7 @@ def test_geometry_estimate_on_the_projects_own_machine():
     res = estimate_any_excavator(pts, small_excavator(), rng=0)
     assert res is not None and res.estimate
     g = res.geometry_dict()
-    assert set(g["std"]) == {"body_scale", "boom_m", "stick_m", "tool_m", "boom_foot_z_m"}
+    assert set(g["std"]) == {"body_scale", "boom_m", "stick_m", "tool_m", "boom_foot_z_m", "boom_foot_x_m"}
     assert all(np.isfinite(v) and v >= 0 for v in g["std"].values())
     assert res.estimate.method == "kinematic fit, geometry estimated"
     err = float(np.linalg.norm(res.estimate.end_effector_m - tr["end_effector_m"]))
@@ -97,7 +97,7 @@ def _issue_machine_points():
 
 
 def test_a_machine_file_the_points_contradict_is_reported():
-    from sitepose.lidar.any_machine import AnyMachineResult, _vector, contradiction
+    from sitepose.lidar.any_machine import GEOMETRY_KEYS, AnyMachineResult, _vector, contradiction
 
     _, pts = _issue_machine_points()
     small = small_excavator()                                      # 2.6 m boom, 1.4 m stick: not this machine
@@ -106,7 +106,7 @@ def test_a_machine_file_the_points_contradict_is_reported():
     msg = contradiction(res, small)
     assert msg.startswith("machine file 'small-excavator' contradicted by the points") and "boom_m" in msg
     assert res.geometry.boom_m > small.boom_m + 1.0               # the fit moved towards the real 5.6 m boom
-    same = AnyMachineResult(res.estimate, small, _vector(small, small), np.zeros(5))
+    same = AnyMachineResult(res.estimate, small, _vector(small, small), np.zeros(len(GEOMETRY_KEYS)))
     assert contradiction(same, small) == ""
 
 
@@ -117,8 +117,17 @@ def test_the_issues_machine_without_a_machine_file():
     res = estimate_any_excavator(pts, small_excavator(), rng=0)
     e = res.estimate
     assert e.rms_m < 0.15 and abs(e.boom_deg - 31.0) < 2 and abs(e.arm_deg + 77.0) < 3
-    assert abs(res.geometry.boom_m - 5.6) < 0.4                    # measured 5.82 m, std 0.03 m
-    assert np.linalg.norm(e.end_effector_m - m.pins()[3]) < 1.0    # measured 0.71 m: the tool length is loose
+    # The boom foot is hidden in the house: it is found on the boom's line but may slide along it (measured
+    # 6.23 m for the 5.6 m boom, the foot 0.12 m off the true boom line); the joints beyond it are pinned.
+    assert abs(res.geometry.boom_m - 5.6) < 0.8
+    kp, pins = keypoints_scan(e, res.geometry), m.pins()
+    along = (kp[1] - kp[0]) / np.linalg.norm(kp[1] - kp[0])
+    off = pins[0] - kp[0]
+    assert np.linalg.norm(off - (off @ along) * along) < 0.25      # the true foot lies on the fitted boom line
+    assert np.linalg.norm(kp[1] - pins[1]) < 0.15                  # elbow: measured 0.02 m
+    assert np.linalg.norm(kp[2] - pins[2]) < 0.2                   # wrist: measured 0.08 m
+    assert abs(res.geometry.stick_m - 2.7) < 0.2 and abs(res.geometry.bucket_m - 1.0) < 0.2   # 2.76, 1.02 m
+    assert np.linalg.norm(e.end_effector_m - m.pins()[3]) < 0.3    # measured 0.07 m (0.71 m before the chain seed)
     assert np.all(res.std > 0)
 
 
@@ -134,3 +143,64 @@ def test_the_model_free_line_fit_is_the_fallback_and_says_so():
     d = fb.to_dict()
     assert d["boom_abs_deg"] is None and d["stick_rel_deg"] is None and d["tip_m"] is not None
     np.testing.assert_allclose(fb.base_m, res.estimate.base_m)
+
+
+def _chain_case(seed):
+    """Joint errors (elbow, wrist, tip) and tool-length error of one random chain fitted by fit_arm_chain."""
+    from sitepose.lidar.arm_geometry import ArmChain, apex_start, fit_arm_chain
+
+    rng = np.random.default_rng(seed)
+    boom = rng.uniform(2, 7)
+    truth = ArmChain(rng.uniform(0.1, 1.0), rng.uniform(0.8, 2.0), np.radians(rng.uniform(5, 45)), boom,
+                     np.radians(rng.uniform(-120, -50)), boom * rng.uniform(0.42, 0.55),
+                     np.radians(rng.uniform(-100, -30)), boom * rng.uniform(0.16, 0.22), 0.0, 0)
+    j = truth.joints()
+    pts = []
+    for k, depth in enumerate((0.12, 0.1, 0.08)):
+        a, b = j[k], j[k + 1]
+        u = (b - a) / np.linalg.norm(b - a)
+        n = np.array([-u[1], u[0]])
+        t = rng.uniform(0.15 if k == 0 else 0, 1, 60)[:, None]     # the boom's root hidden, as in the house
+        pts.append(a + t * (b - a) + rng.choice([-1, 1], (60, 1)) * depth * n + rng.normal(0, 0.01, (60, 2)))
+    sz = np.concatenate(pts)
+    u_true = np.array([truth.foot_s_m, truth.foot_z_m, truth.boom_rad, truth.boom_m, truth.stick_rel_rad,
+                       truth.stick_m, truth.tool_rel_rad, truth.tool_m])
+    start = u_true * np.array([1, 1, 1.15, 0.85, 1.15, 1.15, 1.15, 1.15])
+    lo = np.array([-0.5, 0.4, 0.0, 1.6, -2.6, 0.8, -2.0, 0.3])
+    hi = np.array([2.5, 4.5, 1.3, 7.5, -0.5, 3.8, 0.5, 2.0])
+    fit = fit_arm_chain(sz, [start, apex_start(sz, start[:2])], lo, hi)
+    assert fit is not None and fit.n_points == len(sz)
+    got = fit.joints()
+    return [*np.linalg.norm(got[1:] - j[1:], axis=1), abs(fit.tool_m - truth.tool_m)]
+
+
+def test_the_arm_chain_recovers_known_chains_from_their_points():
+    """40 random chains (boom 2-7 m), points on both surfaces of each link (a 2D strip 0.16-0.24 m deep), the
+    boom's root hidden, fitted from a start 15 % off and from the points' apex: the joints come back within a link's
+    depth or two on nearly all (measured: 95 % of these 40, 5 of 120 missed; medians 0.06, 0.08, 0.04 m and
+    0.06 m; a chain fit is a seed, the joint fit decides after)."""
+    err = np.array([_chain_case(seed) for seed in range(40)])           # (40, 4): elbow, wrist, tip, tool length
+    ok = (err[:, 0] < 0.3) & (err[:, 1] < 0.4) & (err[:, 2] < 0.4) & (err[:, 3] < 0.25)
+    assert ok.mean() >= 0.9, err[~ok]
+    assert np.all(np.median(err, 0) < [0.1, 0.15, 0.15, 0.1]), np.median(err, 0)
+
+
+def test_the_arm_chain_needs_points():
+    from sitepose.lidar.arm_geometry import fit_arm_chain
+
+    assert fit_arm_chain(np.zeros((14, 2)), np.ones(8), np.zeros(8), np.full(8, 2.0)) is None
+
+
+def test_a_target_beside_the_bucket_stays_a_target():
+    """Seed 7 of the independent builder: the 8.1 t machine's target box, which the classifier takes for a machine
+    piece, stood within arm's reach and joined the machine (its stick fitted 3.5 m for 1.9 m, tool point 2.2 m
+    off, target lost). With machines of unknown size a piece standing on the ground stays apart."""
+    from sitepose.lidar.workspace import WorkspaceConfig, process_update
+
+    pts, truth = build_scene(7, 2)
+    r = process_update(pts, WorkspaceConfig(estimate_geometry=True))
+    for m, t in zip(truth["machines"], truth["targets"]):
+        near = [e for _, e in r.excavators if np.hypot(*(e.base_m[:2] - m["base_m"][:2])) < 2.0]
+        assert len(near) == 1
+        assert np.linalg.norm(near[0].end_effector_m - m["tip_m"]) < 0.4       # measured 0.04 and 0.23 m
+        assert min(np.linalg.norm(x.centroid_m - t["centroid_m"]) for _, x in r.targets) < 0.15   # 0.04, 0.03 m
