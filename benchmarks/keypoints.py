@@ -98,8 +98,8 @@ def fit_noise_floor(tmp: Path, sigmas_px=(0.5, 1.0, 2.0)) -> dict:
     import json
 
     from sitepose.core.camera import PinholeCamera
-    from sitepose.io.machines import load_machine
     from sitepose.core.transforms import RigidTransform
+    from sitepose.io.machines import load_machine
     from sitepose.keypoints.kinematic_fit import fit_excavator
 
     out = {}
@@ -133,8 +133,8 @@ def fit_speed(tmp: Path, sigma_px: float = 1.0) -> dict:
     import json
 
     from sitepose.core.camera import PinholeCamera
-    from sitepose.io.machines import load_machine
     from sitepose.core.transforms import RigidTransform
+    from sitepose.io.machines import load_machine
     from sitepose.keypoints.kinematic_fit import fit_excavator
 
     cases = []
@@ -168,8 +168,8 @@ def pipeline_rate(model, tmp: Path, det_threshold: float | None = None, backend:
     import cv2
 
     from sitepose.core.camera import PinholeCamera
-    from sitepose.io.machines import load_machine
     from sitepose.core.transforms import RigidTransform
+    from sitepose.io.machines import load_machine
     from sitepose.keypoints.dataset import load_coco
 
     recs = load_coco(tmp / "site_10m")[:10]

@@ -25,8 +25,8 @@ import numpy as np
 import torch
 
 from sitepose.core.camera import PinholeCamera
-from sitepose.io.machines import load_machine
 from sitepose.core.transforms import RigidTransform
+from sitepose.io.machines import load_machine
 from sitepose.io.results import write_json_atomic
 from sitepose.keypoints.dataset import load_coco
 from sitepose.keypoints.evaluate import match_machines

@@ -24,9 +24,9 @@ from hypothesis import strategies as st
 
 from sitepose.core.body import MachineBody
 from sitepose.core.kinematics import MachineGeometry
-from sitepose.io.machines import load_machine, preset_names
 from sitepose.core.shapes import BODY_PARTS, body_boxes
 from sitepose.errors import InputError
+from sitepose.io.machines import load_machine, preset_names
 from sitepose.lidar.machine_model import default_machine, machine_boxes
 from sitepose.safety.proximity import PARTS, machine_shape, proximity
 from sitepose.synthetic.excavator_scene import MachineInstance, MachineLook, machine_parts, mesh_for_key

@@ -15,8 +15,8 @@ from sitepose.core.kinematics import (
     relative_from_absolute,
     tip_error,
 )
-from sitepose.io.machines import load_machine, preset_names
 from sitepose.errors import EstimationError, InputError
+from sitepose.io.machines import load_machine, preset_names
 
 MID = load_machine("midsize-20t")
 

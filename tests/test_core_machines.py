@@ -1,7 +1,7 @@
 import pytest
 
-from sitepose.io.machines import load_machine
 from sitepose.errors import InputError
+from sitepose.io.machines import load_machine
 
 
 def _write(tmp_path, text):

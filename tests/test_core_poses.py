@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from sitepose.core.camera import PinholeCamera
-from sitepose.io.machines import load_machine
 from sitepose.core.poses import Outcome, jsonable
 from sitepose.core.transforms import look_at
+from sitepose.io.machines import load_machine
 from sitepose.keypoints.kinematic_fit import fit_excavator, keypoints_world
 
 

@@ -101,7 +101,8 @@ def test_readme_is_short_and_opens_with_the_two_commands():
 def test_checker_finds_a_missing_path_and_an_unknown_command(tmp_path):
     doc = tmp_path / "x.md"
     doc.write_text("See `src/sitepose/no_such_module.py` and [it](missing.md).\n\n"
-                   "```bash\nsitepose markers no-such-command --out x\nsitepose markers track --no-such-option 1\n```\n")
+                   "```bash\nsitepose markers no-such-command --out x\n"
+                   "sitepose markers track --no-such-option 1\n```\n")
     assert {w for w, p in _paths(doc) if not p.exists()} == {"src/sitepose/no_such_module.py", "missing.md"}
     cmds = _commands(doc)
     with pytest.raises(LookupError, match="no command 'no-such-command'"):

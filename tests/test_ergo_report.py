@@ -39,7 +39,7 @@ def test_report_files_and_worst_frame(tmp_path):
     text = page.read_text()
     worst = max(r["reba"]["score"] for r in recs if r.get("reba"))
     assert f"REBA {worst}" in text and "Not observed" in text and "load_kg" in text
-    rows = list(csv.DictReader(open(tmp_path / "scores.csv")))
+    rows = list(csv.DictReader((tmp_path / "scores.csv").read_text().splitlines()))
     assert len(rows) == 31 and rows[-1]["status"] == "no person" and rows[0]["reba"] != ""
     assert (tmp_path / "ergo_timeseries.png").exists() and (tmp_path / "ergo_sides.png").exists()
     pdf = (tmp_path / "report.pdf").read_bytes()

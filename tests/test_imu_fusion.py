@@ -1,9 +1,9 @@
 import numpy as np
 
 from sitepose.core.kinematics import forward_kinematics
-from sitepose.io.machines import load_machine
 from sitepose.imu.fuse import fuse_imus
 from sitepose.imu.simulate import ImuNoise, link_rotations, simulate_imus, waypoint_trajectory
+from sitepose.io.machines import load_machine
 from sitepose.studies.imu_compare import compare_trajectory, study_points
 
 QUIET = ImuNoise(gyro_noise_deg_s=0, gyro_bias_deg_s=0, gyro_bias_walk_deg_s2=0, accel_noise_m_s2=0,

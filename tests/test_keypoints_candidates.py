@@ -6,9 +6,9 @@ import pytest
 
 from sitepose.core.camera import PinholeCamera
 from sitepose.core.kinematics import forward_kinematics
-from sitepose.io.machines import load_machine
 from sitepose.core.transforms import RigidTransform
 from sitepose.errors import InputError
+from sitepose.io.machines import load_machine
 from sitepose.keypoints.candidates import Candidates, choose_candidates, heatmap_peaks
 from sitepose.keypoints.heatmaps import decode_heatmaps, gaussian_targets
 from sitepose.keypoints.kinematic_fit import fit_excavator

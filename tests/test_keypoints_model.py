@@ -141,8 +141,8 @@ def test_shipped_model_finds_machines_and_places_keypoints():
 
 def test_shipped_model_3d_by_fit_and_lifting():
     from sitepose.core.camera import PinholeCamera
-    from sitepose.io.machines import load_machine
     from sitepose.core.transforms import RigidTransform
+    from sitepose.io.machines import load_machine
 
     pred = Predictor(load_model())
     errors = []

@@ -2,9 +2,9 @@ import numpy as np
 import pytest
 
 from sitepose.core.camera import PinholeCamera
-from sitepose.io.machines import load_machine
 from sitepose.core.transforms import look_at
 from sitepose.errors import InputError
+from sitepose.io.machines import load_machine
 from sitepose.keypoints.kinematic_fit import fit_excavator, keypoints_world
 from sitepose.keypoints.sequence_fit import fit_static_sequence
 

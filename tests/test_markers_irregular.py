@@ -108,7 +108,7 @@ def test_time_lapse_folder_at_1_fps(tmp_path):
     recs = read_jsonl(out)
     assert [r["t_s"] for r in recs] == pytest.approx([0.0, 1.0, 2.0, 3.0, 4.0])
     assert np.all(_errors(recs, poses) < 0.3)
-    rows = list(csv.DictReader((tmp_path / "lapse.csv").open()))
+    rows = list(csv.DictReader((tmp_path / "lapse.csv").read_text().splitlines()))
     assert len(rows) == 5 and float(rows[3]["stick_abs_deg"]) == pytest.approx(recs[3]["stick_abs_deg"], abs=1e-4)
     assert rows[0]["clock"] == "stream" and rows[0]["reason"] == ""
     # --filter none: the measurements themselves.

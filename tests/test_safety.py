@@ -4,10 +4,10 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from sitepose.core.kinematics import forward_kinematics
-from sitepose.io.machines import load_machine
 from sitepose.core.shapes import link_cross_section_m
 from sitepose.demo.safety import _STANDING
 from sitepose.errors import InputError
+from sitepose.io.machines import load_machine
 from sitepose.safety.depth import depth_below_plane_m, plane_from_touch
 from sitepose.safety.proximity import machine_shape, proximity, zone_for
 

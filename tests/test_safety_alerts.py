@@ -11,8 +11,8 @@ from typer.testing import CliRunner
 
 from sitepose.cli.main import app
 from sitepose.cli.safety import geometry_lookup
-from sitepose.io.machines import load_machine
 from sitepose.errors import InputError
+from sitepose.io.machines import load_machine
 from sitepose.safety.records import V1Warner, read_records
 from sitepose.safety.site import SiteFile, load_site
 from sitepose.safety.stream import alert_stream

@@ -26,7 +26,7 @@ def test_quick_study_through_the_cli(tmp_path):
         assert (tmp_path / f"{key}.csv").is_file() and (tmp_path / f"{key}.png").stat().st_size > 1000
     md = (tmp_path / "sensitivity.md").read_text()
     assert "| 30 | 3.24 |" in md and "| 0 | 0.39 |" in md and "5.5 m" in md
-    rows = list(csv.DictReader(open(tmp_path / "table3.csv")))
+    rows = list(csv.DictReader((tmp_path / "table3.csv").read_text().splitlines()))
     normal, oblique = rows
     assert float(normal["detection_rate"]) == 1.0
     assert float(normal["planar_mean_deg"]) < 0.2

@@ -14,8 +14,8 @@ from typer.testing import CliRunner
 from sitepose.cli.main import app
 from sitepose.core.camera import PinholeCamera
 from sitepose.core.kinematics import forward_kinematics
-from sitepose.io.machines import load_machine
 from sitepose.errors import InputError
+from sitepose.io.machines import load_machine
 from sitepose.synthetic.images import SynthOptions, generate_image, parse_range, parse_size, write_dataset
 from sitepose.synthetic.render import SceneRenderer
 

@@ -5,8 +5,8 @@ import open3d as o3d
 import pytest
 
 from sitepose.core.camera import PinholeCamera
-from sitepose.io.machines import load_machine
 from sitepose.core.transforms import look_at
+from sitepose.io.machines import load_machine
 from sitepose.synthetic.excavator_scene import (
     MachineInstance,
     MachineLook,

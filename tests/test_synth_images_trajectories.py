@@ -6,8 +6,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from sitepose.core.kinematics import forward_kinematics
-from sitepose.io.machines import load_machine, preset_names
 from sitepose.errors import InputError
+from sitepose.io.machines import load_machine, preset_names
 from sitepose.synthetic.trajectories import dig_cycle, pose_is_plausible, random_pose, sample_pose
 
 

@@ -17,8 +17,8 @@ def demo_section(out_dir: Path, rng: np.random.Generator) -> Section:
     import torch
 
     from sitepose.core.camera import PinholeCamera
-    from sitepose.io.machines import load_machine
     from sitepose.core.transforms import RigidTransform
+    from sitepose.io.machines import load_machine
     from sitepose.keypoints.dataset import load_coco
     from sitepose.keypoints.draw import draw_machines
     from sitepose.keypoints.lifting import NoiseModel, lift
@@ -104,8 +104,8 @@ def _sequence_figure(out_dir: Path, folder: Path, seed: int, predictor) -> dict:
     import matplotlib.pyplot as plt
 
     from sitepose.core.camera import PinholeCamera
-    from sitepose.io.machines import load_machine
     from sitepose.core.transforms import RigidTransform
+    from sitepose.io.machines import load_machine
     from sitepose.keypoints.dataset import load_coco
     from sitepose.keypoints.kinematic_fit import fit_excavator
     from sitepose.keypoints.sequence_fit import fit_static_sequence

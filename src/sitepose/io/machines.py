@@ -104,7 +104,8 @@ def machine_from_spec(spec: MachineSpec) -> MachineGeometry:
         boom_marker_offset_rad=float(off[0]),
         stick_marker_offset_rad=float(off[1]),
         bucket_marker_offset_rad=float(off[2]),
-        limits=JointLimits(tuple(map(float, lo)), tuple(map(float, hi))),
+        limits=JointLimits((float(lo[0]), float(lo[1]), float(lo[2]), float(lo[3])),
+                           (float(hi[0]), float(hi[1]), float(hi[2]), float(hi[3]))),
         body=MachineBody(**spec.body.model_dump()),
     )
 

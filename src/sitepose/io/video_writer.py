@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -36,9 +37,10 @@ class VideoWriter:
         self.crf = int(crf)
         check_output_path(self.path, "video")
         self._tmp = self.path.with_name(f".{self.path.stem}.partial{self.path.suffix or '.mp4'}")
-        self._size = tuple(int(v) for v in frame_size) if frame_size is not None else None
-        self._container = None
-        self._stream = None
+        self._size: tuple[int, int] | None = (
+            (int(frame_size[0]), int(frame_size[1])) if frame_size is not None else None)
+        self._container: Any = None  # av.container.OutputContainer once the first frame fixes the size
+        self._stream: Any = None
         self.count = 0
 
     def isOpened(self) -> bool:  # OpenCV's name
@@ -78,14 +80,14 @@ class VideoWriter:
             w, h = self._size or (img.shape[1], img.shape[0])
             self._size = (w, h)
             self._open(w, h)
-        w, h = self._size
+        w, h = self._size or (img.shape[1], img.shape[0])
         if (img.shape[1], img.shape[0]) != (w, h):
             import cv2
 
             img = cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)
         if self._stream.width != w or self._stream.height != h:
             img = np.pad(img, ((0, self._stream.height - h), (0, self._stream.width - w), (0, 0)), mode="edge")
-        frame = av.VideoFrame.from_ndarray(img, format="bgr24")
+        frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(img, np.uint8), format="bgr24")
         try:
             for pkt in self._stream.encode(frame):
                 self._container.mux(pkt)

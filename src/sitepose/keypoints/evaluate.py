@@ -24,9 +24,9 @@ from scipy.optimize import linear_sum_assignment
 
 from sitepose.core.camera import PinholeCamera
 from sitepose.core.kinematics import KEYPOINT_NAMES
-from sitepose.io.machines import load_machine
 from sitepose.core.transforms import RigidTransform
 from sitepose.errors import InputError
+from sitepose.io.machines import load_machine
 from sitepose.keypoints.dataset import ImageRecord
 from sitepose.keypoints.lifting import NoiseModel
 from sitepose.keypoints.predict import Predictor

@@ -38,10 +38,10 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from sitepose.core.camera import PinholeCamera
-from sitepose.io.config import parse_yaml_mapping, validate_config
 from sitepose.core.kinematics import MachineGeometry
-from sitepose.io.machines import load_machine
 from sitepose.errors import InputError
+from sitepose.io.config import parse_yaml_mapping, validate_config
+from sitepose.io.machines import load_machine
 from sitepose.markers.detect import MAX_DECIMATE, DetectorConfig
 
 __all__ = ["LINK_NAMES", "Rig", "load_camera_file", "load_rig", "rig_from_dict", "upgrade_v1"]

@@ -22,8 +22,8 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from sitepose.io.config import parse_yaml_mapping, validate_config
 from sitepose.errors import InputError
+from sitepose.io.config import parse_yaml_mapping, validate_config
 
 __all__ = ["KINDS", "MachinePlacement", "SiteFile", "Source", "Thresholds", "Utility", "load_site"]
 

@@ -20,10 +20,10 @@ import numpy as np
 from sitepose import __version__
 from sitepose.core.camera import PinholeCamera
 from sitepose.core.kinematics import JOINT_NAMES, KEYPOINT_NAMES, MachineGeometry, forward_kinematics
-from sitepose.io.machines import load_machine
 from sitepose.core.rotations import rot_z
 from sitepose.core.transforms import look_at
 from sitepose.errors import InputError
+from sitepose.io.machines import load_machine
 from sitepose.io.results import write_bytes_atomic, write_json_atomic
 from sitepose.synthetic.excavator_scene import (
     MachineInstance,

@@ -24,9 +24,9 @@ import numpy as np
 
 from sitepose.core.camera import PinholeCamera
 from sitepose.core.kinematics import MachineGeometry, forward_kinematics, relative_from_absolute
-from sitepose.io.machines import load_machine
 from sitepose.core.transforms import RigidTransform, look_at
 from sitepose.errors import InputError
+from sitepose.io.machines import load_machine
 
 __all__ = [
     "LINKS",
