@@ -126,3 +126,32 @@ def test_quiet_silences_progress_and_info(capsys):
 def test_machine_show_json_is_strict(tmp_path):
     r = runner.invoke(app, ["machine", "show", "backhoe"])
     json.loads(r.output, parse_constant=lambda c: (_ for _ in ()).throw(ValueError(c)))
+
+
+_BARE = ("import sys\n"
+         "for m in ('cv2', 'torch', 'open3d', 'mediapipe', 'matplotlib', 'pupil_apriltags', 'apriltag', 'av'):\n"
+         "    sys.modules[m] = None  # as in a bare `pip install sitepose`: these imports fail\n"
+         "from sitepose.cli.main import main\n"
+         "sys.argv = ['sitepose', *sys.argv[1:]]\n"
+         "main()\n")
+
+
+def test_bare_install_scores_reba_and_names_the_missing_extra(tmp_path):
+    """Without the extras, `ergo score` works, and a command that needs one says which, in one line."""
+    import json
+    import subprocess
+    import sys
+
+    from sitepose.core.skeleton import JOINTS
+
+    xyz = [[0.1 * i, 0.05 * i, 1.0 + 0.02 * i] for i in range(len(JOINTS))]
+    poses = tmp_path / "poses.json"
+    poses.write_text(json.dumps({"joints": list(JOINTS), "poses": [{"frame": 0, "person": 0, "xyz_m": xyz}]}))
+    run = lambda *a: subprocess.run([sys.executable, "-c", _BARE, *a], capture_output=True, text=True)  # noqa: E731
+    r = run("ergo", "score", str(poses), "--out", str(tmp_path / "s.jsonl"))
+    assert r.returncode == 0, r.stderr
+    assert json.loads((tmp_path / "s.jsonl").read_text().splitlines()[0])["reba"]["score"] >= 1
+    r = run("markers", "track", "clip.mp4", "--rig", "rig.yaml")
+    assert r.returncode == 2 and r.stderr.strip() == (
+        "error: sitepose markers: needs cv2, which this install lacks: pip install 'sitepose[markers]'")
+    assert "Traceback" not in r.stderr

@@ -2,23 +2,63 @@
 
 from __future__ import annotations
 
+import importlib
+
 import typer
 
 from sitepose import __version__
-from sitepose.cli import batch, demo, ergo, keypoints, machine, markers, safety, scan, synth, view
 from sitepose.cli._common import new_app
 
 app = new_app("Pose of excavators and workers on construction sites: markers, images, LiDAR, ergonomics.")
-app.add_typer(markers.app, name="markers", help="AprilTag arm monitoring: link angles and bucket-pin position.")
-app.add_typer(keypoints.app, name="keypoints", help="Marker-less excavator keypoints from images, 2D and 3D.")
-app.add_typer(scan.app, name="scan", help="LiDAR workspace modelling: segmentation, poses, distances.")
-app.add_typer(ergo.app, name="ergo", help="Worker ergonomics: 3D pose, joint angles, REBA and RULA.")
-app.add_typer(synth.app, name="synth", help="Synthetic data with exact truth: images, marker videos, scans.")
-app.add_typer(machine.app, name="machine", help="The shared excavator model: presets, kinematics, error budget.")
-app.add_typer(batch.app, name="batch", help="Many files through any stage: resumable, retried, local or on Ray.")
-app.command("demo")(demo.demo)
-app.command("safety")(safety.safety)
-app.command("view")(view.view)
+
+#: (name, module in sitepose.cli, the extra it needs, help); groups first, then single commands.
+GROUPS = (
+    ("markers", "markers", "markers", "AprilTag arm monitoring: link angles and bucket-pin position."),
+    ("keypoints", "keypoints", "nn", "Marker-less excavator keypoints from images, 2D and 3D."),
+    ("scan", "scan", "lidar", "LiDAR workspace modelling: segmentation, poses, distances."),
+    ("ergo", "ergo", "pose", "Worker ergonomics: 3D pose, joint angles, REBA and RULA."),
+    ("synth", "synth", "render", "Synthetic data with exact truth: images, marker videos, scans."),
+    ("machine", "machine", "all", "The shared excavator model: presets, kinematics, error budget."),
+    ("batch", "batch", "all", "Many files through any stage: resumable, retried, local or on Ray."),
+)
+COMMANDS = (("demo", "demo", "all"), ("safety", "safety", "all"), ("view", "view", "view"))
+
+
+def _needs_extra(name: str, extra: str, exc: ModuleNotFoundError):
+    """A command that says which extra a bare install lacks, in one line (exit 2), whatever it is given."""
+
+    def missing(ctx: typer.Context) -> None:
+        typer.echo(f"error: sitepose {name}: needs {exc.name}, which this install lacks: "
+                   f"pip install 'sitepose[{extra}]'", err=True)
+        raise typer.Exit(2)
+
+    return missing
+
+
+def _module(module: str):
+    try:
+        return importlib.import_module(f"sitepose.cli.{module}"), None
+    except ModuleNotFoundError as exc:
+        if exc.name and exc.name.split(".")[0] == "sitepose":
+            raise
+        return None, exc
+
+
+_ANY_ARGS = {"allow_extra_args": True, "ignore_unknown_options": True, "help_option_names": []}
+for _name, _mod, _extra, _help in GROUPS:
+    _m, _exc = _module(_mod)
+    if _m is not None:
+        app.add_typer(_m.app, name=_name, help=_help)
+    else:
+        app.command(_name, help=f"{_help} (needs sitepose[{_extra}])", context_settings=_ANY_ARGS)(
+            _needs_extra(_name, _extra, _exc))
+for _name, _mod, _extra in COMMANDS:
+    _m, _exc = _module(_mod)
+    if _m is not None:
+        app.command(_name)(getattr(_m, _name))
+    else:
+        app.command(_name, help=f"(needs sitepose[{_extra}])", context_settings=_ANY_ARGS)(
+            _needs_extra(_name, _extra, _exc))
 
 
 def _version(value: bool) -> None:

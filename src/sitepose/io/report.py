@@ -6,11 +6,6 @@ import html
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
-
 from sitepose.io.results import write_bytes_atomic, write_text_atomic
 
 __all__ = ["Section", "render_report", "save_figure", "table_html"]
@@ -29,6 +24,8 @@ class Section:
 def save_figure(fig, path: str | Path, dpi: int = 110) -> Path:
     """Save a matplotlib figure as PNG atomically and close it."""
     import io
+
+    import matplotlib.pyplot as plt  # here, not at import: a bare install reads reports' other parts
 
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight")

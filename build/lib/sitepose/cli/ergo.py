@@ -1,0 +1,286 @@
+"""``sitepose ergo``: score poses, analyse a video, evaluate against truth, synthesise workers, convert MoCap."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from sitepose.cli._common import new_app, progress
+
+app = new_app("sitepose ergo")
+
+_CTX_HELP = "YAML of task inputs video cannot show (load_kg, coupling, static_over_1min, ...); options override it."
+
+
+def _context(context_file, load_kg, coupling, static, repeated, rapid, shock, sitting, supported, wrist_twist):
+    from sitepose.ergonomics.joint_angles import ErgoContext
+    from sitepose.ergonomics.posefile import load_context_yaml
+
+    d = load_context_yaml(context_file) if context_file else {}
+    for key, val in (("load_kg", load_kg), ("coupling", coupling), ("static_over_1min", static),
+                     ("repeated_small_range", repeated), ("rapid_large_change", rapid),
+                     ("shock_or_rapid_force", shock), ("sitting", sitting), ("arm_supported_or_leaning", supported),
+                     ("wrist_twist", wrist_twist)):
+        if val is not None:
+            d[key] = val
+    return ErgoContext.from_dict(d, str(context_file or "options"))
+
+
+def _ctx_options():
+    return dict(
+        context_file=typer.Option(None, "--context", help=_CTX_HELP),
+        load_kg=typer.Option(None, "--load-kg", help="Load or force handled (kg)."),
+        coupling=typer.Option(None, "--coupling", help="REBA coupling: 0 good, 1 fair, 2 poor, 3 unacceptable."),
+        static=typer.Option(None, "--static/--no-static", help="A body part held static over 1 min."),
+        repeated=typer.Option(None, "--repeated/--no-repeated", help="Small-range actions repeated >4 per min."),
+        rapid=typer.Option(None, "--rapid/--no-rapid", help="Rapid large changes in posture or unstable base."),
+        shock=typer.Option(None, "--shock/--no-shock", help="Shock or rapid build-up of force."),
+        sitting=typer.Option(None, "--sitting/--no-sitting", help="The worker sits (no REBA knee adjustment)."),
+        supported=typer.Option(None, "--supported/--no-supported", help="Arm supported or person leaning."),
+        wrist_twist=typer.Option(None, "--wrist-twist", help="RULA wrist twist: 1 mid-range, 2 end of range."),
+    )
+
+
+_O = _ctx_options()
+
+
+@app.command("score")
+def score(poses: Path = typer.Argument(..., help="POSES JSON ({joints: [names], poses: [{frame, person, xyz_m}]}; "
+                                                 "COCO-17 / Human3.6M / MediaPipe names are converted) or the "
+                                                 "poses.jsonl of `ergo video`; a joint not seen is null."),
+          out: Path = typer.Option(..., "--out", help="SCORES.jsonl, one line per pose (a .csv is written beside)."),
+          context_file: Path = _O["context_file"], load_kg: float = _O["load_kg"], coupling: int = _O["coupling"],
+          static: bool = _O["static"], repeated: bool = _O["repeated"], rapid: bool = _O["rapid"],
+          shock: bool = _O["shock"], sitting: bool = _O["sitting"], supported: bool = _O["supported"],
+          wrist_twist: int = _O["wrist_twist"]) -> None:
+    """Score REBA and RULA for every pose (both sides, the worse reported; worst case over joints not seen)."""
+    import numpy as np
+
+    from sitepose.ergonomics.posefile import load_poses
+    from sitepose.ergonomics.report import write_csv
+    from sitepose.ergonomics.scoring import score_joints
+    from sitepose.io.results import JsonlWriter
+
+    ctx = _context(context_file, load_kg, coupling, static, repeated, rapid, shock, sitting, supported, wrist_twist)
+    ps = load_poses(poses)
+    scored = score_joints(ps.joints_m, ctx)
+    records = []
+    with JsonlWriter(out, fsync=False) as w, progress(transient=True) as bar:
+        task = bar.add_task("writing scores", total=scored.n)
+        for i in range(scored.n):
+            t = float(ps.t_s[i]) if ps.t_s is not None and np.isfinite(ps.t_s[i]) else None
+            clock = (ps.clocks[i] if ps.clocks else None) or ("stream" if t is not None else None)
+            rec = {"frame": int(ps.frames[i]), "person": int(ps.persons[i]), "t_s": t, "clock": clock,
+                   "reason": None, **scored.record(i), "context": ctx.to_dict()}
+            w.write(rec)
+            records.append(rec)
+            bar.advance(task)
+    write_csv(records, Path(out).with_suffix(".csv"))
+    reba, _ = scored.worse("reba")
+    rula, _ = scored.worse("rula")
+    partial = sum(1 for r in records if r["reba"]["assumed"] or r["rula"]["assumed"])
+    typer.echo(f"{scored.n} poses -> {out}; REBA {reba.min()}..{reba.max()} (mean {reba.mean():.2f}), "
+               f"RULA {rula.min()}..{rula.max()} (mean {rula.mean():.2f}); {partial} poses with joints not seen "
+               f"(scored as the worst case over them)")
+
+
+@app.command("synth")
+def synth(activity: str = typer.Argument(..., help="Activity name, or 'all' (see `sitepose ergo activities`)."),
+          out: Path = typer.Option(..., "--out", help="POSES JSON to write."),
+          frames: int = typer.Option(60, help="Frames per activity."),
+          noise_mm: float = typer.Option(0.0, "--noise-mm", help="Gaussian joint noise (mm, per axis)."),
+          seed: int = typer.Option(0, help="Random seed.")) -> None:
+    """Write synthetic worker poses of one construction activity (or all) as a POSES file with exact truth."""
+    import numpy as np
+
+    from sitepose.ergonomics.posefile import poses_to_dict
+    from sitepose.errors import InputError
+    from sitepose.io.results import write_json_atomic
+    from sitepose.synthetic.workers import ACTIVITIES, activity_motion
+
+    names = sorted(ACTIVITIES) if activity == "all" else [activity]
+    rng = np.random.default_rng(seed)
+    doc, k = None, 0
+    for person, name in enumerate(names):
+        if name not in ACTIVITIES:
+            raise InputError(f"activity: unknown {name!r}; expected 'all' or one of {sorted(ACTIVITIES)}")
+        m = activity_motion(name, frames, rng=rng)
+        j = m.joints_m + rng.normal(0, noise_mm / 1000.0, m.joints_m.shape)
+        d = poses_to_dict(j, np.arange(frames) + k, np.full(frames, person))
+        for p in d["poses"]:
+            p["activity"] = name
+        doc = d if doc is None else {**doc, "poses": doc["poses"] + d["poses"]}
+        k += frames
+    write_json_atomic(out, doc, indent=None)
+    typer.echo(f"{len(doc['poses'])} poses of {', '.join(names)} -> {out}")
+
+
+@app.command("activities")
+def activities() -> None:
+    """List the synthetic construction activities and their task context."""
+    from sitepose.synthetic.workers import ACTIVITIES
+
+    for a in ACTIVITIES.values():
+        typer.echo(f"{a.name:22s} {a.description}  context={a.context}")
+
+
+@app.command("evaluate")
+def evaluate(pred: Path = typer.Argument(..., help="Predicted POSES JSON."),
+             gt: Path = typer.Argument(..., help="Ground-truth POSES JSON (poses matched by frame and person; an "
+                                                 "'activity' field per pose groups the tables)."),
+             out: Path = typer.Option(None, "--out", help="Write the tables as JSON."),
+             context_file: Path = _O["context_file"]) -> None:
+    """MPJPE, PA-MPJPE and per-activity mean/std of absolute angle and score differences (the study's Tables 8-12)."""
+    import numpy as np
+
+    from sitepose.ergonomics.metrics import ergo_tables
+    from sitepose.ergonomics.posefile import load_poses
+    from sitepose.ergonomics.scoring import score_joints
+    from sitepose.errors import InputError
+    from sitepose.io.results import write_json_atomic
+
+    ctx = _context(context_file, None, None, None, None, None, None, None, None, None)
+    p, g = load_poses(pred), load_poses(gt)
+    gi = {(int(f), int(q)): i for i, (f, q) in enumerate(zip(g.frames, g.persons, strict=True))}
+    pairs = [(i, gi[(int(f), int(q))]) for i, (f, q) in enumerate(zip(p.frames, p.persons, strict=True))
+             if (int(f), int(q)) in gi]
+    if not pairs:
+        raise InputError(f"{pred}: no pose matches a (frame, person) of {gt}")
+    pi, gj = np.array(pairs).T
+    acts = np.asarray(g.activities)[gj]
+    tables = ergo_tables(p.joints_m[pi], g.joints_m[gj], score_joints(p.joints_m[pi], ctx),
+                         score_joints(g.joints_m[gj], ctx), acts)
+    tables["matched"] = len(pairs)
+    tables["unmatched_pred"] = int(len(p.frames) - len(pairs))
+    if out:
+        write_json_atomic(out, tables)
+    _print_tables(tables)
+
+
+def _print_tables(tables: dict) -> None:
+    from rich.table import Table
+
+    from sitepose.cli._common import console
+
+    for name in ("table8", "table9", "table10", "table11", "table12"):
+        rows = tables[name]
+        t = Table(title=name)
+        for k in rows[0]:
+            t.add_column(k.replace("_deg", "").replace("_flexion", ""))
+        for r in rows:
+            t.add_row(*(f"{v:.2f}" if isinstance(v, float) else ("-" if v is None else str(v)) for v in r.values()))
+        console.print(t)
+    console.print(f"matched poses: {tables['matched']}, unmatched predictions: {tables['unmatched_pred']}")
+
+
+@app.command("mocap")
+def mocap(markers: Path = typer.Argument(..., help="Vicon-style CSV: frame, <MARKER>_x/_y/_z in mm (48 markers)."),
+          out: Path = typer.Option(..., "--out", help="COCO-style 3D annotation JSON (3DMPPE/CP3D layout)."),
+          poses: Path = typer.Option(None, "--poses", help="Also write the 18 joints as a POSES file."),
+          distance_m: float = typer.Option(4.0, help="Camera distance from the subject (m)."),
+          height_m: float = typer.Option(1.5, help="Camera height (m)."),
+          azimuth_deg: float = typer.Option(0.0, help="Camera direction around the subject (deg, 0 = +x)."),
+          width_px: int = typer.Option(1280), image_height_px: int = typer.Option(720, "--image-height-px"),
+          hfov_deg: float = typer.Option(60.0, help="Horizontal field of view (deg).")) -> None:
+    """Convert 48-marker MoCap to the 18 joints and COCO-style JSON with 3D, projected 2D and the camera."""
+    import numpy as np
+
+    from sitepose.core.camera import PinholeCamera
+    from sitepose.core.transforms import look_at
+    from sitepose.ergonomics.mocap import joints_from_markers, read_marker_csv, to_coco3d
+    from sitepose.ergonomics.posefile import poses_to_dict
+    from sitepose.io.results import write_json_atomic
+
+    m = read_marker_csv(markers)
+    j = joints_from_markers(m)
+    centre = np.nanmean(j[:, 13], axis=0)
+    a = np.radians(azimuth_deg)
+    eye = centre + np.array([distance_m * np.cos(a), distance_m * np.sin(a), 0.0])
+    eye[2] = height_m
+    cam = PinholeCamera.from_fov(width_px, image_height_px, hfov_deg)
+    doc = to_coco3d(j, cam, look_at(eye, centre))
+    write_json_atomic(out, doc, indent=None)
+    if poses:
+        write_json_atomic(poses, poses_to_dict(j), indent=None)
+    typer.echo(f"{len(j)} frames of 48 markers -> 18 joints -> {out}")
+
+
+@app.command("video")
+def video(source: str = typer.Argument(..., help="Video file, image folder, image, camera index or stream URL."),
+          out: Path = typer.Option(..., "--out", help="Folder for poses.jsonl, poses.csv, overlay.mp4, report.html."),
+          max_people: int = typer.Option(4, help="Most people tracked at once."),
+          pitch_down_deg: float = typer.Option(0.0, help="Camera pitch below the horizon (deg)."),
+          max_frames: int = typer.Option(None, help="Stop after this many frames."),
+          no_overlay: bool = typer.Option(False, "--no-overlay", help="Skip the overlay video."),
+          model: Path = typer.Option(None, "--onnx", help="Use this ONNX 3D pose model instead of MediaPipe "
+                                                            "(contract in sitepose.ergonomics.backends.onnx)."),
+          lifter: Path = typer.Option(None, "--lifter", help="Lift MediaPipe's 2D joints to 3D with this lifter "
+                                                              "(.pt from `ergo train-lifter`) instead of its world "
+                                                              "landmarks."),
+          focal_px: float = typer.Option(None, "--focal-px", help="Camera focal length (px) for --lifter "
+                                                                   "(default 0.86 x image width)."),
+          context_file: Path = _O["context_file"], load_kg: float = _O["load_kg"], coupling: int = _O["coupling"],
+          static: bool = _O["static"], repeated: bool = _O["repeated"], rapid: bool = _O["rapid"],
+          shock: bool = _O["shock"], sitting: bool = _O["sitting"], supported: bool = _O["supported"],
+          wrist_twist: int = _O["wrist_twist"]) -> None:
+    """3D pose (MediaPipe, offline), REBA/RULA per frame and person, quality gate, overlay video and HTML report."""
+    from sitepose.ergonomics.backends.mediapipe import MediaPipeBackend
+    from sitepose.ergonomics.video import analyse_frames
+    from sitepose.io.video import open_source
+
+    ctx = _context(context_file, load_kg, coupling, static, repeated, rapid, shock, sitting, supported, wrist_twist)
+    src = open_source(int(source) if source.isdigit() else source)
+    total = max_frames or getattr(src, "frame_count", None) or None
+    if model is not None:
+        from sitepose.ergonomics.backends.onnx import OnnxPoseBackend
+
+        backend = OnnxPoseBackend(model, pitch_down_deg=pitch_down_deg)
+    else:
+        backend = MediaPipeBackend(max_people=max_people, pitch_down_deg=pitch_down_deg)
+        if lifter is not None:
+            from sitepose.ergonomics.backends.lifted import LiftedBackend
+
+            backend = LiftedBackend(lifter, backend, focal_px=focal_px, pitch_down_deg=pitch_down_deg)
+    try:
+        with progress() as bar:
+            task = bar.add_task("frames", total=total)
+            summary = analyse_frames(src, getattr(src, "fps", 0.0) or 0.0, out, backend, ctx,
+                                     overlay=not no_overlay, max_frames=max_frames,
+                                     progress=lambda: bar.advance(task))
+    finally:
+        backend.close()
+    typer.echo(f"{summary['frames']} frames, {summary['scored_poses']} poses scored "
+               f"({summary['trusted_poses']} trusted), {summary['no_person_frames']} frames with no person, "
+               f"{summary['loop_fps']:.1f} frames/s -> {summary['report']}")
+
+
+@app.command("synth-coco")
+def synth_coco(n: int = typer.Argument(..., help="Number of annotated poses."),
+               out: Path = typer.Option(..., "--out", help="COCO-style 3D annotation JSON."),
+               seed: int = typer.Option(0, help="Random seed.")) -> None:
+    """Synthetic COCO-style 3D annotations (keypoints_cam in mm, intrinsics per image) of the 14 activities."""
+    from sitepose.io.results import write_json_atomic
+    from sitepose.studies.ergonomics_truth import synthetic_coco3d
+
+    write_json_atomic(out, synthetic_coco3d(n, rng=seed), indent=None)
+    typer.echo(f"{n} annotations -> {out}")
+
+
+@app.command("train-lifter")
+def train_lifter_cmd(train: Path = typer.Argument(..., help="COCO-style 3D annotations to train on."),
+                     out: Path = typer.Option(..., "--out", help="Model file (.pt)."),
+                     test: Path = typer.Option(None, "--test", help="Annotations to evaluate on."),
+                     steps: int = typer.Option(1000, help="Optimiser steps."),
+                     hidden: int = typer.Option(256, help="Network width."),
+                     seed: int = typer.Option(0, help="Random seed.")) -> None:
+    """Train the root-relative 3D pose (2D-to-3D lifting) network; print MPJPE against the mean-pose baseline."""
+    from sitepose.ergonomics.backends.torch import LifterConfig, evaluate_lifter, save_lifter, train_lifter
+    from sitepose.ergonomics.mocap import load_coco3d
+
+    data = load_coco3d(train)
+    model, hist = train_lifter(data, LifterConfig(hidden=hidden), steps=steps, rng=seed)
+    save_lifter(model, out)
+    ev = evaluate_lifter(model, load_coco3d(test) if test else data)
+    typer.echo(f"loss {hist[0] * 1000:.1f} -> {hist[-1] * 1000:.1f} mm; {'test' if test else 'train'} MPJPE "
+               f"{ev['mpjpe_mm']:.1f} mm (mean-pose baseline {ev['mean_pose_mpjpe_mm']:.1f} mm) -> {out}")

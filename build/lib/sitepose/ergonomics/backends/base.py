@@ -1,0 +1,40 @@
+"""What a 3D pose backend returns for one person in one frame, and the world-frame conversion of camera axes."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["PersonPose3D", "camera_to_world_level"]
+
+
+@dataclass(frozen=True)
+class PersonPose3D:
+    """One person: 18 joints (m, z-up world frame, root at the pelvis), 2D joints (px), per-joint confidence, box.
+
+    ``joints_m`` and ``keypoints_px`` follow :data:`sitepose.core.skeleton.JOINTS`; NaN where undefined.
+    ``box_px`` is (x0, y0, x1, y1).
+    """
+
+    joints_m: np.ndarray
+    keypoints_px: np.ndarray
+    confidence: np.ndarray
+    box_px: tuple
+    track_id: int = 0
+    keypoints_pred_px: np.ndarray | None = None  # the model's 2D of every joint, seen or not (for 2D-to-3D lifting)
+
+
+def camera_to_world_level(points_cam, pitch_down_deg: float = 0.0) -> np.ndarray:
+    """Camera-axis points (x right, y down, z away from the camera) to a z-up world frame (x away, y left).
+
+    ``pitch_down_deg``: how far the camera looks below the horizon (0 for a level camera); the camera is assumed
+    to have no roll.
+    """
+    p = np.asarray(points_cam, dtype=float)
+    a = np.radians(pitch_down_deg)
+    # undo the pitch: rotate about the camera x axis so that y is the gravity direction
+    c, s = np.cos(a), np.sin(a)
+    y = c * p[..., 1] - s * p[..., 2]
+    z = s * p[..., 1] + c * p[..., 2]
+    return np.stack([z, -p[..., 0], -y], axis=-1)

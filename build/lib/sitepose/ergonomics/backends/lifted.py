@@ -1,0 +1,70 @@
+"""MediaPipe's 2D joints lifted to 3D by the project's 2D-to-3D network (:mod:`sitepose.ergonomics.backends.torch`),
+in place of MediaPipe's own world landmarks; joints MediaPipe did not see stay NaN.
+
+The lifter sees the 18 2D joints of every person (BlazePose predicts hidden ones too), normalised by the camera's
+intrinsics: the focal length is ``focal_frac`` x the image width unless given (0.86: a phone's main camera, about
+60 deg horizontal field of view) and the principal point the image centre.
+
+References
+----------
+Martinez J. et al. (2017), A simple yet effective baseline for 3D human pose estimation, ICCV.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from sitepose.ergonomics.backends.base import PersonPose3D, camera_to_world_level
+
+__all__ = ["LiftedBackend"]
+
+
+class LiftedBackend:
+    """Wraps a person backend (default :class:`~sitepose.ergonomics.backends.mediapipe.MediaPipeBackend`) and
+    replaces each person's 3D joints by the lifter's."""
+
+    def __init__(self, model_path: str | Path, backend=None, focal_px: float | None = None,
+                 focal_frac: float = 0.86, pitch_down_deg: float = 0.0) -> None:
+        from sitepose.ergonomics.backends.torch import load_lifter
+
+        self.model = load_lifter(model_path)
+        if backend is None:
+            from sitepose.ergonomics.backends.mediapipe import MediaPipeBackend
+
+            backend = MediaPipeBackend(pitch_down_deg=pitch_down_deg)
+        self.backend, self.focal_px, self.focal_frac = backend, focal_px, focal_frac
+        self.pitch_down_deg = pitch_down_deg
+
+    def intrinsics(self, image_shape) -> np.ndarray:
+        h, w = image_shape[:2]
+        f = self.focal_px or self.focal_frac * w
+        return np.array([[f, 0.0, w / 2.0], [0.0, f, h / 2.0], [0.0, 0.0, 1.0]])
+
+    def lift_camera(self, keypoints_px, image_shape) -> np.ndarray:
+        """Root-relative camera-frame joints (N, 18, 3) m from (N, 18, 2) px."""
+        from sitepose.ergonomics.backends.torch import lift
+
+        kp = np.asarray(keypoints_px, float)
+        return lift(self.model, kp, np.broadcast_to(self.intrinsics(image_shape), (len(kp), 3, 3)))
+
+    def __call__(self, image) -> list[PersonPose3D]:
+        people = self.backend(image)
+        todo = [p for p in people if p.keypoints_pred_px is not None and np.isfinite(p.keypoints_pred_px).all()]
+        if not todo:
+            return people
+        cam = self.lift_camera(np.stack([p.keypoints_pred_px for p in todo]), image.shape)
+        lifted = {id(p): camera_to_world_level(c, self.pitch_down_deg) for p, c in zip(todo, cam, strict=True)}
+        out = []
+        for p in people:
+            if id(p) in lifted:
+                j = lifted[id(p)]
+                j[~np.isfinite(np.asarray(p.joints_m, float)).all(axis=1)] = np.nan  # not seen stays not seen
+                p = replace(p, joints_m=j)
+            out.append(p)
+        return out
+
+    def close(self) -> None:
+        self.backend.close()

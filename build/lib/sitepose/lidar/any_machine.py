@@ -1,0 +1,245 @@
+"""An excavator of unknown size: its link lengths and body estimated from its points together with its pose.
+
+Without a machine file the machine's class is unknown (compact 1.5 t to 40 t: boom 2-7 m, stick 1-3.5 m). The
+estimate runs in two steps on the candidate's points:
+
+1. Size: the shipped small excavator's box model scaled by ``s`` (every length: body, boom foot, links) is
+   fitted at a few scales spanning the classes (:func:`sitepose.lidar.excavator.estimate_excavator`, pose only);
+   the scale whose fit is tightest and whose shape is a machine's (:mod:`sitepose.lidar.shape`) is kept.
+2. Geometry and pose: from there, robust least squares frees the body scale, the boom, stick and tool lengths
+   and the boom foot's height next to the pose (SciPy ``least_squares``, soft-L1 loss, forward-difference
+   Jacobian), with a weak prior on the proportions (stick and tool against the boom); their 1-sigma uncertainty
+   comes from the fit's covariance ``s^2 (J^T J)^-1``.
+
+A stream narrows the geometry: :class:`GeometryPrior` keeps an inverse-variance weighted mean of each update's
+estimate, and the next update's fit starts from it with it as a prior (a residual per parameter).
+When the fit fails, the model-free line fit of the study stays as the fallback (``method`` says which).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from types import SimpleNamespace
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from sitepose.core.body import MachineBody
+from sitepose.core.kinematics import MachineGeometry
+from sitepose.lidar.arm_geometry import apex_start, arm_plane_points, fit_arm_chain
+from sitepose.lidar.excavator import (
+    _SOFT_L1_SCALE_M,
+    _X_SCALE,
+    ExcavatorEstimate,
+    _choose_tool,
+    _estimate,
+    _residuals_batch,
+    estimate_excavator,
+    fit_pose,
+    ground_frame,
+    soft_l1_residuals,
+)
+from sitepose.lidar.machine_model import BODY_PARTS, machine_boxes, signed_distance_boxes
+from sitepose.lidar.shape import machine_shape_reason
+
+__all__ = ["GEOMETRY_KEYS", "GeometryPrior", "contradiction", "estimate_any_excavator", "scaled_geometry"]
+
+GEOMETRY_KEYS = ("body_scale", "boom_m", "stick_m", "tool_m", "boom_foot_z_m", "boom_foot_x_m")
+SCALES = (0.8, 1.15, 1.6, 2.2)            # x the small excavator's 2.6 m boom: 2.1 to 5.7 m, refined after
+
+
+def scaled_geometry(base: MachineGeometry, body_scale: float, boom_m: float | None = None,
+                    stick_m: float | None = None, tool_m: float | None = None,
+                    boom_foot_z_m: float | None = None, boom_foot_x_m: float | None = None) -> MachineGeometry:
+    """``base`` with its body and boom foot scaled by ``body_scale`` and the given link lengths (default: scaled)."""
+    s = float(body_scale)
+    b = base.body
+    body = MachineBody(**{f: getattr(b, f) * s for f in b.__dataclass_fields__})
+    return replace(base, name=f"{base.name} x{s:.2f}", boom_m=boom_m or base.boom_m * s,
+                   stick_m=stick_m or base.stick_m * s, bucket_m=tool_m or base.bucket_m * s,
+                   boom_foot_x_m=base.boom_foot_x_m * s if boom_foot_x_m is None else boom_foot_x_m,
+                   boom_foot_z_m=boom_foot_z_m or base.boom_foot_z_m * s,
+                   body=body)
+
+
+def _geometry_of(base, g):
+    return scaled_geometry(base, g[0], g[1], g[2], g[3], g[4], g[5])
+
+
+def _vector(geometry: MachineGeometry, base: MachineGeometry) -> np.ndarray:
+    return np.array([geometry.body.track_length_m / base.body.track_length_m, geometry.boom_m, geometry.stick_m,
+                     geometry.bucket_m, geometry.boom_foot_z_m, geometry.boom_foot_x_m])
+
+
+@dataclass
+class GeometryPrior:
+    """The geometry learnt over a stream: inverse-variance weighted mean and std of each key."""
+
+    mean: np.ndarray | None = None
+    var: np.ndarray | None = None
+    n: int = 0
+
+    def update(self, g, std) -> None:
+        v = np.maximum(np.asarray(std, float) ** 2, 1e-6)
+        g = np.asarray(g, float)
+        if self.mean is None:
+            self.mean, self.var = g.copy(), v
+        else:
+            w = 1 / self.var + 1 / v
+            self.mean = (self.mean / self.var + g / v) / w
+            self.var = 1 / w
+        self.n += 1
+
+
+_LO = np.array([0.5, 1.6, 0.8, 0.3, 0.4, -0.5])
+_HI = np.array([3.0, 7.5, 3.8, 2.0, 4.5, 2.5])
+
+
+def _refine(x0, g0, pts, base, tool, prior: GeometryPrior | None, max_nfev: int = 15):
+    """Pose and geometry together: (pose x, geometry g, residuals, jacobian, g's std)."""
+    npose = len(x0)
+    eps = np.r_[np.full(npose, 1e-4), 1e-3 * np.maximum(np.abs(g0), 0.1)]
+
+    def residuals(u):
+        x, g = u[:npose], np.clip(u[npose:], _LO, _HI)
+        return _residuals_batch(x[None], pts, _geometry_of(base, g), tool)[0]
+
+    def prior_res(g):
+        # Excavators' proportions (a weak prior: the tool is the least seen link): stick 0.40-0.55 and bucket
+        # 0.16-0.22 of the boom, as on the 1.5-40 t machines' data sheets.
+        shape = np.array([(g[2] / g[1] - 0.48) / 0.08, (g[3] / g[1] - 0.19) / 0.04]) * _SOFT_L1_SCALE_M
+        if prior is None or prior.mean is None:
+            return shape
+        return np.r_[shape, (g - prior.mean) / np.sqrt(prior.var) * _SOFT_L1_SCALE_M]
+
+    def fun(u):
+        r, _ = soft_l1_residuals(residuals(u), _SOFT_L1_SCALE_M)
+        return np.r_[r, prior_res(np.clip(u[npose:], _LO, _HI))]
+
+    u0 = np.r_[x0, np.clip(g0, _LO, _HI)]
+    res = least_squares(fun, u0, method="trf", diff_step=eps / np.maximum(np.abs(u0), 1e-3),
+                        x_scale=np.r_[_X_SCALE[:npose], 0.1, 0.3, 0.2, 0.1, 0.2, 0.2], max_nfev=max_nfev,
+                        bounds=(np.r_[np.full(npose, -np.inf), _LO], np.r_[np.full(npose, np.inf), _HI]))
+    x, g = res.x[:npose], res.x[npose:]
+    r = residuals(res.x)
+    # Jacobian of the raw distances, forward differences (the covariance's J).
+    jac = np.empty((len(r), len(res.x)))
+    for i in range(len(res.x)):
+        u = res.x.copy()
+        u[i] += eps[i]
+        jac[:, i] = (residuals(u) - r) / eps[i]
+    dof = max(len(r) - len(res.x), 1)
+    s2 = float(np.sum(np.minimum(r, 0.3) ** 2) / dof)
+    cov = np.linalg.pinv(jac.T @ jac) * s2
+    std = np.sqrt(np.clip(np.diag(cov)[npose:], 0, None))
+    return x, g, r, jac[:, :npose], std
+
+
+@dataclass(frozen=True)
+class AnyMachineResult:
+    """The pose (``estimate``), the geometry it was fitted with, its vector (:data:`GEOMETRY_KEYS`) and std."""
+
+    estimate: ExcavatorEstimate
+    geometry: MachineGeometry
+    vector: np.ndarray
+    std: np.ndarray = field(default_factory=lambda: np.full(len(GEOMETRY_KEYS), np.nan))
+
+    def geometry_dict(self) -> dict:
+        g = {"body_scale": float(self.vector[0]), "boom_m": self.geometry.boom_m, "stick_m": self.geometry.stick_m,
+             "tool_m": self.geometry.bucket_m,
+             "boom_foot_x_m": self.geometry.boom_foot_x_m, "boom_foot_z_m": self.geometry.boom_foot_z_m,
+             "track_length_m": self.geometry.body.track_length_m, "track_width_m": self.geometry.body.track_width_m,
+             "house_length_m": self.geometry.body.house_length_m, "house_height_m": self.geometry.body.house_height_m}
+        return {**g, "std": dict(zip(GEOMETRY_KEYS, map(float, self.std)))}
+
+
+def estimate_any_excavator(points_m, base: MachineGeometry, ground_normal=(0, 0, 1), ground_offset_m: float = 0.0,
+                           *, scanner_xy_m=(0.0, 0.0), rng=None, prior: GeometryPrior | None = None,
+                           max_points: int = 200, base_is_the_machine: bool = False) -> AnyMachineResult | None:
+    """Pose and geometry of a machine of unknown size from its points (N, 3), scan frame; None: no fit.
+
+    ``base_is_the_machine``: ``base`` is the user's machine file (``--machine``), not a shape to scale: the fit
+    starts from it at scale 1 and :func:`contradiction` then says where the points disagree with it.
+    """
+    p = np.asarray(points_m, float)
+    r_g, o_g = ground_frame(ground_normal, ground_offset_m)
+    pg = (p - o_g) @ r_g.T
+    rng_ = np.random.default_rng(rng)
+    sub = pg if len(pg) <= max_points else pg[rng_.choice(len(pg), max_points, replace=False)]
+    scales = SCALES if prior is None or prior.mean is None else (float(prior.mean[0]),)
+    if base_is_the_machine and (prior is None or prior.mean is None):
+        scales = (1.0,)
+    best = None
+    for s in scales:
+        g = scaled_geometry(base, s) if prior is None or prior.mean is None else _geometry_of(base, prior.mean)
+        e = estimate_excavator(p, g, ground_normal, ground_offset_m, scanner_xy_m=scanner_xy_m, rng=rng,
+                               max_points=max_points)
+        if not e:
+            continue
+        # Each size's pose fit is refined with the geometry freed; the refined fits compete on their robust
+        # cost, doubled for a fit whose boxes do not have a machine's shape (:mod:`sitepose.lidar.shape`).
+        x, gv, r, jac, std = _refine(e.params, _vector(g, base), sub, base, e.tool, prior)
+        geom = _geometry_of(base, gv)
+        bx = machine_boxes(geom, *fit_pose(x), e.tool, x[7] if e.tool == "gripper" else 0.0)
+        shape_ok = not machine_shape_reason(pg, bx)
+        score = float(np.minimum(np.abs(r), 0.3).mean()) * (1 if shape_ok else 2)
+        if best is None or score < best[0]:
+            best = (score, e.tool, x, gv, r, jac, std, geom)
+    if best is None:
+        return None
+    _, tool, x, gv, r, jac, std, geom = best
+    # The tool is the least seen link and its choice (bucket or gripper, its angle) was made at the scaled size:
+    # made again with the refined geometry, and the geometry refined once more where that changed the tool.
+    res, tool2 = _choose_tool(SimpleNamespace(x=x, fun=r, jac=jac), sub, geom, None, 12)
+    if tool2 != tool or not np.array_equal(res.x[:7], x[:7]):
+        x2, gv2, r2, jac2, std2 = _refine(res.x, gv, sub, base, tool2, prior)
+        if np.minimum(np.abs(r2), 0.3).mean() < np.minimum(np.abs(r), 0.3).mean():
+            tool, x, gv, r, jac, std = tool2, x2, gv2, r2, jac2, std2
+            geom = _geometry_of(base, gv)
+    # The arm's own geometry (model-free chain in the arm plane: boom foot, joints, tool reach) seeds one more
+    # joint fit; the better of the two is kept.
+    seed = _chain_seed(pg, x, gv, base, tool)
+    if seed is not None:
+        x2, gv2, r2, jac2, std2 = _refine(seed[0], seed[1], sub, base, tool, prior)
+        if np.minimum(np.abs(r2), 0.3).mean() < np.minimum(np.abs(r), 0.3).mean():
+            x, gv, r, jac, std = x2, gv2, r2, jac2, std2
+            geom = _geometry_of(base, gv)
+    est = _estimate(SimpleNamespace(x=x, fun=r, jac=jac), tool, geom, r_g, o_g, len(p))
+    est = replace(est, method="kinematic fit, geometry estimated")
+    return AnyMachineResult(est, geom, gv, std)
+
+
+def _chain_seed(pg, x, gv, base, tool):
+    """(pose x, geometry g) of the arm chain (:func:`sitepose.lidar.arm_geometry.fit_arm_chain`) fitted to the arm
+    points off the fitted body, started from the fit (``x``, ``gv``); None where the arm has too few points."""
+    geom = _geometry_of(base, gv)
+    opening = x[7] if tool == "gripper" else 0.0
+    body = machine_boxes(geom, *fit_pose(x), tool, opening).subset(BODY_PARTS)
+    off_body = signed_distance_boxes(pg, body).min(0) > 0.12
+    sz = arm_plane_points(pg, x[:2], x[3], off_body, max(0.8, 1.5 * geom.body.link_width_m))
+    lo_q, hi_q = geom.limits.lower_rad, geom.limits.upper_rad
+    start = [geom.boom_foot_x_m, geom.boom_foot_z_m, x[4], geom.boom_m, x[5], geom.stick_m, x[6], geom.bucket_m]
+    lower = [_LO[5], _LO[4], lo_q[1], _LO[1], lo_q[2], _LO[2], lo_q[3], _LO[3]]
+    upper = [_HI[5], _HI[4], hi_q[1], _HI[1], hi_q[2], _HI[2], hi_q[3], _HI[3]]
+    apex = apex_start(sz, start[:2])
+    chain = fit_arm_chain(sz, [start] if apex is None else [start, apex], lower, upper)
+    if chain is None:
+        return None
+    x_new = np.array(x, float)
+    x_new[4:7] = chain.boom_rad, chain.stick_rel_rad, chain.tool_rel_rad
+    g_new = np.array(gv, float)
+    g_new[1:6] = chain.boom_m, chain.stick_m, chain.tool_m, chain.foot_z_m, chain.foot_s_m
+    return x_new, np.clip(g_new, _LO, _HI)
+
+
+def contradiction(result: AnyMachineResult, machine: MachineGeometry, min_m: float = 0.3, sigmas: float = 3.0) -> str:
+    """Where the measured geometry contradicts the machine file ("" where it does not): a link length or the boom
+    foot's height off by more than ``min_m`` and ``sigmas`` standard deviations, or a body scale off by 20 %."""
+    file = _vector(machine, machine)
+    out = []
+    for i, key in enumerate(GEOMETRY_KEYS):
+        meas, sd = float(result.vector[i]), float(result.std[i])
+        lim = 0.2 if key == "body_scale" else min_m
+        if abs(meas - file[i]) > max(lim, sigmas * sd):
+            out.append(f"{key} {meas:.2f} +- {sd:.2f} measured, {file[i]:.2f} in the file")
+    return f"machine file {machine.name!r} contradicted by the points: " + "; ".join(out) if out else ""

@@ -1,0 +1,153 @@
+"""Euclidean clustering (connected components at a distance tolerance), incremental across scans, stable ids.
+
+Neighbour pairs come from SciPy's cKDTree within the tolerance; on voxelised points each point has at most a
+few dozen neighbours, so memory stays linear in the points (no all-pairs lists).
+
+References
+----------
+Rusu R.B. (2009), Semantic 3D object maps for everyday manipulation in human living environments, PhD thesis,
+TU Munich, section 6.2 (Euclidean cluster extraction).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+from sitepose.errors import InputError
+from sitepose.lidar.ground import validate_points
+
+__all__ = ["ClusterTracker", "IncrementalClusters", "euclidean_clusters"]
+
+
+def _components(n: int, pairs: np.ndarray) -> np.ndarray:
+    if len(pairs) == 0:
+        return np.arange(n)
+    g = coo_matrix((np.ones(len(pairs), np.int8), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    return connected_components(g, directed=False)[1]
+
+
+def euclidean_clusters(points_m, tolerance_m: float = 0.15, min_points: int = 5) -> np.ndarray:
+    """Cluster label per point (N,), -1 for clusters smaller than ``min_points``; labels ordered by size.
+
+    Two points share a cluster when a chain of points links them with steps of at most ``tolerance_m``.
+    """
+    p = validate_points(points_m)
+    if not (tolerance_m > 0):
+        raise InputError(f"tolerance_m: must be > 0, got {tolerance_m}")
+    n = len(p)
+    if n == 0:
+        return np.zeros(0, np.int64)
+    # An unbalanced tree (sliding midpoint) builds in two thirds of the time and answers as fast here.
+    pairs = cKDTree(p, balanced_tree=False).query_pairs(tolerance_m, output_type="ndarray")
+    comp = _components(n, pairs)
+    sizes = np.bincount(comp)
+    order = np.argsort(-sizes, kind="stable")
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    labels = rank[comp]
+    labels[sizes[comp] < min_points] = -1
+    return labels
+
+
+@dataclass
+class IncrementalClusters:
+    """Euclidean clusters kept up to date as parts of a sweep arrive, with ids that never change.
+
+    Each added batch is voxelised (``voxel_m``); a voxel joins the clusters of existing voxels within
+    ``tolerance_m``, merging them. A cluster's id is the insertion index of its first voxel, so ids are stable as
+    data arrives and a merge keeps the older id. The final labels equal :func:`euclidean_clusters` on all voxels.
+    """
+
+    tolerance_m: float = 0.15
+    voxel_m: float = 0.1
+    _keys: dict = field(default_factory=dict)
+    _pts: list = field(default_factory=list)
+    _parent: list = field(default_factory=list)
+
+    def _find(self, i: int) -> int:
+        parent = self._parent
+        root = i
+        while parent[root] != root:
+            root = parent[root]
+        while parent[i] != root:
+            parent[i], i = root, parent[i]
+        return root
+
+    def _union(self, a: int, b: int) -> None:
+        ra, rb = self._find(a), self._find(b)
+        if ra != rb:
+            self._parent[max(ra, rb)] = min(ra, rb)
+
+    def add(self, points_m) -> None:
+        """Add a batch of points (N, 3); non-finite rows are ignored."""
+        p = validate_points(points_m)
+        p = p[np.isfinite(p).all(1)]
+        if len(p) == 0:
+            return
+        k = np.floor(p / self.voxel_m).astype(np.int64)
+        uk, inv = np.unique(k, axis=0, return_inverse=True)
+        inv = inv.ravel()
+        cent = np.stack([np.bincount(inv, p[:, i]) for i in range(3)], 1) / np.bincount(inv)[:, None]
+        start = len(self._pts)
+        new = []
+        for key, c in zip(map(tuple, uk), cent):
+            if key not in self._keys:
+                self._keys[key] = len(self._pts)
+                self._pts.append(c)
+                self._parent.append(len(self._parent))
+                new.append(self._keys[key])
+        if not new:
+            return
+        allp = np.asarray(self._pts)
+        tree = cKDTree(allp)
+        for i, nb in zip(new, tree.query_ball_point(allp[start:], self.tolerance_m)):
+            for j in nb:
+                if j != i:
+                    self._union(i, j)
+
+    @property
+    def points_m(self) -> np.ndarray:
+        return np.asarray(self._pts).reshape(-1, 3)
+
+    def labels(self) -> np.ndarray:
+        """Stable cluster id per stored voxel (M,)."""
+        return np.array([self._find(i) for i in range(len(self._parent))], np.int64)
+
+
+@dataclass
+class ClusterTracker:
+    """Stable ids for objects across updates: match each new cluster to last update's by centroid distance.
+
+    A cluster within ``gate_m`` of a previous centroid (Hungarian assignment) keeps that id; others get new ids.
+    """
+
+    gate_m: float = 1.0
+    _next: int = 0
+    _last: dict = field(default_factory=dict)
+
+    def assign(self, centroids_m, kinds=None) -> list[int]:
+        c = np.asarray(centroids_m, float).reshape(-1, 3)
+        kinds = list(kinds) if kinds is not None else [None] * len(c)
+        ids = [-1] * len(c)
+        prev = list(self._last.items())
+        if prev and len(c):
+            pc = np.array([v[0] for _, v in prev])
+            cost = np.linalg.norm(c[:, None, :2] - pc[None, :, :2], axis=-1)
+            bad = np.array([[kinds[i] != v[1] for _, v in prev] for i in range(len(c))])
+            cost = np.where(bad | (cost > self.gate_m), 1e6, cost)
+            r, k = linear_sum_assignment(cost)
+            for i, j in zip(r, k):
+                if cost[i, j] < 1e6:
+                    ids[i] = prev[j][0]
+        for i in range(len(c)):
+            if ids[i] < 0:
+                ids[i] = self._next
+                self._next += 1
+        self._last = {ids[i]: (c[i], kinds[i]) for i in range(len(c))}
+        return ids

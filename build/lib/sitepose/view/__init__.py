@@ -1,0 +1,1 @@
+"""The operator's view: a local web server and page showing a site live (``sitepose view``)."""
