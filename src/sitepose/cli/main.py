@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import importlib
-
 import typer
 
 from sitepose import __version__
@@ -11,17 +9,69 @@ from sitepose.cli._common import new_app
 
 app = new_app("Pose of excavators and workers on construction sites: markers, images, LiDAR, ergonomics.")
 
-#: (name, module in sitepose.cli, the extra it needs, help); groups first, then single commands.
+# Each CLI module is imported in its own function, so that a bare install (no extras) still runs the commands it
+# can, and the layer test sees every import.
+def _markers():
+    from sitepose.cli import markers
+    return markers
+
+
+def _keypoints():
+    from sitepose.cli import keypoints
+    return keypoints
+
+
+def _scan():
+    from sitepose.cli import scan
+    return scan
+
+
+def _ergo():
+    from sitepose.cli import ergo
+    return ergo
+
+
+def _synth():
+    from sitepose.cli import synth
+    return synth
+
+
+def _machine():
+    from sitepose.cli import machine
+    return machine
+
+
+def _batch():
+    from sitepose.cli import batch
+    return batch
+
+
+def _demo():
+    from sitepose.cli import demo
+    return demo
+
+
+def _safety():
+    from sitepose.cli import safety
+    return safety
+
+
+def _view():
+    from sitepose.cli import view
+    return view
+
+
+#: (name, module, the extra it needs, help); groups first, then single commands.
 GROUPS = (
-    ("markers", "markers", "markers", "AprilTag arm monitoring: link angles and bucket-pin position."),
-    ("keypoints", "keypoints", "nn", "Marker-less excavator keypoints from images, 2D and 3D."),
-    ("scan", "scan", "lidar", "LiDAR workspace modelling: segmentation, poses, distances."),
-    ("ergo", "ergo", "pose", "Worker ergonomics: 3D pose, joint angles, REBA and RULA."),
-    ("synth", "synth", "render", "Synthetic data with exact truth: images, marker videos, scans."),
-    ("machine", "machine", "all", "The shared excavator model: presets, kinematics, error budget."),
-    ("batch", "batch", "all", "Many files through any stage: resumable, retried, local or on Ray."),
+    ("markers", _markers, "markers", "AprilTag arm monitoring: link angles and bucket-pin position."),
+    ("keypoints", _keypoints, "nn", "Marker-less excavator keypoints from images, 2D and 3D."),
+    ("scan", _scan, "lidar", "LiDAR workspace modelling: segmentation, poses, distances."),
+    ("ergo", _ergo, "pose", "Worker ergonomics: 3D pose, joint angles, REBA and RULA."),
+    ("synth", _synth, "render", "Synthetic data with exact truth: images, marker videos, scans."),
+    ("machine", _machine, "all", "The shared excavator model: presets, kinematics, error budget."),
+    ("batch", _batch, "all", "Many files through any stage: resumable, retried, local or on Ray."),
 )
-COMMANDS = (("demo", "demo", "all"), ("safety", "safety", "all"), ("view", "view", "view"))
+COMMANDS = (("demo", _demo, "all"), ("safety", _safety, "all"), ("view", _view, "view"))
 
 
 def _needs_extra(name: str, extra: str, exc: ModuleNotFoundError):
@@ -35,9 +85,9 @@ def _needs_extra(name: str, extra: str, exc: ModuleNotFoundError):
     return missing
 
 
-def _module(module: str):
+def _module(load):
     try:
-        return importlib.import_module(f"sitepose.cli.{module}"), None
+        return load(), None
     except ModuleNotFoundError as exc:
         if exc.name and exc.name.split(".")[0] == "sitepose":
             raise
