@@ -43,19 +43,6 @@ _DEEP = "internal error: RecursionError on a YAML nested 10,000 deep (use sitepo
 #: Known failures in other stages' commands, by case id (measured with this suite on 2026-12-18), each with the
 #: problem seen. The stage owner fixes the command and removes the line (strict: a fixed case fails until then).
 KNOWN: dict[str, str] = {
-    "ergo evaluate:pred=poses_string_frame.json": "internal error: ValueError int('zero') on a string frame",
-    "ergo evaluate:gt=poses_string_frame.json": "internal error: ValueError int('zero') on a string frame",
-    "ergo score:poses=poses_string_frame.json": "internal error: ValueError int('zero') on a string frame",
-    "ergo evaluate:context_file=random.bin": _UNI,
-    "ergo score:context_file=random.bin": _UNI,
-    "ergo video:context_file=random.bin": _UNI,
-    "ergo mocap:markers=random.bin": _UNI,
-    "ergo train-lifter:train=random.bin": _UNI,
-    "ergo evaluate:context_file=deep.yaml": _DEEP,
-    "ergo score:context_file=deep.yaml": _DEEP,
-    "ergo video:context_file=deep.yaml": _DEEP,
-    "keypoints evaluate:data=random.bin": _UNI,
-    "keypoints evaluate:data=coco_dir_short": "internal error: ValueError cannot reshape (short 'keypoints')",
     "keypoints predict:images=video_corrupt_middle.mp4": "exit 0 on a damaged video without saying what was lost",
     "markers track:source=video_corrupt_middle.mp4": "exit 0 on a damaged video without saying what was lost",
 }

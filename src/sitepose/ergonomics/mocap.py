@@ -25,7 +25,6 @@ format). Kim W. et al. (2023), CP3D.
 from __future__ import annotations
 
 import csv
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -173,8 +172,15 @@ def read_marker_csv(path: str | Path) -> np.ndarray:
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: no such file")
-    with open(path, newline="", encoding="utf-8") as fh:
-        rows = list(csv.reader(fh))
+    try:
+        with open(path, newline="", encoding="utf-8") as fh:
+            rows = list(csv.reader(fh))
+    except UnicodeDecodeError:
+        raise InputError(f"{path}: (top level): not a text file (not UTF-8)") from None
+    except csv.Error as exc:
+        raise InputError(f"{path}: (top level): not a CSV file ({exc})") from None
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read the marker CSV: {exc.strerror or exc}") from None
     if len(rows) < 2:
         raise InputError(f"{path}: needs a header and at least one frame")
     head = [h.strip() for h in rows[0]]
@@ -232,28 +238,41 @@ class Coco3D:
 
 def load_coco3d(path: str | Path) -> Coco3D:
     """Read COCO-style 3D annotations (``keypoints_cam`` in mm, ``cam_param`` focal/princpt per image)."""
+    from sitepose.io.config import load_json_file
+
     path = Path(path)
+    doc = load_json_file(path, "COCO 3D annotation")
     try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
         images = {im["id"]: im for im in doc["images"]}
         anns = doc["annotations"]
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such file") from None
-    except (json.JSONDecodeError, KeyError, TypeError) as exc:
-        raise InputError(f"{path}: not a COCO-style 3D annotation file ({exc})") from None
+        if not isinstance(anns, list):
+            raise TypeError("'annotations' is not a list")
+    except (KeyError, TypeError) as exc:
+        raise InputError(f"{path}: (top level): not a COCO-style 3D annotation file ({exc})") from None
     cam, img, ks, size, names = [], [], [], [], []
-    for a in anns:
-        kc = np.asarray(a.get("keypoints_cam"), dtype=float)
-        if kc.shape != (18, 3):
-            raise InputError(f"{path}: annotation {a.get('id')}: keypoints_cam must be 18 x 3 (mm), got {kc.shape}")
-        im = images.get(a["image_id"])
-        if im is None or "cam_param" not in im:
-            raise InputError(f"{path}: annotation {a.get('id')}: image {a.get('image_id')} has no cam_param")
-        (fx, fy), (cx, cy) = im["cam_param"]["focal"], im["cam_param"]["princpt"]
+    for n, a in enumerate(anns):
+        where = f"{path}: annotations[{n}]"
+        try:
+            kc = np.asarray(a.get("keypoints_cam"), dtype=float)
+            if kc.shape != (18, 3):
+                raise InputError(f"{where}: keypoints_cam: must be 18 x 3 (mm), got {kc.shape}")
+            im = images.get(a["image_id"])
+            if not isinstance(im, dict) or "cam_param" not in im:
+                raise InputError(f"{where}: image_id: image {a.get('image_id')} has no cam_param")
+            (fx, fy), (cx, cy) = im["cam_param"]["focal"], im["cam_param"]["princpt"]
+            kimg = np.asarray(a.get("keypoints_img", np.full((18, 2), -1.0)), dtype=float)
+            if kimg.shape != (18, 2):
+                raise InputError(f"{where}: keypoints_img: must be 18 x 2 (px), got {kimg.shape}")
+            k = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1]], dtype=float)
+            wh = np.array([im.get("width", 0), im.get("height", 0)], dtype=float)
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:
+            raise InputError(f"{where}: not a valid 3D annotation ({type(exc).__name__}: {exc})") from None
+        if not (np.isfinite(kc).all() and np.isfinite(k).all()):
+            raise InputError(f"{where}: keypoints_cam/cam_param: NaN or infinite value")
         cam.append(kc / 1000.0)
-        img.append(np.asarray(a.get("keypoints_img", np.full((18, 2), -1.0)), dtype=float))
-        ks.append([[fx, 0, cx], [0, fy, cy], [0, 0, 1]])
-        size.append([im.get("width", 0), im.get("height", 0)])
-        names.append(im.get("file_name", ""))
+        img.append(kimg)
+        ks.append(k)
+        size.append(wh)
+        names.append(str(im.get("file_name", "")))
     return Coco3D(np.array(cam).reshape(-1, 18, 3), np.array(img).reshape(-1, 18, 2),
                   np.array(ks, float).reshape(-1, 3, 3), np.array(size).reshape(-1, 2), tuple(names))

@@ -84,6 +84,14 @@ def _is_number(v) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
+def _int_field(p: dict, key: str, default: int, where: str) -> int:
+    """``p[key]`` as an int (``default`` when absent); a string, null, fraction or bool is one InputError."""
+    v = p.get(key, default)
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v != int(v):
+        raise InputError(f"{where}: {key}: expected an integer, got {v!r}")
+    return int(v)
+
+
 def load_poses(path: str | Path) -> PoseSet:
     """Read and validate poses; an InputError names the file, the pose and what is wrong.
 
@@ -127,8 +135,8 @@ def load_poses(path: str | Path) -> PoseSet:
             arr = _CONVERT[layout](arr)[0]
         if not np.isfinite(arr).all(axis=1).any():
             raise InputError(f"{where}: no joint was seen (every joint is null)")
-        frames.append(int(p.get("frame", i)))
-        persons.append(int(p.get("person", 0)))
+        frames.append(_int_field(p, "frame", i, where))
+        persons.append(_int_field(p, "person", 0, where))
         joints.append(arr)
         acts.append(str(p.get("activity", "all")))
         t = p.get("t_s")
@@ -139,16 +147,11 @@ def load_poses(path: str | Path) -> PoseSet:
 
 
 def load_context_yaml(path: str | Path) -> dict:
-    """A small YAML (or JSON) mapping of :class:`~sitepose.ergonomics.joint_angles.ErgoContext` fields."""
-    import yaml
+    """A small YAML (or JSON) mapping of :class:`~sitepose.ergonomics.joint_angles.ErgoContext` fields.
 
-    path = Path(path)
-    try:
-        d = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such file") from None
-    except yaml.YAMLError as exc:
-        raise InputError(f"{path}: not valid YAML ({' '.join(str(exc).split())})") from None
-    if not isinstance(d, dict):
-        raise InputError(f"{path}: expected a mapping of context inputs")
-    return d
+    Read with :func:`sitepose.io.config.load_yaml_file` (binary files, deep nesting, alias bombs, NaN: one
+    InputError naming the file).
+    """
+    from sitepose.io.config import load_yaml_file
+
+    return load_yaml_file(path, "context")

@@ -7,7 +7,6 @@ box size per machine).
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -65,32 +64,63 @@ def load_coco(folder: str | Path) -> list[ImageRecord]:
     root = ann_path.parent
     if not ann_path.is_file():
         raise InputError(f"{ann_path}: no such annotations file (expected COCO keypoints JSON)")
+    from sitepose.io.config import load_json_file
+
+    data = load_json_file(ann_path, "COCO keypoints")
     try:
-        data = json.loads(ann_path.read_text())
         images, anns = data["images"], data["annotations"]
-    except (json.JSONDecodeError, KeyError, TypeError) as exc:
-        raise InputError(f"{ann_path}: not a COCO keypoints file ({exc})") from None
+        if not isinstance(images, list) or not isinstance(anns, list):
+            raise TypeError("'images' and 'annotations' must be lists")
+    except (KeyError, TypeError) as exc:
+        raise InputError(f"{ann_path}: (top level): not a COCO keypoints file ({exc})") from None
     cats = data.get("categories") or []
-    if cats and cats[0].get("keypoints") and list(cats[0]["keypoints"])[:4] != list(KEYPOINT_NAMES):
-        raise InputError(f"{ann_path}: keypoints must be {KEYPOINT_NAMES}, got {cats[0]['keypoints']}")
+    if (isinstance(cats, list) and cats and isinstance(cats[0], dict) and cats[0].get("keypoints")
+            and list(cats[0]["keypoints"])[:4] != list(KEYPOINT_NAMES)):
+        raise InputError(f"{ann_path}: categories[0].keypoints: must be {KEYPOINT_NAMES}, got {cats[0]['keypoints']}")
+    n_kp = len(KEYPOINT_NAMES)
     by_image: dict[int, list[Annotation]] = {}
-    for a in anns:
-        kp = np.asarray(a["keypoints"], float).reshape(-1, 3)[:4]
-        cam = a.get("keypoints_cam_m")
-        by_image.setdefault(a["image_id"], []).append(Annotation(
-            np.asarray(a["bbox"], float), kp, None if cam is None else np.asarray(cam, float).reshape(4, 3),
-            a.get("joint_angles_deg"), str(a.get("machine", "")), int(a.get("id", 0))))
+    for n, a in enumerate(anns):
+        where = f"{ann_path}: annotations[{n}]"
+        key = "keypoints"
+        try:
+            if not isinstance(a, dict):
+                raise TypeError("not an object")
+            flat = np.asarray(a["keypoints"], float).ravel()
+            if flat.size < 3 * n_kp or flat.size % 3:
+                raise InputError(f"{where}: keypoints: expected {n_kp} x (x, y, v) = {3 * n_kp} numbers, "
+                                 f"got {flat.size}")
+            kp = flat.reshape(-1, 3)[:n_kp]
+            key = "bbox"
+            bbox = np.asarray(a["bbox"], float)
+            if bbox.shape != (4,):
+                raise InputError(f"{where}: bbox: expected [x, y, w, h], got {a['bbox']!r}")
+            key = "keypoints_cam_m"
+            cam = a.get("keypoints_cam_m")
+            cam = None if cam is None else np.asarray(cam, float).reshape(n_kp, 3)
+            key = "id"
+            ident = int(a.get("id", 0))
+            key = "image_id"
+            image_id = a["image_id"]
+            hash(image_id)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise InputError(f"{where}: {key}: {type(exc).__name__}: {exc}") from None
+        by_image.setdefault(image_id, []).append(Annotation(
+            bbox, kp, cam, a.get("joint_angles_deg"), str(a.get("machine", "")), ident))
     out = []
-    for im in images:
-        path = Path(im["file_name"])
-        if not path.is_absolute():
-            path = root / path if (root / path).exists() else root / "images" / path
-        wfc = im.get("world_from_camera")
-        out.append(ImageRecord(path, int(im["id"]), int(im["width"]), int(im["height"]), im.get("camera"),
-                               None if wfc is None else np.asarray(wfc, float).reshape(4, 4),
-                               tuple(by_image.get(im["id"], [])),
-                               {k: v for k, v in im.items() if k not in ("file_name", "id", "width", "height",
-                                                                          "camera", "world_from_camera")}))
+    for n, im in enumerate(images):
+        where = f"{ann_path}: images[{n}]"
+        try:
+            path = Path(im["file_name"])
+            if not path.is_absolute():
+                path = root / path if (root / path).exists() else root / "images" / path
+            wfc = im.get("world_from_camera")
+            out.append(ImageRecord(path, int(im["id"]), int(im["width"]), int(im["height"]), im.get("camera"),
+                                   None if wfc is None else np.asarray(wfc, float).reshape(4, 4),
+                                   tuple(by_image.get(im["id"], [])),
+                                   {k: v for k, v in im.items() if k not in ("file_name", "id", "width", "height",
+                                                                              "camera", "world_from_camera")}))
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:
+            raise InputError(f"{where}: {type(exc).__name__}: {exc}") from None
     return out
 
 
