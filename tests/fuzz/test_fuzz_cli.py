@@ -43,20 +43,11 @@ _DEEP = "internal error: RecursionError on a YAML nested 10,000 deep (use sitepo
 #: Known failures in other stages' commands, by case id (measured with this suite on 2026-12-18), each with the
 #: problem seen. The stage owner fixes the command and removes the line (strict: a fixed case fails until then).
 KNOWN: dict[str, str] = {
-    "keypoints predict:images=video_corrupt_middle.mp4": "exit 0 on a damaged video without saying what was lost",
-    "markers track:source=video_corrupt_middle.mp4": "exit 0 on a damaged video without saying what was lost",
 }
 
 #: Cases kept out of the default run: they crash the process (each crash costs a runner restart). They stay in
 #: ``SITEPOSE_FUZZ=long``, where they fail until fixed.
 SLOW_OR_CRASHING: dict[str, str] = {
-    "markers track:source=img_1x1.png": "segfault (exit 139) in the AprilTag detector",
-    "markers track:source=img_1x8000.png": "segfault (exit 139) in the AprilTag detector",
-    "markers calibrate-ground:source=img_1x1.png": "segfault (exit 139) in the AprilTag detector",
-    "markers calibrate-ground:source=img_1x8000.png": "segfault (exit 139) in the AprilTag detector",
-    "ergo video:source=img_1x1.png": "abort (exit 134) in the pose backend",
-    "ergo video:source=img_1x8000.png": "internal error: OpenCV error on a 1x8000 frame",
-    "ergo video:source=video_corrupt_middle.mp4": "segfault (exit 139)",
 }
 
 _ROOT = Path(tempfile.mkdtemp(prefix="sitepose-fuzz-"))

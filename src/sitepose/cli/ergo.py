@@ -252,6 +252,7 @@ def video(source: str = typer.Argument(..., help="Video file, image folder, imag
         backend.close()
     typer.echo(f"{summary['frames']} frames, {summary['scored_poses']} poses scored "
                f"({summary['trusted_poses']} trusted), {summary['no_person_frames']} frames with no person, "
+               f"{summary['skipped_frames']} skipped (too small for the pose backend), {summary['lost_summary']}, "
                f"{summary['loop_fps']:.1f} frames/s -> {summary['report']}")
 
 

@@ -280,7 +280,7 @@ def predict(images: str = typer.Argument(..., help="Image, folder of images, vid
 
     from sitepose.io.machines import load_machine
     from sitepose.io.results import JsonlWriter, write_json_atomic
-    from sitepose.io.video import open_source
+    from sitepose.io.video import LossTally, gap_record, open_source
     from sitepose.keypoints.draw import draw_machines
     from sitepose.keypoints.modelfile import load_model
     from sitepose.keypoints.predict import Predictor
@@ -303,15 +303,14 @@ def predict(images: str = typer.Argument(..., help="Image, folder of images, vid
     results: list[dict] = []
     seen: list[tuple[int, list]] = []
     writer_video = None
-    n, n_err = 0, 0
+    n = 0
+    lost = LossTally()
     with JsonlWriter(out) as w, _rate_progress() as bar:
         task = bar.add_task("predict", total=total)
         for frame in source:
-            if frame.image is None:
-                w.write({"gap": {"first_frame": frame.index, "last_frame": frame.index, "reason": frame.error},
-                         "frame": frame.index, "name": frame.name, "t_s": frame.t_s, "clock": "stream"})
-                n_err += 1
-                n += 1
+            if lost.add(frame):  # a gap frame or an unreadable image: one gap record, counted in the summary
+                w.write({**gap_record(frame), "frame": frame.index, "name": frame.name})
+                n += max(frame.lost, 1)
                 bar.advance(task)
                 continue
             preds = predictor.predict(frame.image, cam, wfc, geom, fit=cam is not None and wfc is not None,
@@ -341,7 +340,7 @@ def predict(images: str = typer.Argument(..., help="Image, folder of images, vid
     if coco_results is not None:
         write_json_atomic(coco_results, results)
         typer.echo(f"{len(results)} COCO keypoint results -> {coco_results}")
-    typer.echo(f"{n} frames ({n_err} unreadable, written as gap records) -> {out}")
+    typer.echo(f"{n} frames ({lost.summary()}; each gap written as a gap record) -> {out}")
     if static_camera:
         _write_sequence_fits(out.with_suffix(".sequence.jsonl"), seen, cam, wfc, geom)
 

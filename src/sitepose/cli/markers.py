@@ -9,7 +9,7 @@ import typer
 from sitepose.cli._common import fail, new_app, progress
 from sitepose.errors import CalibrationError
 from sitepose.io.results import JsonlWriter, write_json_atomic, write_text_atomic
-from sitepose.io.video import open_source
+from sitepose.io.video import LossTally, gap_record, open_source
 
 app = new_app("sitepose markers")
 
@@ -88,9 +88,14 @@ def track(
     writer = OverlayWriter(overlay, getattr(src, "fps", 0.0) or 30.0) if overlay is not None else None
     csv_path = out.with_suffix(".csv")
     rows = []
+    lost = LossTally()
     try:
         with JsonlWriter(out) as jw:
             for frame, rec in _iterate(src, tracker, max_frames, "tracking"):
+                lost.add(frame)
+                if frame.gap is not None:  # frames lost to damage: one contract gap record for the run
+                    jw.write(gap_record(frame))
+                    continue
                 jw.write(rec)
                 rows.append(csv_row(rec, r.links))
                 if writer is not None and frame.image is not None:
@@ -101,13 +106,13 @@ def track(
         write_csv(csv_path, rows, csv_columns(r.links))
     summary = tracker.summary.to_dict(r)
     summary.update(source=str(source), rig=str(rig), method=method, filter=tracker.filter_kind, out=str(out),
-                   csv=str(csv_path))
+                   csv=str(csv_path), lost=lost.to_dict())
     write_json_atomic(out.with_name(out.stem + ".summary.json"), summary)
     rates = ", ".join(f"{k} {100 * v:.1f} %" for k, v in summary["reported_rate"].items())
     meas = ", ".join(f"{k} {100 * v:.1f} %" for k, v in summary["detection_rate"].items())
     fps_txt = f"{summary['frames_per_s']:.1f}" if summary["frames_per_s"] else "n/a"
     typer.echo(f"{summary['frames']} frames, {fps_txt} frames/s; link reported: {rates} (measured: {meas}); "
-               f"wrote {out} and {csv_path.name}")
+               f"{lost.summary()}; wrote {out} and {csv_path.name}")
     for tag, link in summary["tags_never_seen"].items():
         typer.echo(f"warning: tag {tag} ({link}) never appeared in {summary['frames']} frames", err=True)
     if summary["bad_frames"]:

@@ -13,9 +13,15 @@ from sitepose.ergonomics.joint_angles import AngleThresholds, ErgoContext
 from sitepose.ergonomics.quality import QualityGate
 from sitepose.ergonomics.report import REBA_COLORS, write_report
 from sitepose.ergonomics.scoring import score_joints
+from sitepose.io.limits import image_size_problem
 from sitepose.io.results import JsonlWriter
+from sitepose.io.video import LossTally, gap_record
 
 __all__ = ["analyse_frames", "draw_overlay"]
+
+#: Frames with a side under this are skipped with a recorded reason: MediaPipe aborts (exit 134) or segfaults on
+#: frames of about 96 px a side or less (measured by the fuzz sweep of issue 16).
+MIN_POSE_SIDE_PX = 128
 
 
 def _bgr(hex_color: str) -> tuple[int, int, int]:
@@ -70,6 +76,8 @@ def analyse_frames(frames, fps: float, out_dir: Path, backend, context: ErgoCont
     records_all: list[dict] = []
     worst = (-1, None)
     n = 0
+    skipped = 0
+    lost = LossTally()
     t0 = time.perf_counter()
     times = []
     with JsonlWriter(writer_path, fsync=False) as w:
@@ -80,11 +88,25 @@ def analyse_frames(frames, fps: float, out_dir: Path, backend, context: ErgoCont
             # the frame's own time (the container's presentation time for a video), never index / fps here
             base = {"frame": fr.index, "t_s": round(float(fr.t_s), 6), "clock": "stream"}
             times.append(float(fr.t_s))
-            if fr.image is None:
+            if lost.add(fr):
+                if fr.gap is not None:  # frames lost to damage: the contract's gap record for the run
+                    w.write(gap_record(fr))
+                    n += fr.lost - 1
+                    continue
                 rec = {**base, "status": "unreadable frame", "reason": f"unreadable frame: {fr.error}",
                        "error": fr.error, "reba": None, "rula": None}
                 w.write(rec)
                 records_all.append(rec)
+                continue
+            # MediaPipe aborts or segfaults on frames of about 96 px a side or less, OpenCV on 1 x 8000 px ones
+            problem = image_size_problem(fr.image, MIN_POSE_SIDE_PX, "the pose backend")
+            if problem:
+                rec = {**base, "status": "skipped", "reason": f"skipped: {problem}", "reba": None, "rula": None}
+                w.write(rec)
+                records_all.append(rec)
+                skipped += 1
+                if progress is not None:
+                    progress()
                 continue
             people = backend(fr.image)
             recs = []
@@ -139,5 +161,6 @@ def analyse_frames(frames, fps: float, out_dir: Path, backend, context: ErgoCont
             "no_person_frames": sum(1 for r in records_all if r.get("status") == "no person"),
             "trusted_poses": sum(1 for r in scored if r["quality"]["ok"]),
             "people": sorted({r["person"] for r in scored}), "loop_fps": n / elapsed if elapsed > 0 else 0.0,
-            "jsonl": str(writer_path), "report": str(page),
+            "jsonl": str(writer_path), "report": str(page), "lost": lost.to_dict(), "lost_summary": lost.summary(),
+            "skipped_frames": skipped,
             "overlay": str(out_dir / "overlay.mp4") if overlay else None}
