@@ -14,7 +14,7 @@ from sitepose.ergonomics.backends.base import PersonPose3D, camera_to_world_leve
 from sitepose.ergonomics.backends.lifted import LiftedBackend
 from sitepose.ergonomics.backends.torch import LifterConfig, lift, save_lifter, train_lifter
 from sitepose.ergonomics.mocap import load_coco3d
-from sitepose.synthetic.workers import synthetic_coco3d
+from sitepose.studies.ergonomics_truth import synthetic_coco3d
 
 
 def _data(tmp_path, n, seed):
