@@ -215,7 +215,7 @@ def test_cli_predict_folder_with_a_corrupt_image_and_overlay(tmp_path):
     assert lines[0]["machines"] and "joints_m" in lines[0]["machines"][0]
     assert lines[0]["clock"] == "stream" and lines[0]["reason"] is None
     assert lines[1]["gap"]["first_frame"] == lines[1]["gap"]["last_frame"] == 1
-    assert "cannot decode" in lines[1]["gap"]["reason"] and "1 unreadable" in res.output
+    assert "cannot decode" in lines[1]["gap"]["reason"] and "lost 1 frame(s) in 1 gap" in res.output
     assert (tmp_path / "ov" / "000000.png").is_file()
 
 

@@ -327,8 +327,14 @@ def predict(images: str = typer.Argument(..., help="Image, folder of images, vid
                 if overlay.suffix.lower() in (".mp4", ".avi"):
                     if writer_video is None:
                         overlay.parent.mkdir(parents=True, exist_ok=True)
-                        writer_video = cv2.VideoWriter(str(overlay), cv2.VideoWriter_fourcc(*"mp4v"),
-                                                       source.fps or 10.0, (img.shape[1], img.shape[0]))
+                        if overlay.suffix.lower() == ".mp4":  # H.264 (browsers play it), renamed when complete
+                            from sitepose.io.video_writer import VideoWriter
+
+                            writer_video = VideoWriter(overlay, fps=source.fps or 10.0,
+                                                       frame_size=(img.shape[1], img.shape[0]))
+                        else:
+                            writer_video = cv2.VideoWriter(str(overlay), cv2.VideoWriter_fourcc(*"MJPG"),
+                                                           source.fps or 10.0, (img.shape[1], img.shape[0]))
                     writer_video.write(img)
                 else:
                     overlay.mkdir(parents=True, exist_ok=True)

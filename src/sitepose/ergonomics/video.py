@@ -135,8 +135,9 @@ def analyse_frames(frames, fps: float, out_dir: Path, backend, context: ErgoCont
                 img = draw_overlay(fr.image, people, recs if people else [])
                 if video is None:
                     h, wd = img.shape[:2]
-                    video = cv2.VideoWriter(str(out_dir / "overlay.mp4"), cv2.VideoWriter_fourcc(*"mp4v"),
-                                            fps if fps > 0 else 10.0, (wd, h))
+                    from sitepose.io.video_writer import VideoWriter  # H.264, renamed when complete
+
+                    video = VideoWriter(out_dir / "overlay.mp4", fps=fps if fps > 0 else 10.0, frame_size=(wd, h))
                 video.write(img)
             if progress is not None:
                 progress()

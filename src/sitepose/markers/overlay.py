@@ -61,7 +61,9 @@ class OverlayWriter:
         if self._w is None:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             h, w = image.shape[:2]
-            self._w = cv2.VideoWriter(str(self.path), cv2.VideoWriter_fourcc(*"mp4v"), self.fps, (w, h))
+            from sitepose.io.video_writer import VideoWriter  # H.264 (browsers play it), renamed when complete
+
+            self._w = VideoWriter(self.path, fps=self.fps, frame_size=(w, h))
             if not self._w.isOpened():
                 raise InputError(f"{self.path}: cannot open the overlay video for writing")
         self._w.write(image)
