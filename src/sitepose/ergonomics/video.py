@@ -21,7 +21,7 @@ __all__ = ["analyse_frames", "draw_overlay"]
 
 #: Frames with a side under this are skipped with a recorded reason: MediaPipe aborts (exit 134) or segfaults on
 #: frames of about 96 px a side or less (measured by the fuzz sweep of issue 16).
-MIN_POSE_SIDE_PX = 128
+MIN_POSE_SIDE_PX = 100
 
 
 def _bgr(hex_color: str) -> tuple[int, int, int]:
@@ -98,7 +98,8 @@ def analyse_frames(frames, fps: float, out_dir: Path, backend, context: ErgoCont
                 w.write(rec)
                 records_all.append(rec)
                 continue
-            # MediaPipe aborts or segfaults on frames of about 96 px a side or less, OpenCV on 1 x 8000 px ones
+            # MediaPipe aborts or segfaults on frames of about 96 px a side or less (seen in the fuzz sweep), OpenCV
+            # on 1 x 8000 px ones: frames under MIN_POSE_SIDE_PX are skipped with the reason
             problem = image_size_problem(fr.image, MIN_POSE_SIDE_PX, "the pose backend")
             if problem:
                 rec = {**base, "status": "skipped", "reason": f"skipped: {problem}", "reba": None, "rula": None}
