@@ -1,1 +1,0 @@
-"""The operator's view: a local web server and page showing a site live (``sitepose view``)."""
