@@ -129,3 +129,16 @@ def test_cli_mocap_and_evaluate(tmp_path):
     assert t["matched"] == 5 and 10 < t["table8"][-1]["mpjpe_mm"] < 60
     res = runner.invoke(app, ["ergo", "evaluate", str(pred), str(tmp_path / "none.json")])
     assert res.exit_code == 2 and "no such file" in res.output
+
+
+def test_pa_mpjpe_skips_joints_not_seen():
+    """A joint not seen (NaN) takes no part: the error is that of the other joints, the same as without it."""
+    rng = np.random.default_rng(4)
+    gt = rng.normal(size=(2, 18, 3))
+    pred = gt * 1.3 + rng.normal(scale=0.01, size=gt.shape)
+    holed = pred.copy()
+    holed[:, 5] = np.nan
+    keep = [j for j in range(18) if j != 5]
+    got = pa_mpjpe_mm(holed, gt)
+    assert np.all(np.isfinite(got))
+    np.testing.assert_allclose(got, pa_mpjpe_mm(pred[:, keep], gt[:, keep]), rtol=1e-9)

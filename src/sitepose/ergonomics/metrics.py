@@ -48,24 +48,37 @@ def mpjpe_mm(pred_m, gt_m, root_relative: bool = True) -> np.ndarray:
 
 
 def procrustes_align(pred_m, gt_m) -> np.ndarray:
-    """Each predicted pose mapped onto its truth by the best similarity transform (Umeyama 1991), batched SVD."""
+    """Each predicted pose mapped onto its truth by the best similarity transform (Umeyama 1991), batched SVD.
+
+    Only the joints finite in both poses take part (a joint not seen is NaN); those not seen stay NaN.
+    """
     p, g = _pair(pred_m, gt_m)
-    mp, mg = p.mean(1, keepdims=True), g.mean(1, keepdims=True)
-    x, y = p - mp, g - mg
-    cov = np.einsum("nji,njk->nik", y, x) / p.shape[1]
+    ok = np.isfinite(p).all(-1) & np.isfinite(g).all(-1)  # (N, J)
+    w = ok[..., None].astype(float)
+    n = np.maximum(ok.sum(1), 1)[:, None, None].astype(float)
+    p0, g0 = np.where(w > 0, p, 0.0), np.where(w > 0, g, 0.0)
+    mp, mg = (p0 * w).sum(1, keepdims=True) / n, (g0 * w).sum(1, keepdims=True) / n
+    x, y = (p0 - mp) * w, (g0 - mg) * w
+    cov = np.einsum("nji,njk->nik", y, x) / n
     u, s, vt = np.linalg.svd(cov)
     d = np.sign(np.linalg.det(u @ vt))
     fix = np.ones_like(s)
     fix[:, -1] = d
     r = u @ (fix[:, :, None] * vt)
-    var = (x ** 2).sum((1, 2)) / p.shape[1]
+    var = (x ** 2).sum((1, 2)) / n[:, 0, 0]
     scale = (s * fix).sum(1) / np.maximum(var, 1e-12)
-    return scale[:, None, None] * np.einsum("nik,njk->nji", r, x) + mg
+    out = scale[:, None, None] * np.einsum("nik,njk->nji", r, p0 - mp) + mg
+    return np.where(np.isfinite(p).all(-1, keepdims=True), out, np.nan)
 
 
 def pa_mpjpe_mm(pred_m, gt_m) -> np.ndarray:
-    """MPJPE (mm) after Procrustes (similarity) alignment of each pose."""
-    return mpjpe_mm(procrustes_align(pred_m, gt_m), gt_m, root_relative=False)
+    """MPJPE (mm) after Procrustes (similarity) alignment of each pose, over the joints seen in both (NaN when a
+    pose has fewer than three)."""
+    p, g = _pair(pred_m, gt_m)
+    err = np.linalg.norm(procrustes_align(p, g) - g, axis=-1)  # (N, J), NaN where not seen
+    ok = np.isfinite(err)
+    mean = np.where(ok, err, 0.0).sum(-1) / np.maximum(ok.sum(-1), 1)
+    return np.where(ok.sum(-1) >= 3, 1000.0 * mean, np.nan)
 
 
 def parameter_differences(pred: dict, gt: dict, groups=None) -> dict:
