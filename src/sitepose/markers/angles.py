@@ -127,21 +127,17 @@ def tag_pose_candidates(corners_px, camera, tag_size_m: float, tag_id: int = -1,
     """
     obj = _tag_object_points(tag_size_m)
     img = np.asarray(corners_px, np.float64).reshape(4, 1, 2)
-    try:
-        n, rvecs, tvecs, errs = cv2.solvePnPGeneric(obj, img, camera.K, camera.dist_array,
-                                                    flags=cv2.SOLVEPNP_IPPE_SQUARE)
-    except cv2.error:
-        return []
     # A tag seen face-on makes IPPE's two solutions coincide, and OpenCV may then return them as NaN: SQPnP's
     # single solution stands in.
-    ok = [i for i in range(n) if np.all(np.isfinite(rvecs[i])) and np.all(np.isfinite(tvecs[i]))]
-    if not ok:
+    ok: list[int] = []
+    for flag in (cv2.SOLVEPNP_IPPE_SQUARE, cv2.SOLVEPNP_SQPNP):
         try:
-            n, rvecs, tvecs, errs = cv2.solvePnPGeneric(obj, img, camera.K, camera.dist_array,
-                                                        flags=cv2.SOLVEPNP_SQPNP)
+            n, rvecs, tvecs, errs = cv2.solvePnPGeneric(obj, img, camera.K, camera.dist_array, flags=flag)
         except cv2.error:
             return []
         ok = [i for i in range(n) if np.all(np.isfinite(rvecs[i])) and np.all(np.isfinite(tvecs[i]))]
+        if ok:
+            break
     out = [TagPose(tag_id, cv2.Rodrigues(rvecs[i])[0], tvecs[i].reshape(3), float(np.ravel(errs)[i])) for i in ok]
     if refine:
         out = [refine_pose(p, corners_px, camera, tag_size_m) for p in out]
