@@ -84,7 +84,7 @@ def make_site(root: Path, n_jobs: int) -> Path:
         assert r.exit_code == 0, r.output
     for k in range(counts["scan"]):
         shutil.copy(REAL_PCD, root / "scan" / f"c{k:02d}.pcd")
-    r = CliRunner().invoke(app, ["synth", "images", "--n", "2", "--out", str(root / "kp-src"), "--size", "160",
+    r = CliRunner().invoke(app, ["synth", "images", "--n", "2", "--out", str(root / "kp-src"), "--size-px", "160",
                                  "--jobs", "1"])
     assert r.exit_code == 0, r.output
     for k in range(counts["keypoints"]):
@@ -174,13 +174,72 @@ def compare(tasks, out_root: Path, ref_root: Path, scratch: Path) -> int:
     return n
 
 
+def long_task_overhead(tasks, best: dict, mpath: Path, tmp: Path, engines=("local", "ray"), rounds: int = 3,
+                       most: int = 3) -> dict:
+    """Tasks of 5 s or more, measured in turn: the single command, then a batch of that task alone on each engine,
+    ``rounds`` times.
+
+    The same number of samples on every side, interleaved (a load that drifts hits all), each side's median: the
+    batch's overhead per task (planning, hashing, staging, the record, the engine's dispatch) against the command
+    run by hand. Ray's runtime is started once, before the rounds (its start is a per-batch cost, not per task).
+    """
+    data = yaml.safe_load(mpath.read_text())
+    long = [t for t in tasks if best[t.task_id] >= 5.0][:most]
+    if "ray" in engines:
+        import ray
+
+        ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False, configure_logging=False)
+    rows = []
+    for k, t in enumerate(long):
+        job = next(j for j in data["jobs"] if j["name"] == t.job)
+        times: dict[str, list[float]] = {"single": [], **{e: [] for e in engines}}
+        for r in range(rounds):
+            times["single"].append(run_singles([t], tmp / f"long-ref-{k}-{r}")[t.task_id])
+            for e in engines:
+                mp = tmp / f"manifest-long-{e}-{k}-{r}.yaml"
+                one = {**job, "inputs": [str(Path(t.inputs[0]).relative_to(mpath.parent))]}
+                mp.write_text(yaml.safe_dump({"out": f"out-long-{e}-{k}-{r}", "retries": 0, "jobs": [one]}))
+                t0 = time.perf_counter()
+                res = run_batch(load_manifest(mp), workers=1, ray=None if e == "local" else "auto")
+                times[e].append(time.perf_counter() - t0)
+                assert res.count("done") == 1, res.rows
+        s_med = statistics.median(times["single"])
+        row = {"task": t.task_id, **{f"{side}_s": [round(v, 3) for v in v_] for side, v_ in times.items()}}
+        for e in engines:
+            row[f"overhead_{e}_pct"] = round(100 * (statistics.median(times[e]) - s_med) / s_med, 1)
+        rows.append(row)
+    if "ray" in engines:
+        ray.shutdown()
+    out: dict = {"rounds": rounds, "tasks": rows}
+    for e in engines:
+        pct = [r[f"overhead_{e}_pct"] for r in rows]
+        out[e] = {"overhead_pct_median": statistics.median(pct) if pct else None,
+                  "overhead_pct_max": max(pct) if pct else None}
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--jobs", type=int, default=40)
     ap.add_argument("--engines", default="local,ray")
     ap.add_argument("--out", type=Path, default=HERE / "results" / "batch.json")
+    ap.add_argument("--long-only", action="store_true",
+                    help="Only the interleaved measure of tasks of 5 s or more, merged into --out.")
     args = ap.parse_args()
     load0 = os.getloadavg()
+    if args.long_only:
+        result = json.loads(args.out.read_text())
+        with tempfile.TemporaryDirectory(prefix="sitepose-bench-batch-") as tmp:
+            tmp = Path(tmp)
+            mpath = make_site(tmp, args.jobs)
+            tasks = plan_tasks(load_manifest(mpath))
+            best = run_singles(tasks, tmp / "ref")
+            result["long_tasks_interleaved"] = long_task_overhead(tasks, best, mpath, tmp, args.engines.split(","))
+        result["long_tasks_interleaved"]["load_average_1min"] = {"start": round(load0[0], 2),
+                                                                 "end": round(os.getloadavg()[0], 2)}
+        write_json_atomic(args.out, result)
+        print(json.dumps(result["long_tasks_interleaved"], indent=1))
+        return
     with tempfile.TemporaryDirectory(prefix="sitepose-bench-batch-") as tmp:
         tmp = Path(tmp)
         mpath = make_site(tmp, args.jobs)
@@ -244,6 +303,8 @@ def main() -> None:
                 if long:
                     run["overhead_5s_tasks_pct_median"] = round(100 * statistics.median(long), 1)
                     run["overhead_5s_tasks_pct_max"] = round(100 * max(long), 1)
+        result["long_tasks_interleaved"] = long_task_overhead(tasks, best, mpath, tmp, args.engines.split(","))
+        print("long tasks", result["long_tasks_interleaved"], flush=True)
         for engine in args.engines.split(","):
             r1, r2 = result["runs"].get(f"{engine}-1"), result["runs"].get(f"{engine}-2")
             if r1 and r2:
@@ -254,7 +315,10 @@ def main() -> None:
                       "before and after the batches, each task's faster pass (wall clock; on a shared machine the "
                       "load drifts between the runs); overhead_cpu compares "
                       "their CPU seconds (the local engine's task processes and driver; Ray's workers are not "
-                      "children of this process, so Ray has wall-clock figures only).")
+                      "children of this process, so Ray has wall-clock figures only). long_tasks_interleaved: the "
+                      "bar's figure for tasks of 5 s or more, each run alternately as the single command and as a "
+                      "batch of that task alone (3 rounds, medians), so both sides have as many samples under the "
+                      "same load.")
     write_json_atomic(args.out, result)
     print(json.dumps(result, indent=1))
 

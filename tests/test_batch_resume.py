@@ -25,7 +25,7 @@ NAMES = ("p1", "p2", "p3", "p4")
 
 def _start_batch(manifest: Path) -> subprocess.Popen:
     code = "import sys; from sitepose.cli.main import app; app(args=sys.argv[1:], prog_name='sitepose')"
-    return subprocess.Popen([sys.executable, "-c", code, "batch", "run", str(manifest), "--workers", "1", "--quiet"],
+    return subprocess.Popen([sys.executable, "-c", code, "batch", "run", str(manifest), "--jobs", "1", "--quiet"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
 

@@ -1,4 +1,5 @@
 import json
+import re
 
 from sitepose.cli.demo import run_demo
 from sitepose.demo import STAGES
@@ -31,3 +32,9 @@ def test_full_demo_every_stage_ok(tmp_path):
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert list(summary) == [title for title, _ in STAGES]
     assert all(v["ok"] for v in summary.values())
+    # The page a person reads: no raw Python values, no exponents, every figure and video it names beside it.
+    html = (tmp_path / "index.html").read_text()
+    assert not re.search(r"\{'|\['|e\+0\d|e-0\d|np\.float|\bNone\b|\bnan\b", html)
+    for name in re.findall(r'(?:src|poster)=["\']([^"\']+)["\']', html):
+        assert (tmp_path / name).stat().st_size > 1000, name
+    assert '<video' in html and (tmp_path / "markers_overlay.mp4").read_bytes()[4:8] == b"ftyp"

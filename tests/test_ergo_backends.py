@@ -73,11 +73,11 @@ def test_cli_video_with_an_onnx_model(tmp_path):
     for i in range(4):
         vw.write(np.full((120, 160, 3), 40 * i, np.uint8))
     vw.release()
-    res = CliRunner().invoke(app, ["ergo", "video", str(video), "--out", str(tmp_path / "o"), "--onnx", str(model)])
+    res = CliRunner().invoke(app, ["ergo", "video", str(video), "--out", str(tmp_path / "o"), "--model", str(model)])
     assert res.exit_code == 0, res.output
     recs = read_jsonl(tmp_path / "o" / "poses.jsonl")
     assert len(recs) == 4 and all(r["status"] == "ok" and 1 <= r["reba"]["score"] <= 15 for r in recs)
-    res = CliRunner().invoke(app, ["ergo", "video", str(video), "--out", str(tmp_path / "o"), "--onnx",
+    res = CliRunner().invoke(app, ["ergo", "video", str(video), "--out", str(tmp_path / "o"), "--model",
                                    str(tmp_path / "missing.onnx")])
     assert res.exit_code == 2 and "no such ONNX model" in res.output
 

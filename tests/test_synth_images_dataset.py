@@ -176,13 +176,13 @@ def test_parsers_and_option_errors():
 def test_cli_images_writes_dataset_and_reports_bad_input(tmp_path):
     runner = CliRunner()
     res = runner.invoke(app, ["synth", "images", "--n", "2", "--out", str(tmp_path / "d"), "--style", "lab",
-                              "--seed", "3", "--size", "96x64", "--jobs", "1", "--format", "jpg", "--gripper", "1"])
+                              "--seed", "3", "--size-px", "96x64", "--jobs", "1", "--format", "jpg", "--gripper", "1"])
     assert res.exit_code == 0, res.output
     coco = json.loads((tmp_path / "d" / "annotations.json").read_text())
     assert all(a["look"]["end_effector"] == "gripper" for a in coco["annotations"])
     assert len(coco["images"]) == 2 and coco["images"][0]["width"] == 96 and coco["images"][0]["height"] == 64
     assert (tmp_path / "d" / "images" / "000001.jpg").is_file()
-    res = runner.invoke(app, ["synth", "images", "--n", "2", "--out", str(tmp_path / "e"), "--size", "big"])
+    res = runner.invoke(app, ["synth", "images", "--n", "2", "--out", str(tmp_path / "e"), "--size-px", "big"])
     assert res.exit_code == 2 and "error: size" in res.output
     res = runner.invoke(app, ["synth", "images", "--n", "2", "--out", str(tmp_path / "e"), "--hard", "fog"])
     assert res.exit_code == 2 and "error: hard" in res.output
@@ -220,8 +220,8 @@ def test_a_new_machine_model_from_yaml(tmp_path):
         "body: {track_length_m: 2.0, track_width_m: 1.5, track_height_m: 0.45, house_length_m: 1.6, "
         "house_width_m: 1.4, house_height_m: 0.6, cab_height_m: 1.2, link_width_m: 0.25, bucket_width_m: 0.5}\n")
     runner = CliRunner()
-    res = runner.invoke(app, ["synth", "images", "--n", "3", "--out", str(tmp_path / "m"), "--preset", str(yaml_path),
-                              "--jobs", "1", "--hard", "none", "--distance", "6-8"])
+    res = runner.invoke(app, ["synth", "images", "--n", "3", "--out", str(tmp_path / "m"), "--machine", str(yaml_path),
+                              "--jobs", "1", "--hard", "none", "--distance-m", "6-8"])
     assert res.exit_code == 0, res.output
     coco = json.loads((tmp_path / "m" / "annotations.json").read_text())
     g = load_machine(yaml_path)
@@ -234,14 +234,26 @@ def test_a_new_machine_model_from_yaml(tmp_path):
         assert g.limits.contains(q)
     bad = tmp_path / "bad.yaml"
     bad.write_text("name: x\nboom_m: -1\nstick_m: 1\nbucket_m: 1\n")
-    res = runner.invoke(app, ["synth", "images", "--n", "1", "--out", str(tmp_path / "b"), "--preset", str(bad)])
+    res = runner.invoke(app, ["synth", "images", "--n", "1", "--out", str(tmp_path / "b"), "--machine", str(bad)])
     assert res.exit_code == 2 and "boom_m" in res.output
+
+
+def test_former_option_names_still_work_for_one_release_with_a_warning(tmp_path):
+    """``--preset``, ``--size``, ``--distance``: renamed ``--machine``, ``--size-px``, ``--distance-m``."""
+    res = CliRunner().invoke(app, ["synth", "images", "--n", "1", "--out", str(tmp_path / "o"), "--preset=backhoe",
+                                   "--size", "64", "--distance", "9-9", "--jobs", "1", "--hard", "none"])
+    assert res.exit_code == 0, res.output
+    for old, new in (("--preset", "--machine"), ("--size", "--size-px"), ("--distance", "--distance-m")):
+        assert f"warning: sitepose synth images {old} is renamed {new}" in res.output
+    a = json.loads((tmp_path / "o" / "annotations.json").read_text())["annotations"][0]
+    assert a["machine"] == "backhoe"
+    assert json.loads((tmp_path / "o" / "annotations.json").read_text())["images"][0]["width"] == 64
 
 
 def test_sequences_fixed_camera_and_site_arm_follows_a_dig_cycle(tmp_path):
     runner = CliRunner()
     res = runner.invoke(app, ["synth", "images", "--n", "24", "--out", str(tmp_path / "s"), "--sequence", "12",
-                              "--jobs", "1", "--size", "128", "--hard", "none", "--seed", "4"])
+                              "--jobs", "1", "--size-px", "128", "--hard", "none", "--seed", "4"])
     assert res.exit_code == 0, res.output
     coco = json.loads((tmp_path / "s" / "annotations.json").read_text())
     ims = coco["images"]

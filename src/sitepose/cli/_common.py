@@ -43,7 +43,7 @@ from typer.main import get_command as _get_command
 from sitepose.errors import InputError, SiteposeError
 
 __all__ = ["SiteposeGroup", "check_choice", "check_range", "console", "err_console", "fail", "info", "new_app",
-           "progress", "verbosity"]
+           "progress", "renamed_options", "verbosity"]
 
 console = Console()
 err_console = Console(stderr=True)
@@ -142,7 +142,46 @@ def _check_outputs(callback):
     return checked
 
 
+def renamed_options(**old_to_new: str):
+    """Accept a command's former option names for one release, with a warning: ``@renamed_options(preset="machine")``.
+
+    Stacked under ``@app.command()``; the old spelling (``--preset X`` or ``--preset=X``) is rewritten to the new one
+    before the command line is parsed, and a ``warning:`` line on stderr names the new option.
+    """
+    table = {f"--{k.replace('_', '-')}": f"--{v.replace('_', '-')}" for k, v in old_to_new.items()}
+
+    def mark(callback):
+        callback.__sitepose_renamed__ = table
+        return callback
+
+    return mark
+
+
+def _rename_args(args: list[str], table: dict[str, str], command: str) -> list[str]:
+    out = []
+    for a in args:
+        if a == "--":
+            out += args[len(out):]
+            break
+        old, eq, value = a.partition("=")
+        if old in table:
+            err_console.print(f"warning: {command} {old} is renamed {table[old]}; the old name goes in the next "
+                              "release", highlight=False, soft_wrap=True)
+            a = table[old] + eq + value
+        out.append(a)
+    return out
+
+
 def _inject(cmd) -> None:
+    table = getattr(cmd.callback, "__sitepose_renamed__", None)
+    if table and not getattr(cmd, "__sitepose_renames__", None):
+        parse = cmd.parse_args
+        cmd.__sitepose_renames__ = table
+
+        def parse_args(ctx, args):
+            return parse(ctx, _rename_args(list(args), table, " ".join(["sitepose", *ctx.command_path.split()[1:]])))
+
+        cmd.parse_args = parse_args
     names = {o for p in cmd.params for o in getattr(p, "opts", [])}
     if not names & {"--quiet", "-q", "--verbose", "-v"}:
         cmd.params.extend(_shared_options())

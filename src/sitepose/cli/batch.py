@@ -15,7 +15,7 @@ from pathlib import Path
 import typer
 
 from sitepose.batch.stages import register_commands
-from sitepose.cli._common import console, err_console, new_app, verbosity
+from sitepose.cli._common import console, err_console, new_app, renamed_options, verbosity
 
 app = new_app("sitepose batch")
 
@@ -78,12 +78,13 @@ def _progress_events():
 
 
 @app.command("run")
+@renamed_options(workers="jobs")
 def run(manifest: Path = typer.Argument(..., help="Manifest YAML: out (the output root), jobs (stage, inputs, "
                                                   "options), retries, timeout_s."),
         force: bool = typer.Option(False, "--force", help="Rerun every task, complete or not."),
-        workers: int = typer.Option(2, "--workers", min=1, help="Tasks at once (local processes, or the CPUs of "
-                                                                  "a local Ray runtime)."),
-        ray: str = typer.Option(None, "--ray", help="Run on Ray: 'auto' for a local Ray runtime of --workers "
+        jobs: int = typer.Option(2, "--jobs", min=1, help="Tasks at once (local processes, or the CPUs of "
+                                                           "a local Ray runtime)."),
+        ray: str = typer.Option(None, "--ray", help="Run on Ray: 'auto' for a local Ray runtime of --jobs "
                                                     "CPUs, or a cluster address (HOST:6379, ray://HOST:10001).")
         ) -> None:
     """Run every task of MANIFEST whose output is missing or stale; exit 1 if any task failed."""
@@ -94,11 +95,11 @@ def run(manifest: Path = typer.Argument(..., help="Manifest YAML: out (the outpu
     m = load_manifest(manifest)
     try:
         if verbosity() < 0:  # the shared --quiet: no progress display
-            res = run_batch(m, force=force, workers=workers, ray=ray)
+            res = run_batch(m, force=force, workers=jobs, ray=ray)
         else:
             bar, on_event = _progress_events()
             with bar:
-                res = run_batch(m, force=force, workers=workers, ray=ray, on_event=on_event)
+                res = run_batch(m, force=force, workers=jobs, ray=ray, on_event=on_event)
     except (BatchLockedError, EngineError) as exc:   # the environment, not the input: exit 1
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(1) from None

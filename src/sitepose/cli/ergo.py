@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from sitepose.cli._common import new_app, progress
+from sitepose.cli._common import new_app, progress, renamed_options
 
 app = new_app("sitepose ergo")
 
@@ -207,13 +207,14 @@ def mocap(markers: Path = typer.Argument(..., help="Vicon-style CSV: frame, <MAR
 
 
 @app.command("video")
+@renamed_options(onnx="model")
 def video(source: str = typer.Argument(..., help="Video file, image folder, image, camera index or stream URL."),
           out: Path = typer.Option(..., "--out", help="Folder for poses.jsonl, poses.csv, overlay.mp4, report.html."),
           max_people: int = typer.Option(4, help="Most people tracked at once."),
           pitch_down_deg: float = typer.Option(0.0, help="Camera pitch below the horizon (deg)."),
           max_frames: int = typer.Option(None, help="Stop after this many frames."),
           no_overlay: bool = typer.Option(False, "--no-overlay", help="Skip the overlay video."),
-          model: Path = typer.Option(None, "--onnx", help="Use this ONNX 3D pose model instead of MediaPipe "
+          model: Path = typer.Option(None, "--model", help="Use this ONNX 3D pose model instead of MediaPipe "
                                                             "(contract in sitepose.ergonomics.backends.onnx)."),
           lifter: Path = typer.Option(None, "--lifter", help="Lift MediaPipe's 2D joints to 3D with this lifter "
                                                               "(.pt from `ergo train-lifter`) instead of its world "

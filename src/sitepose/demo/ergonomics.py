@@ -33,11 +33,12 @@ def evaluate_activities(rng, frames: int = 90, noise_m: float = NOISE_M) -> list
         trunk = np.abs(meas.angles["trunk_flexion_deg"] - truth.angles["trunk_flexion_deg"]).mean()
         arm = np.abs(meas.angles["r_upper_arm_flexion_deg"] - truth.angles["r_upper_arm_flexion_deg"]).mean()
         level = reba_risk(rm)[0]
-        rows.append({"activity": name, "REBA truth": float(rt.mean()), "REBA measured": float(rm.mean()),
+        rows.append({"activity": name.replace("_", " "), "REBA truth": float(rt.mean()),
+                     "REBA measured": float(rm.mean()),
                      "REBA |diff|": float(np.abs(rm - rt).mean()), "RULA truth": float(ut.mean()),
                      "RULA measured": float(um.mean()), "RULA |diff|": float(np.abs(um - ut).mean()),
-                     "trunk err deg": float(trunk), "upper arm err deg": float(arm),
-                     "MPJPE mm": float(mpjpe_mm(noisy, m.joints_m).mean()),
+                     "trunk error (deg)": float(trunk), "upper arm error (deg)": float(arm),
+                     "MPJPE (mm)": float(mpjpe_mm(noisy, m.joints_m).mean()),
                      "_bands": np.bincount(level, minlength=5) / len(level)})
     return rows
 
@@ -65,7 +66,8 @@ def demo_section(out_dir: Path, rng: np.random.Generator) -> Section:
             "Task context (load, coupling, activity) is given per activity, as a user would. "
             f"Mean |REBA difference| {reba_diff:.2f}, |RULA difference| {rula_diff:.2f} "
             "(the CP3D study reports about 0.7-2.4 and 0-0.7 from video).</p>"
-            '<img src="ergo_demo_bands.png">' + table_html(table))
+            '<img src="ergo_demo_bands.png">'
+            + table_html(table, {k: "{:.2f}" for k in table[0] if k != "activity"} | {"MPJPE (mm)": "{:.0f}"}))
     return Section("Worker ergonomics", body,
                    {"reba_abs_diff": round(reba_diff, 3), "rula_abs_diff": round(rula_diff, 3),
                     "activities": len(rows)})

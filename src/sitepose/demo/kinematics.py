@@ -25,8 +25,9 @@ def demo_section(out_dir: Path, rng: np.random.Generator) -> Section:
                      "first order at 30/-60 (cm)": r.rms_first_order_m * 100,
                      "Monte Carlo at 30/-60 (cm)": r.rms_monte_carlo_m * 100,
                      "min over grid (cm)": grid.min() * 100, "max over grid (cm)": grid.max() * 100})
+    fmt = {k: "{:.2f}" for k in rows[0] if k.endswith("(cm)")}
     body = ("<p>Midsize 20 t excavator (5.6 m boom, 2.7 m stick). Side view of the arm at four poses, and the "
             "bucket-pin error that 0.742 deg of error on both boom and stick causes: the marker study's rule "
             "(boom length x angle error) gives 7.25 cm everywhere; the full chain gives more.</p>"
-            '<img src="kinematics_poses.png"><img src="kinematics_tip_error.png">' + table_html(rows))
+            '<img src="kinematics_poses.png"><img src="kinematics_tip_error.png">' + table_html(rows, fmt))
     return Section("Excavator model", body, {"tip_error_absolute_cm": rows[0]["first order at 30/-60 (cm)"]})

@@ -31,8 +31,8 @@ def demo_section(out_dir: Path, rng: np.random.Generator) -> Section:
         ed = min(eds, key=lambda d: d["d1_m"]) if eds else {"d1_m": np.nan, "d2_m": np.nan, "d3_m": np.nan}
         ee_err = float(np.linalg.norm(e.end_effector_m - tr["end_effector_m"]))
         errs.append(ee_err)
-        rows.append({"machine": k, "tool (est/true)": f"{e.tool}/{tr['tool']}",
-                     "end effector error (m)": ee_err,
+        rows.append({"machine": k + 1, "tool (est/true)": f"{e.tool}/{tr['tool']}",
+                     "end effector error (m)": f"{ee_err:.3f}",
                      "d1 est/true (m)": f"{ed['d1_m']:.3f} / {td['d1_m']:.3f}",
                      "d2 est/true (m)": f"{ed['d2_m']:.3f} / {td['d2_m']:.3f}",
                      "d3 est/true (m)": f"{ed['d3_m']:.3f} / {td['d3_m']:.3f}",
@@ -41,7 +41,8 @@ def demo_section(out_dir: Path, rng: np.random.Generator) -> Section:
     body = (f"<p>One simulated update of a sideways VLP-16 (2.4 s, {len(upd.points_m):,} points) seeing two "
             "compact excavators (bucket and gripper), target assets, debris and a slope. Segmentation, "
             "classification and the kinematic fit of each machine; crosses mark the true end effectors.</p>"
-            f'<img src="lidar_snapshot.png">{table_html(rows)}<p>Time per stage (ms, this run): {ms}</p>')
+            f'<img src="lidar_snapshot.png">{table_html(rows)}<p>Time per step of the update, this run:</p>'
+            + table_html([{"step": k.replace("_", " "), "time (ms)": f"{v:.1f}"} for k, v in ms.items()]))
     ok = len(res.excavators) == len(upd.truth["excavators"]) and bool(errs) and max(errs) < 0.5
     return Section("LiDAR workspace", body, {"machines_found": len(res.excavators),
                                              "end_effector_error_m_max": max(errs) if errs else None,

@@ -8,7 +8,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from sitepose.io.report import Section, save_figure, table_html
+from sitepose.io.report import Section, save_figure, table_html, video_html
 from sitepose.io.video import Frame
 from sitepose.markers.overlay import draw_overlay
 from sitepose.markers.rig import rig_from_dict
@@ -43,6 +43,16 @@ def demo_sequence(n: int = 60, off_normal_deg: float = 20.0, rng=None, hide=(25,
     return frames, truth, scene
 
 
+def _write_overlay_video(path: Path, frames, dets, recs, rig) -> None:
+    """The tracked sequence as an H.264 video at half size, for the report to embed."""
+    from sitepose.io.video_writer import VideoWriter
+
+    video = VideoWriter(path, fps=15.0, frame_size=(640, 360))
+    for im, d, r in zip(frames, dets, recs, strict=True):
+        video.write(cv2.resize(draw_overlay(im, d, rig, r), (640, 360), interpolation=cv2.INTER_AREA))
+    video.release()
+
+
 def demo_section(out_dir: Path, rng: np.random.Generator) -> Section:
     import matplotlib.pyplot as plt
 
@@ -53,12 +63,14 @@ def demo_section(out_dir: Path, rng: np.random.Generator) -> Section:
     for method in ("planar", "pnp"):
         tracker = MarkerTracker(rig_from_dict(rig_dict), method)
         t0 = time.perf_counter()
-        recs = []
+        recs, dets = [], []
         for i, im in enumerate(frames):
             recs.append(tracker.process(Frame(i, i / 30.0, im)))
-            if method == "pnp" and i == 28:  # inside the occlusion: the boom from one tag
-                overlay = draw_overlay(im, tracker.last_detections, tracker.rig, recs[-1])
+            dets.append(tracker.last_detections)
         fps = len(frames) / (time.perf_counter() - t0)
+        if method == "pnp":   # drawn after the timing: frame 28 is inside the occlusion (the boom from one tag)
+            overlay = draw_overlay(frames[28], dets[28], tracker.rig, recs[28])
+            _write_overlay_video(out_dir / "markers_overlay.mp4", frames, dets, recs, tracker.rig)
         results[method] = recs
         row = {"method": method, "frames/s": fps}
         for j, name in enumerate(LINKS):
@@ -101,7 +113,11 @@ def demo_section(out_dir: Path, rng: np.random.Generator) -> Section:
             "exposure with motion blur, sensor noise) seen from 6 m by a 1280x720 camera turned 20 deg off the arm's "
             "normal. The study's planar method carries the off-normal bias; pnp (IPPE poses, arm plane, "
             "level camera) does not. While boom tag 1 is hidden, the boom falls back to tag 0's own edges.</p>"
-            '<img src="markers_overlay.png"><img src="markers_traces.png">' + table_html(rows))
+            + video_html("markers_overlay.mp4", "The pnp track at half speed: tags, their link axes and the angles",
+                         poster="markers_overlay.png")
+            + '<img src="markers_traces.png">' + table_html(rows, {
+                "frames/s": "{:.1f}", **{f"{n} mean error (deg)": "{:.3f}" for n in LINKS},
+                **{f"{n} measured (%)": "{:.0f}" for n in LINKS}}))
     pnp = rows[1]
     metrics = {"pnp_boom_err_deg": pnp["boom mean error (deg)"], "pnp_stick_err_deg": pnp["stick mean error (deg)"],
                "planar_boom_err_deg": rows[0]["boom mean error (deg)"], "pnp_fps": pnp["frames/s"],

@@ -44,12 +44,13 @@ def demo_section(out_dir: Path, rng: np.random.Generator) -> Section:
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
     colours = {"danger": "tab:red", "warning": "tab:orange", "safe": "tab:green"}
     a1.scatter(np.arange(len(dist)), dist, c=[colours[r.zone] for r in res], s=8)
-    a1.set_ylabel("worker clearance (m)")
-    a1.axhline(1.0, color="tab:red", lw=0.7)
-    a1.axhline(3.0, color="tab:orange", lw=0.7)
+    a1.set_ylabel("worker to machine\nsurface (m)")
+    a1.axhline(1.0, color="tab:red", lw=0.7, label="danger: under 1 m")
+    a1.axhline(3.0, color="tab:orange", lw=0.7, label="warning: under 3 m")
+    a1.legend(fontsize=7, loc="upper center")
     a2.plot(depth, color="k")
-    a2.set_ylabel("bucket depth below grade (m)")
-    a2.set_xlabel("frame")
+    a2.set_ylabel("bucket tip below\ngrade (m)")
+    a2.set_xlabel("frame of the dig-and-swing cycle (120 frames)")
     save_figure(fig, out_dir / "safety_timeline.png")
     zones = [r.zone for r in res]
     rows = [{"zone": z, "frames": zones.count(z)} for z in ("danger", "warning", "safe")]
@@ -58,6 +59,7 @@ def demo_section(out_dir: Path, rng: np.random.Generator) -> Section:
             "for house and tracks) and an 18-joint worker walking past at 6 m from the swing axis while the machine "
             "digs and swings. Zones: danger &lt; 1 m, warning &lt; 3 m from the machine's surface. The reference "
             f"grade comes from one touch of the bucket tip on the ground.</p><img src='safety_timeline.png'>"
-            f"<p>Closest approach {worst.distance_m:.2f} m ({worst.joint} to {worst.part}); deepest bucket "
+            f"<p>Closest approach {worst.distance_m:.2f} m ({worst.joint.replace('_', ' ')} to {worst.part}); "
+            "deepest bucket "
             f"{depth.max():.2f} m below grade.</p>" + table_html(rows))
     return Section("Site safety", body, {"min_clearance_m": float(dist.min()), "max_depth_m": float(depth.max())})

@@ -132,7 +132,7 @@ def hard_case_tiles(seed: int, size_px: int = 256) -> list[np.ndarray]:
 
 def demo_section(out_dir: Path, rng: np.random.Generator):
     """Demo stage: a contact sheet of random site and lab samples and the dataset's truth checks."""
-    from sitepose.io.report import Section, table_html
+    from sitepose.io.report import Section, metrics_table
 
     seed = int(rng.integers(0, 2**31))
     tiles, st = sample_tiles(12, 4, seed)
@@ -153,10 +153,15 @@ def demo_section(out_dir: Path, rng: np.random.Generator):
         "<p>Random samples of <code>sitepose synth images</code> (12 site images with 1-3 machines, 4 lab images of "
         "the KUKA arm with bucket at 10 m; hard cases on with probability 0.3). Green dots: visible keypoints; red "
         "rings: occluded (depth test); magenta: skeleton; white: visible-mask box. The stored 3D keypoints "
-        "reproject onto the stored 2D ones to <code>max_reprojection_px</code>.</p>"
+        "reproject onto the stored 2D ones (the largest difference is in the table).</p>"
         f'<img src="{path.name}" alt="synthetic contact sheet">'
         "<p>One image per hard case (that case alone, always on), and one with three machines:</p>"
         f'<img src="{hard_path.name}" alt="hard cases">'
-        + table_html([{"metric": k, "value": v} for k, v in metrics.items()])
+        + metrics_table(metrics, {
+            "images": "images rendered", "instances": "machines in them",
+            "images_per_s_one_process": "images per second, one process",
+            "visible_frac": "keypoints visible (share)", "occluded_frac": "keypoints occluded (share)",
+            "outside_frac": "keypoints outside the image (share)",
+            "max_reprojection_px": "3D keypoints reprojected against the stored 2D: largest difference (px)"})
     )
     return Section("Synthetic excavator imagery", body, metrics, ok=st["max_reproj_px"] < 1e-6)

@@ -12,7 +12,7 @@ import numpy as np
 
 from sitepose.ergonomics.reba import REBA_RISK
 from sitepose.ergonomics.rula import RULA_ACTION
-from sitepose.io.report import Section, render_report, save_figure, table_html
+from sitepose.io.report import Section, render_report, save_figure, table_html, video_html
 from sitepose.io.results import write_text_atomic
 
 __all__ = ["REBA_COLORS", "RULA_COLORS", "band_times", "plot_sides", "plot_timeseries", "write_csv", "write_pdf",
@@ -54,13 +54,16 @@ def _timeseries_fig(records: list[dict], title: str = ""):
         if ok.any():
             s = np.array([r[method]["score"] if r.get(method) else np.nan for r in records], float)
             lv = np.array([r[method]["action_level"] - first if r.get(method) else 0 for r in records], int)
-            ax.plot(t[ok], s[ok], color="#888", lw=0.8, zorder=1)
+            person = np.array([r.get("person", 0) if r.get(method) else -1 for r in records])
+            for pid in np.unique(person[ok]):   # one line per person: points of different people are not joined
+                sel = ok & (person == pid)
+                ax.plot(t[sel], s[sel], color="#888", lw=0.8, zorder=1)
             ax.scatter(t[ok], s[ok], c=[colors[v] for v in lv[ok]], s=12, zorder=2)
         bands = REBA_RISK if method == "reba" else RULA_ACTION
         for (lo, hi, _lvl, _), c in zip(bands, colors, strict=True):
             ax.axhspan(lo - 0.5, hi + 0.5, color=c, alpha=0.10, lw=0)
         ax.set_ylim(0.5, top + 0.5)
-        ax.set_ylabel(method.upper())
+        ax.set_ylabel(f"{method.upper()} score")
         ax.grid(alpha=0.3)
     axes[1].set_xlabel("time (s)")
     if title:
@@ -89,7 +92,7 @@ def _sides_fig(records: list[dict]):
     ax.bar(x + 0.2, right, 0.4, label="right", color="#e53935")
     ax.set_xticks(x, labels, rotation=30, ha="right")
     ax.set_ylabel("mean part score")
-    ax.legend()
+    ax.legend(loc="lower center", bbox_to_anchor=(0.5, 1.0), ncol=2, fontsize=8)
     ax.grid(axis="y", alpha=0.3)
     return fig
 
@@ -148,35 +151,63 @@ def write_csv(records: list[dict], path: Path) -> Path:
     return write_text_atomic(path, buf.getvalue())
 
 
+_COUPLING = ("good", "fair", "poor", "unacceptable")
+_FLAGS = (("shock_or_rapid_force", "shock or rapid force"), ("static_over_1min", "a part held static over 1 min"),
+          ("repeated_small_range", "small-range actions repeated over 4 times a minute"),
+          ("rapid_large_change", "rapid large changes of posture"), ("sitting", "sitting"),
+          ("arm_supported_or_leaning", "arm supported or leaning"), ("neck_twisted", "neck twisted"),
+          ("wrist_deviated", "wrist deviated"))
+
+
+def describe_context(ctx) -> str:
+    """The task context (an :class:`~sitepose.ergonomics.joint_angles.ErgoContext`) as a sentence for a report."""
+    flags = [text for key, text in _FLAGS if getattr(ctx, key)]
+    twist = {1: "in mid-range", 2: "near the end of its range"}.get(ctx.wrist_twist, str(ctx.wrist_twist))
+    return (f"load {ctx.load_kg:g} kg, coupling {_COUPLING[ctx.coupling]} ({ctx.coupling}), wrist twist {twist}; "
+            + (", ".join(flags) if flags else "no static, repeated or rapid action, not sitting"))
+
+
 def write_report(out_dir: Path, records: list[dict], dt_s: float, title: str = "Worker ergonomics",
-                 worst_image: Path | None = None, intro: str = "", csv_name: str = "scores.csv") -> Path:
+                 worst_image: Path | None = None, intro: str = "", csv_name: str = "scores.csv",
+                 video_name: str | None = None) -> Path:
     """Write ``ergo_timeseries.png``, ``ergo_sides.png``, the CSV (``csv_name``), ``report.pdf`` and
-    ``report.html``."""
+    ``report.html`` (embedding the overlay video ``video_name`` beside it, where there is one)."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    plot_timeseries(records, out_dir / "ergo_timeseries.png", title)
-    plot_sides(records, out_dir / "ergo_sides.png")
-    write_csv(records, out_dir / csv_name)
-    write_pdf(records, dt_s, out_dir / "report.pdf", title)
     scored = [r for r in records if r.get("reba")]
     trusted = [r for r in scored if (r.get("quality") or {}).get("ok", True)]
+    pool = trusted or scored   # the poses the summary, the bands, the sides and the worst posture all speak of
+    which = "trusted poses" if trusted else "all poses"
+    plot_timeseries(records, out_dir / "ergo_timeseries.png", "")
+    plot_sides(pool, out_dir / "ergo_sides.png")
+    write_csv(records, out_dir / csv_name)
+    write_pdf(records, dt_s, out_dir / "report.pdf", title)
     sections = []
     summary = [{"frames": len({r.get("frame") for r in records}), "scored poses": len(scored),
-                "trusted poses": len(trusted), "no person": sum(1 for r in records if r.get("status") == "no person"),
-                "REBA max": max((r["reba"]["score"] for r in scored), default=None),
-                "REBA mean": float(np.mean([r["reba"]["score"] for r in scored])) if scored else None,
-                "RULA max": max((r["rula"]["score"] for r in scored), default=None)}]
-    sections.append(Section("Summary", intro + table_html(summary)
+                "trusted poses": len(trusted), "frames with no person": sum(1 for r in records
+                                                                            if r.get("status") == "no person"),
+                f"REBA max ({which})": max((r["reba"]["score"] for r in pool), default=None),
+                f"REBA mean ({which})": (f"{np.mean([r['reba']['score'] for r in pool]):.1f}" if pool else None),
+                f"RULA max ({which})": max((r["rula"]["score"] for r in pool), default=None)}]
+    video = (video_html(video_name, "Overlay: the skeleton of each person, coloured by REBA risk band")
+             if video_name and (out_dir / video_name).exists() else "")
+    sections.append(Section("Summary", intro + table_html(summary) + video
                             + f'<p>Exports: <a href="{csv_name}">{csv_name}</a>, <a href="report.pdf">report.pdf</a>, '
                             '<a href="poses.jsonl">poses.jsonl</a>.</p>'))
     sections.append(Section("Scores over time",
-                            "<p>Each point is one frame, coloured by its REBA risk band / RULA action level.</p>"
+                            "<p>Each point is one person in one frame, coloured by its REBA risk band / RULA action "
+                            "level; a line joins the frames of one person.</p>"
                             '<img src="ergo_timeseries.png">'))
-    sections.append(Section("Time in each risk band", table_html(band_times(scored, dt_s))))
-    sections.append(Section("Left and right", '<img src="ergo_sides.png">'))
+    bands = [{"method": b["method"], "band": b["band"], "poses": b["frames"], "person-seconds (s)": b["seconds"],
+              "share (%)": b["share_pct"]} for b in band_times(pool, dt_s)]
+    sections.append(Section("Time in each risk band", f"<p>Over the {which}, one pose a person and frame.</p>"
+                            + table_html(bands, {"person-seconds (s)": "{:.1f}", "share (%)": "{:.0f}"})))
+    sections.append(Section("Left and right", f"<p>Mean part scores of the left and right side over the {which}."
+                            '</p><img src="ergo_sides.png">'))
     if scored:
-        worst = max(trusted or scored, key=lambda r: (r["reba"]["score"], r["rula"]["score"]))
-        rows = [{"part": p, "left": worst["reba"]["left"][p], "right": worst["reba"]["right"][p]}
+        worst = max(pool, key=lambda r: (r["reba"]["score"], r["rula"]["score"]))
+        rows = [{"REBA part score": p.replace("_", " "), "left": worst["reba"]["left"][p],
+                 "right": worst["reba"]["right"][p]}
                 for p in ("trunk", "neck", "legs", "upper_arm", "lower_arm", "wrist")]
         img = f'<img src="{html.escape(worst_image.name)}">' if worst_image else ""
         sections.append(Section(

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import html
 import time
 from pathlib import Path
 
@@ -11,7 +12,7 @@ import numpy as np
 from sitepose.core.skeleton import BONES
 from sitepose.ergonomics.joint_angles import AngleThresholds, ErgoContext
 from sitepose.ergonomics.quality import QualityGate
-from sitepose.ergonomics.report import REBA_COLORS, write_report
+from sitepose.ergonomics.report import REBA_COLORS, describe_context, write_report
 from sitepose.ergonomics.scoring import score_joints
 from sitepose.io.limits import image_size_problem
 from sitepose.io.results import JsonlWriter
@@ -156,9 +157,9 @@ def analyse_frames(frames, fps: float, out_dir: Path, backend, context: ErgoCont
     scored = [r for r in records_all if r.get("reba")]
     span = f"{times[-1] - times[0]:.2f} s" if len(times) > 1 else "one frame"
     intro = (f"<p>{n} frames over {span} (median frame interval {dt * 1000:.1f} ms, from the frame timestamps). "
-             f"Inputs not visible on video come from the task context: {ctx.to_dict()}.</p>")
+             f"Inputs not visible on video come from the task context: {html.escape(describe_context(ctx))}.</p>")
     page = write_report(out_dir, records_all, dt, "Worker ergonomics report", worst_path, intro,
-                        csv_name="poses.csv")
+                        csv_name="poses.csv", video_name="overlay.mp4" if video is not None else None)
     return {"frames": n, "scored_poses": len(scored),
             "no_person_frames": sum(1 for r in records_all if r.get("status") == "no person"),
             "trusted_poses": sum(1 for r in scored if r["quality"]["ok"]),

@@ -6,9 +6,12 @@ import html
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from sitepose.io.results import write_bytes_atomic, write_text_atomic
 
-__all__ = ["Section", "render_report", "save_figure", "table_html"]
+__all__ = ["Section", "format_number", "label_for", "metrics_table", "render_report", "save_figure", "table_html",
+           "video_html"]
 
 
 @dataclass(frozen=True)
@@ -33,27 +36,82 @@ def save_figure(fig, path: str | Path, dpi: int = 110) -> Path:
     return write_bytes_atomic(path, buf.getvalue())
 
 
-def table_html(rows: list[dict], floatfmt: str = "{:.3g}") -> str:
-    """An HTML table from a list of dicts with the same keys."""
+def format_number(v: float) -> str:
+    """A number as a person reads it: no exponent, precision by size (12,345 / 123 / 12.3 / 1.23 / 0.0123)."""
+    if v != v:  # NaN
+        return "n/a"
+    a = abs(v)
+    if a >= 1000:
+        return f"{v:,.0f}"
+    if a >= 100:
+        return f"{v:.0f}"
+    if a >= 10:
+        return f"{v:.1f}"
+    if a >= 1 or a == 0:
+        return f"{v:.2f}"
+    return f"{v:.2g}" if a >= 1e-4 else f"{v:.1e}"
+
+
+_UNITS = (("_pct", "%"), ("_mm", "mm"), ("_m", "m"), ("_deg", "deg"), ("_rad", "rad"), ("_px", "px"),
+          ("_ms", "ms"), ("_s", "s"), ("_hz", "Hz"), ("_fps", "frames/s"), ("_kg", "kg"))
+
+
+def label_for(key: str) -> str:
+    """A metric's name as a label: ``lab10_3d_median_mm`` -> ``lab10 3d median (mm)``."""
+    for suffix, unit in _UNITS:
+        if key.endswith(suffix):
+            return f"{key[: -len(suffix)].replace('_', ' ')} ({unit})"
+    return key.replace("_", " ")
+
+
+def metrics_table(metrics: dict, labels: dict | None = None) -> str:
+    """A two-column table (quantity, value) of named figures, units from the names' suffixes."""
+    labels = labels or {}
+    rows = [{"quantity": labels.get(k, label_for(k)), "value": v} for k, v in metrics.items()]
+    return table_html(rows)
+
+
+def table_html(rows: list[dict], formats: dict | None = None) -> str:
+    """An HTML table from a list of dicts with the same keys; ``formats``: a format string per column."""
     if not rows:
         return "<p><em>no rows</em></p>"
     keys = list(rows[0])
+    formats = formats or {}
 
-    def fmt(v):
-        if isinstance(v, float):
-            return floatfmt.format(v)
-        return "" if v is None else str(v)
+    def fmt(v, key):
+        if isinstance(v, bool) or v is None:
+            return "" if v is None else ("yes" if v else "no")
+        if isinstance(v, float | np.floating):
+            return formats[key].format(v) if key in formats and v == v else format_number(float(v))
+        if isinstance(v, dict | list | tuple):
+            return ", ".join(f"{k}: {fmt(x, key)}" for k, x in v.items()) if isinstance(v, dict) else \
+                ", ".join(fmt(x, key) for x in v)
+        return str(v)
 
     head = "".join(f"<th>{html.escape(str(k))}</th>" for k in keys)
-    body = "".join("<tr>" + "".join(f"<td>{html.escape(fmt(r.get(k)))}</td>" for k in keys) + "</tr>" for r in rows)
+    def cell(v, key) -> str:   # text left, numbers right
+        numeric = isinstance(v, int | float | np.number) and not isinstance(v, bool)
+        return f"<td>{html.escape(fmt(v, key))}</td>" if numeric else f'<td class="t">{html.escape(fmt(v, key))}</td>'
+
+    body = "".join("<tr>" + "".join(cell(r.get(k), k) for k in keys) + "</tr>" for r in rows)
     return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
+
+
+def video_html(name: str, caption: str = "", poster: str = "") -> str:
+    """An embedded H.264 video (a file beside the report, by relative name) with a link to it for download."""
+    src = html.escape(name, quote=True)
+    cap = f"<figcaption>{html.escape(caption)}</figcaption>" if caption else ""
+    post = f' poster="{html.escape(poster, quote=True)}"' if poster else ""
+    return (f'<figure><video controls muted loop playsinline preload="metadata"{post} src="{src}"></video>{cap}'
+            f'<p><a href="{src}">{src}</a> (H.264 MP4)</p></figure>')
 
 
 _CSS = """
 body{font-family:system-ui,sans-serif;max-width:1100px;margin:2em auto;padding:0 1em;color:#222}
 h1{border-bottom:3px solid #f0a500}h2{margin-top:2em;border-bottom:1px solid #ccc}
 table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #ccc;padding:3px 8px;text-align:right}
-th{background:#f4f4f4}img{max-width:100%;border:1px solid #ddd;margin:.5em 0}
+th{background:#f4f4f4}td.t,th:first-child{text-align:left}
+img,video{max-width:100%;border:1px solid #ddd;margin:.5em 0}figure{margin:0}figcaption{color:#555;font-size:90%}
 .fail{background:#fee;border:1px solid #c00;padding:.5em}nav a{margin-right:1em}
 """
 

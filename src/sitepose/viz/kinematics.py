@@ -23,7 +23,7 @@ def arm_poses_figure(geometry: MachineGeometry, poses_deg: list[tuple[float, flo
     ax.set_xlabel("reach x (m)")
     ax.set_ylabel("height z (m)")
     ax.set_title(f"{geometry.name}: forward kinematics")
-    ax.legend(fontsize=7, loc="lower left")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0)
     return fig
 
 
@@ -55,6 +55,6 @@ def tip_error_figure(geometry: MachineGeometry, sigma_deg: float, out_path: Path
     ax2.set_xlabel("stick relative to boom (deg)")
     ax2.set_ylabel("bucket-pin RMS error (cm)")
     ax2.set_title(f"{geometry.name}, {sigma_deg} deg on boom and stick", fontsize=9)
-    ax2.legend(fontsize=7)
+    ax2.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=1)
     ax2.grid(alpha=0.3)
     return fig

@@ -32,12 +32,13 @@ def snapshot_figure(points_m, result, geometry=None, truth: dict | None = None, 
     ax.scatter(p[obj, 0], p[obj, 1], s=1.2, c=SEGMENT_COLOURS[np.clip(seg[obj], 0, 5)] / 255.0, linewidths=0)
     ax.plot(0, 0, "k^", ms=8, label="scanner")
     planes = (result.clusters or {}).get("planes", [])
-    for k, (i, e) in enumerate(result.excavators):
+    for k, (_i, e) in enumerate(result.excavators):
         normal, offset = planes[k] if k < len(planes) else (result.ground.normal, result.ground.offset_m)
         kp = keypoints_scan(e, geometry, normal, offset)
         ax.plot(kp[:, 0], kp[:, 1], "-o", color="navy", lw=2, ms=3)
         ax.plot(*e.end_effector_m[:2], "o", color="magenta", ms=7, label="end effector" if k == 0 else None)
-        ax.annotate(f"machine {i} ({e.tool})", e.base_m[:2], fontsize=8)
+        ax.annotate(f"machine {k + 1} ({e.tool})", e.base_m[:2], fontsize=8, xytext=(6, 6),
+                    textcoords="offset points")
     for _j, t in result.targets:
         c, (l_, w, _h), a = t.centroid_m, t.size_m, np.radians(t.yaw_deg)
         u, v = np.array([np.cos(a), np.sin(a)]) * l_ / 2, np.array([-np.sin(a), np.cos(a)]) * w / 2
@@ -45,20 +46,24 @@ def snapshot_figure(points_m, result, geometry=None, truth: dict | None = None, 
         ax.plot(box[:, 0], box[:, 1], "-", color="red", lw=1.5)
     ex = {i: e for i, e in result.excavators}
     tg = {j: t for j, t in result.targets}
+    nearest: dict = {}   # the nearest target of each machine gets its line and label (more would overlap)
     for d in result.distances:
         if d.get("target") is not None and d["excavator"] in ex and d["target"] in tg and d["d1_m"] is not None \
-                and d["d1_m"] < 4:
-            a, b = ex[d["excavator"]].end_effector_m, tg[d["target"]].centroid_m
-            ax.plot([a[0], b[0]], [a[1], b[1]], ":", color="magenta", lw=1)
-            ax.annotate(f"d1 {d['d1_m']:.2f} d2 {d['d2_m']:.2f} d3 {d['d3_m']:.2f} m", (a + b)[:2] / 2, fontsize=7)
+                and d["d1_m"] < 4 and d["d1_m"] < nearest.get(d["excavator"], {"d1_m": np.inf})["d1_m"]:
+            nearest[d["excavator"]] = d
+    for d in nearest.values():
+        a, b = ex[d["excavator"]].end_effector_m, tg[d["target"]].centroid_m
+        ax.plot([a[0], b[0]], [a[1], b[1]], ":", color="magenta", lw=1)
+        ax.annotate(f"d1 {d['d1_m']:.2f} m", b[:2], fontsize=7, xytext=(6, -10), textcoords="offset points")
     if truth:
         for m in truth.get("excavators", []):
-            ax.plot(*np.asarray(m["end_effector_m"])[:2], "x", color="k", ms=8)
+            ax.plot(*np.asarray(m["end_effector_m"])[:2], "x", color="k", ms=8,
+                    label="true end effector" if m is truth["excavators"][0] else None)
     ax.set_aspect("equal")
     ax.set_xlim(-span_m, span_m)
     ax.set_ylim(-span_m, span_m)
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    ax.set_title("LiDAR workspace: ground brown, excavators orange, targets red, scanner blue")
+    ax.set_title("LiDAR workspace from above: ground brown, excavators orange, targets red", fontsize=10)
     ax.legend(loc="lower right", fontsize=8)
     return fig
