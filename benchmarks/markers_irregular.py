@@ -3,11 +3,15 @@
 1. Irregular motion (an independent random pose every frame, 30 fps timestamps) on scenes of the independent
    generator ``tests/marker_world.py`` (1280x720, 6 m): normal view with ``planar``, 20 deg off-normal with
    intrinsics and ``pnp``. Per link: the share of frames with a top-level value, its mean and worst error.
-2. The official AprilTag photographs (tests/data/apriltag: tag36h11 tags on cubes on flat ground), with a stated
+2. Real photographs with known poses (tests/data/apriltag_rotation: one tag turned on a stand by -70..70 deg,
+   intrinsics given): per-tag rotation error against the turntable, sitepose beside pupil-apriltags' own
+   ``estimate_tag_pose``, and the rate of wrong planar solutions (an error over 10 deg).
+2b. The official AprilTag photographs (tests/data/apriltag: tag36h11 tags on cubes on flat ground), with a stated
    camera matrix (they carry none): sitepose's per-tag pose (IPPE + LM on its corners) beside pupil-apriltags'
    own ``estimate_tag_pose``. No pose truth comes with them, so this is agreement and reprojection, not error.
-3. Speed at 1280x720 on one core: the bare detector call and ``MarkerTracker.process`` end to end (full-frame,
-   planar and pnp), interleaved frame by frame, best of 3.
+3. Speed at 1280x720 on one core, an independent pose every frame: the bare detector call and
+   ``MarkerTracker.process`` end to end (as shipped, and with every frame a plain full-frame scan; planar and pnp),
+   interleaved frame by frame, best of 3.
 
 Run: ``OMP_NUM_THREADS=1 .venv/bin/python benchmarks/markers_irregular.py``. Writes
 benchmarks/results/markers_irregular.json.
@@ -114,7 +118,41 @@ def photos() -> dict:
             "reproj_rms_px": {"sitepose": float(np.mean(ours_rep)), "pupil_apriltags": float(np.mean(pupil_rep))}}
 
 
+def rotation_photos() -> dict:
+    """Real photographs of one tag turned by known angles (tests/data/apriltag_rotation): per-tag rotation error
+    against the turntable, sitepose (IPPE, and IPPE + LM as shipped) beside pupil-apriltags' own pose."""
+    import apriltag_rotation as ar
+
+    cam = ar.camera()
+    det = TagDetector(DetectorConfig(quad_decimate=1.0))
+    pupil = TagDetector(DetectorConfig(backend="pupil", quad_decimate=1.0))
+    pdet = pupil._impl._det
+    angles, rots = [], {"sitepose_ippe_lm": [], "sitepose_ippe": [], "pupil_apriltags": []}
+    for a, gray in ar.photos():
+        (d,) = [x for x in det.detect(gray) if x.tag_id == ar.TAG_ID]
+        rots["sitepose_ippe_lm"].append(tag_pose_candidates(d.corners_px, cam, ar.TAG_SIZE_M, refine=True)[0].rotation)
+        rots["sitepose_ippe"].append(tag_pose_candidates(d.corners_px, cam, ar.TAG_SIZE_M)[0].rotation)
+        (p,) = [x for x in pdet.detect(gray, estimate_tag_pose=True, tag_size=ar.TAG_SIZE_M,
+                                       camera_params=(cam.fx, cam.fy, cam.cx + 0.5, cam.cy + 0.5))
+                if x.tag_id == ar.TAG_ID]
+        rots["pupil_apriltags"].append(np.asarray(p.pose_R))
+        angles.append(a)
+    out = {"photos": len(angles), "turn_deg": angles, "source": "lib-dt-apriltags test_files (rotation set), cropped"}
+    for name, r in rots.items():
+        e = ar.turntable_errors_deg(np.array(r), np.array(angles))
+        out[name] = {"rotation_err_deg": [round(float(v), 3) for v in e], "mean_deg": float(e.mean()),
+                     "median_deg": float(np.median(e)), "max_deg": float(e.max()),
+                     "wrong_solution_rate": float((e > ar.WRONG_SOLUTION_DEG).mean())}
+    return out
+
+
 def speed() -> dict:
+    """Bare detector call against ``MarkerTracker.process`` end to end on the same independent-pose frames.
+
+    ``planar``/``pnp``: the tracker as shipped (its windows and its blurred-search full scans; on independent poses
+    every frame is a full scan); ``*_plain``: every frame a plain full-frame scan (``roi_tracking: false``), the
+    figure before the blurred search.
+    """
     cv2.setNumThreads(1)
     world = mw.make_world(0.0, seed=21)
     poses = mw.random_poses(world, N_SPEED, 22)
@@ -123,11 +161,13 @@ def speed() -> dict:
     # Wall time and this thread's CPU time (time.thread_time) of each call: on a shared, loaded machine the CPU
     # time is what one dedicated core would take; both are kept.
     raw_t, raw_c = np.full(N_SPEED, np.inf), np.full(N_SPEED, np.inf)
-    e2e = {m: np.full(N_SPEED, np.inf) for m in ("planar", "pnp")}
-    e2e_c = {m: np.full(N_SPEED, np.inf) for m in e2e}
-    base = {**world.rig(), "detector": {"roi_tracking": False}}
+    runs = {"planar": ("planar", True), "pnp": ("pnp", True), "planar_plain": ("planar", False),
+            "pnp_plain": ("pnp", False)}
+    e2e = {m: np.full(N_SPEED, np.inf) for m in runs}
+    e2e_c = {m: np.full(N_SPEED, np.inf) for m in runs}
     for _ in range(REPEATS):
-        trackers = {m: MarkerTracker(rig_from_dict(base), m) for m in e2e}
+        trackers = {m: MarkerTracker(rig_from_dict({**world.rig(), "detector": {"roi_tracking": roi}}), method)
+                    for m, (method, roi) in runs.items()}
         det = trackers["planar"].detector
         for i, (im, g) in enumerate(zip(images, grays, strict=True)):
             t0, c0 = time.perf_counter(), time.thread_time()
@@ -140,8 +180,10 @@ def speed() -> dict:
                 e2e[m][i] = min(e2e[m][i], time.perf_counter() - t0)
                 e2e_c[m][i] = min(e2e_c[m][i], time.thread_time() - c0)
     raw, raw_cpu = float(raw_t.mean()), float(raw_c.mean())
-    out = {"resolution": "1280x720", "frames": N_SPEED, "raw_detector_ms": 1e3 * raw, "raw_detector_fps": 1 / raw,
-           "raw_detector_cpu_ms": 1e3 * raw_cpu}
+    out = {"resolution": "1280x720", "frames": N_SPEED, "motion": "an independent random pose every frame",
+           "raw_detector_ms": 1e3 * raw, "raw_detector_fps": 1 / raw, "raw_detector_cpu_ms": 1e3 * raw_cpu,
+           "plain_scans": {m: tr.roi.plain_scans for m, tr in trackers.items()},
+           "full_scans": {m: tr.roi.full_scans for m, tr in trackers.items()}}
     for m, v in e2e.items():
         out[f"{m}_ms"] = 1e3 * float(v.mean())
         out[f"{m}_fps"] = 1 / float(v.mean())
@@ -155,8 +197,9 @@ def speed() -> dict:
 def main() -> int:
     t0 = time.perf_counter()
     res = {"irregular": {"normal_6m_planar": irregular(0.0, "planar", 1), "off20_6m_pnp": irregular(20.0, "pnp", 2)},
-           "photos": photos(), "speed": speed(), "cpu": os.cpu_count(), "load_avg_1min": os.getloadavg()[0]}
-    ir, ph, sp = res["irregular"], res["photos"], res["speed"]
+           "photos": photos(), "rotation_photos": rotation_photos(), "speed": speed(), "cpu": os.cpu_count(),
+           "load_avg_1min": os.getloadavg()[0]}
+    ir, ph, sp, rp = res["irregular"], res["photos"], res["speed"], res["rotation_photos"]
     res["bars"] = {
         "planar_normal_reported>=0.98": ir["normal_6m_planar"]["min_reported"],
         "planar_normal_mean_err_deg<=0.2": ir["normal_6m_planar"]["worst_mean_err_deg"],
@@ -164,6 +207,11 @@ def main() -> int:
         "pnp_off20_reported>=0.98": ir["off20_6m_pnp"]["min_reported"],
         "pnp_off20_mean_err_deg<=0.5": ir["off20_6m_pnp"]["worst_mean_err_deg"],
         "pnp_off20_max_err_deg<=5": ir["off20_6m_pnp"]["max_err_deg"],
+        "real_photos_known_turns_wrong_solution_rate==0": rp["sitepose_ippe_lm"]["wrong_solution_rate"],
+        "real_photos_known_turns_rotation_err_mean_deg_sitepose": rp["sitepose_ippe_lm"]["mean_deg"],
+        "real_photos_known_turns_rotation_err_mean_deg_pupil (sitepose <= this)": rp["pupil_apriltags"]["mean_deg"],
+        "real_photos_known_turns_rotation_err_mean_deg_sitepose_without_lm":
+            rp["sitepose_ippe"]["mean_deg"],
         "photos_same_solution_as_pupil": ph["same_solution_rate"],
         "photos_reproj_rms_px_sitepose": ph["reproj_rms_px"]["sitepose"],
         "photos_reproj_rms_px_pupil": ph["reproj_rms_px"]["pupil_apriltags"],
@@ -174,6 +222,8 @@ def main() -> int:
         "overhead_pnp_vs_raw<=1.15 (cpu)": sp["pnp_cpu_ratio_to_raw"],
         "overhead_planar_vs_raw<=1.15 (wall)": sp["planar_ratio_to_raw"],
         "overhead_pnp_vs_raw<=1.15 (wall)": sp["pnp_ratio_to_raw"],
+        "fps_1280x720_planar_plain_full_scans (cpu)": sp["planar_plain_cpu_fps"],
+        "overhead_planar_plain_vs_raw (cpu)": sp["planar_plain_cpu_ratio_to_raw"],
     }
     res["seconds"] = time.perf_counter() - t0
     write_json_atomic(OUT, res)

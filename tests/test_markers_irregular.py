@@ -195,3 +195,83 @@ def test_face_on_pair_gives_finite_poses():
     (pa, pb), _, _ = resolve_pair(*cands)
     for p in (pa, pb):
         assert np.all(np.isfinite(p.translation_m)) and p.normal @ [0, 0, 1] > np.cos(np.radians(1.0))
+
+
+def test_full_scans_find_blurred_then_read_in_windows_same_corners():
+    """A full scan finds the tags in a blurred copy and reads them in windows of the original: the corners of a
+    plain full-frame scan (to the window read's precision), no plain scan while every rig tag is found."""
+    from sitepose.markers.detect import TagDetector
+    from sitepose.markers.track import RoiDetector
+
+    world = mw.make_world(0.0, seed=21)
+    rig = rig_from_dict(world.rig())
+    plain = TagDetector(rig.detector)
+    roi = RoiDetector(TagDetector(rig.detector), set(rig.tag_ids))
+    for i, a in enumerate(mw.random_poses(world, 6, 22)):   # independent poses: every frame needs a full scan
+        gray = cv2.cvtColor(mw.render(world, a, i)[0], cv2.COLOR_BGR2GRAY)
+        ours, ref = roi.detect(gray), plain.detect(gray)
+        assert [d.tag_id for d in ours] == [d.tag_id for d in ref] == sorted(rig.tag_ids)
+        for d, r in zip(ours, ref, strict=True):
+            assert np.abs(d.corners_px - r.corners_px).max() < 0.1
+    assert roi.full_scans == 6 and roi.plain_scans == 0
+
+
+def test_a_tag_the_blurred_search_misses_gets_a_plain_scan(monkeypatch):
+    from sitepose.markers.detect import TagDetector
+    from sitepose.markers.track import RoiDetector
+
+    world = mw.make_world(0.0, seed=21)
+    rig = rig_from_dict(world.rig())
+    roi = RoiDetector(TagDetector(rig.detector), set(rig.tag_ids), full_scan_every=1)
+    finder = roi._finder
+    real = finder.detect
+    monkeypatch.setattr(finder, "detect", lambda g: [d for d in real(g) if d.tag_id != 3])   # as if too small
+    gray = cv2.cvtColor(mw.render(world, (30.0, -60.0, -30.0), 0)[0], cv2.COLOR_BGR2GRAY)
+    assert 3 in {d.tag_id for d in roi.detect(gray)} and roi.plain_scans == 1   # the first scan is plain
+    for _ in range(RoiDetector.PLAIN_SCAN_EVERY + 1):
+        roi.detect(gray)
+    # Tag 3 was found by the plain scan, not by the blurred search: every full scan after it is plain too.
+    assert roi.plain_scans == RoiDetector.PLAIN_SCAN_EVERY + 2
+
+
+def test_windows_back_off_while_tags_jump_between_frames(monkeypatch):
+    from sitepose.markers.detect import TagDetector
+    from sitepose.markers.track import RoiDetector
+
+    world = mw.make_world(0.0, seed=21)
+    rig = rig_from_dict(world.rig())
+    roi = RoiDetector(TagDetector(rig.detector), set(rig.tag_ids), full_scan_every=10)
+    tries = []
+    real = roi._read_windows
+    monkeypatch.setattr(roi, "_read_windows", lambda g, d, m, mm: tries.append(m) or real(g, d, m, mm))
+    for i, a in enumerate(mw.random_poses(world, 12, 5)):
+        roi.detect(cv2.cvtColor(mw.render(world, a, i)[0], cv2.COLOR_BGR2GRAY))
+    # Tracking windows (margin 1.0) were tried on frames 1, 3 and 7 only: after k misses, 2**k - 1 frames skip them.
+    assert tries.count(1.0) == 3 and roi.full_scans == 12
+
+
+def test_real_photos_with_known_turns_no_wrong_solution_and_no_worse_than_pupil_apriltags():
+    """Fifteen real photographs of one tag turned on a stand by -70..70 deg (lib-dt-apriltags' rotation set):
+    sitepose's per-tag pose (IPPE, LM-refined, lower reprojection) never takes the wrong planar solution, and its
+    rotation error against the turntable is no worse than pupil-apriltags' own ``estimate_tag_pose``."""
+    import apriltag_rotation as ar
+    from sitepose.markers.detect import DetectorConfig, TagDetector
+
+    cam = ar.camera()
+    ours_det = TagDetector(DetectorConfig(quad_decimate=1.0))
+    pupil_wrapper = TagDetector(DetectorConfig(backend="pupil", quad_decimate=1.0))   # keeps the families alive
+    pupil = pupil_wrapper._impl._det
+    angles, ours, theirs = [], [], []
+    for a, gray in ar.photos():
+        (d,) = [x for x in ours_det.detect(gray) if x.tag_id == ar.TAG_ID]
+        ours.append(tag_pose_candidates(d.corners_px, cam, ar.TAG_SIZE_M, refine=True)[0].rotation)
+        (p,) = [x for x in pupil.detect(gray, estimate_tag_pose=True, tag_size=ar.TAG_SIZE_M,
+                                        camera_params=(cam.fx, cam.fy, cam.cx + 0.5, cam.cy + 0.5))
+                if x.tag_id == ar.TAG_ID]
+        theirs.append(np.asarray(p.pose_R))
+        angles.append(a)
+    assert len(angles) == 15
+    e_ours = ar.turntable_errors_deg(np.array(ours), np.array(angles))
+    e_pupil = ar.turntable_errors_deg(np.array(theirs), np.array(angles))
+    assert e_ours.max() < ar.WRONG_SOLUTION_DEG
+    assert e_ours.mean() <= e_pupil.mean() and e_ours.mean() < 2.5

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -44,8 +44,21 @@ class RoiDetector:
 
     A full scan runs on the first frame, every ``full_scan_every`` frames (to pick up tags that came into view)
     and whenever a tag seen in the previous frame is not found in its window. Windows are the tag's box grown by
-    ``margin`` times its size (at least ``min_margin_px``), merged where they overlap.
+    ``margin`` times its size (at least ``min_margin_px``), merged where they overlap. After windows miss, the next
+    ``2**misses - 1`` frames (at most ``full_scan_every``) go straight to a full scan: a stream whose tags jump
+    between frames (a time-lapse, dropped frames) does not pay for windows that cannot hold them.
+
+    A full scan finds the tags first in a copy of the frame blurred for the quad search (``quad_sigma``
+    ``FIND_SIGMA_PX``: on noisy frames the unblurred threshold breaks into thousands of segments, and the search
+    takes twice as long), then reads each found tag in a small window of the original frame at the configured
+    settings, so the corners are those of a window read, as on every tracked frame. Where the blurred search
+    misses some of the rig's tags, a plain full scan runs when it found fewer than the last plain scan did, and
+    otherwise every ``PLAIN_SCAN_EVERY`` such scans (for small tags the blurred search may miss).
     """
+
+    FIND_SIGMA_PX = 0.8
+    FIND_MARGIN, FIND_MIN_MARGIN_PX = 0.3, 8
+    PLAIN_SCAN_EVERY = 5
 
     def __init__(self, detector: TagDetector, wanted: set[int], full_scan_every: int = 10, margin: float = 1.0,
                  min_margin_px: int = 24, enabled: bool = True) -> None:
@@ -54,14 +67,21 @@ class RoiDetector:
         self.enabled = enabled
         self._prev: list[TagDetection] = []
         self._since_full = 0
+        self._misses = self._skip = 0
         self.full_scans = 0
+        self.plain_scans = 0
+        c = detector.config
+        self._finder = (TagDetector(replace(c, quad_sigma=self.FIND_SIGMA_PX))
+                        if enabled and c.quad_sigma < self.FIND_SIGMA_PX else None)
+        self._plain_ids: set[int] = set(wanted)   # what the last plain full scan found (at first: everything)
+        self._plain_due = 0
 
-    def _windows(self, shape) -> list[tuple[int, int, int, int]]:
+    def _windows(self, shape, dets, margin: float, min_margin_px: int) -> list[tuple[int, int, int, int]]:
         h, w = shape[:2]
         boxes = []
-        for d in self._prev:
+        for d in dets:
             lo, hi = d.corners_px.min(0), d.corners_px.max(0)
-            m = max(self.margin * float(np.max(hi - lo)), self.min_margin_px)
+            m = max(margin * float(np.max(hi - lo)), min_margin_px)
             boxes.append([max(int(lo[0] - m), 0), max(int(lo[1] - m), 0), min(int(hi[0] + m) + 1, w),
                           min(int(hi[1] + m) + 1, h)])
         merged = True
@@ -79,25 +99,47 @@ class RoiDetector:
                     break
         return [tuple(b) for b in boxes]
 
+    def _read_windows(self, gray, dets, margin: float, min_margin_px: int) -> list[TagDetection]:
+        out = []
+        for x0, y0, x1, y1 in self._windows(gray.shape, dets, margin, min_margin_px):
+            off = np.array([x0, y0], float)
+            for d in self.detector.detect(np.ascontiguousarray(gray[y0:y1, x0:x1])):
+                out.append(TagDetection(d.tag_id, d.corners_px + off, d.center_px + off, d.decision_margin,
+                                        d.hamming))
+        return out
+
     def _full(self, gray) -> list[TagDetection]:
         self._since_full = 0
         self.full_scans += 1
-        return self.detector.detect(gray)
+        if self._finder is not None:
+            found = [d for d in self._finder.detect(gray) if d.tag_id in self.wanted]
+            ids = {d.tag_id for d in found}
+            every = ids >= self.wanted   # every rig tag found: nothing a plain scan could add
+            if ids and (every or (ids >= self._plain_ids and self._plain_due > 0)):
+                dets = self._read_windows(gray, found, self.FIND_MARGIN, self.FIND_MIN_MARGIN_PX)
+                if {d.tag_id for d in dets} >= ids:
+                    self._plain_due -= 0 if every else 1
+                    return dets
+        self.plain_scans += 1
+        dets = self.detector.detect(gray)
+        self._plain_ids = {d.tag_id for d in dets if d.tag_id in self.wanted}
+        self._plain_due = self.PLAIN_SCAN_EVERY - 1
+        return dets
 
     def detect(self, gray: np.ndarray) -> list[TagDetection]:
         """Detections (OpenCV pixel convention, whole-image coordinates) in a gray uint8 image."""
         self._since_full += 1
-        if not self.enabled or not self._prev or self._since_full >= self.full_scan_every:
+        if not self.enabled or not self._prev or self._since_full >= self.full_scan_every or self._skip > 0:
+            self._skip = max(self._skip - 1, 0)
             dets = self._full(gray)
         else:
-            dets = []
-            for x0, y0, x1, y1 in self._windows(gray.shape):
-                for d in self.detector.detect(np.ascontiguousarray(gray[y0:y1, x0:x1])):
-                    off = np.array([x0, y0], float)
-                    dets.append(TagDetection(d.tag_id, d.corners_px + off, d.center_px + off, d.decision_margin,
-                                             d.hamming))
+            dets = self._read_windows(gray, self._prev, self.margin, self.min_margin_px)
             if {d.tag_id for d in self._prev} - {d.tag_id for d in dets}:
+                self._misses += 1
+                self._skip = min(2 ** self._misses - 1, self.full_scan_every)
                 dets = self._full(gray)
+            else:
+                self._misses = 0
         self._prev = [d for d in dets if d.tag_id in self.wanted]
         return sorted(dets, key=lambda t: (t.tag_id, t.center_px[0], t.center_px[1]))
 
