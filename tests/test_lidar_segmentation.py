@@ -191,3 +191,21 @@ def test_ground_first_segmentation_matches_the_truth():
     # no ground: the falsy model with its reason
     wall = np.c_[np.zeros(2000), np.random.default_rng(0).uniform(-5, 5, (2000, 2))]
     assert not segment_cloud(wall) and "ground" in segment_cloud(wall).reason
+
+
+def test_predict_classes_is_the_forests_own_predict():
+    from sitepose.lidar.classify import load_classifier, predict_classes
+
+    clf = load_classifier()
+    rng = np.random.default_rng(3)
+    x = np.concatenate([rng.normal(0, 3, (300, clf.n_features_in_)),
+                        rng.uniform(-1, 8, (300, clf.n_features_in_))])
+    np.testing.assert_array_equal(predict_classes(clf, x), clf.predict(x))
+
+
+def test_finite_rows_flags_nan_and_infinity_in_any_column():
+    from sitepose.lidar.ground import finite_rows
+
+    p = np.zeros((7, 3))
+    p[1, 0], p[2, 1], p[3, 2], p[4, 0], p[5] = np.nan, np.inf, -np.inf, np.inf, [np.inf, -np.inf, 0]
+    np.testing.assert_array_equal(finite_rows(p), [True, False, False, False, False, False, True])

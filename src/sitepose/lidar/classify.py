@@ -20,7 +20,7 @@ import numpy as np
 
 from sitepose.errors import ModelWeightsError
 
-__all__ = ["CLASSES", "FEATURE_NAMES", "cluster_descriptors", "load_classifier", "train_classifier"]
+__all__ = ["CLASSES", "FEATURE_NAMES", "cluster_descriptors", "load_classifier", "predict_classes", "train_classifier"]
 
 CLASSES = ("other", "scanner", "excavator", "target")
 FEATURE_NAMES = ("log_n", "sigma1_m", "sigma2_m", "sigma3_m", "linearity", "planarity", "length_m", "width_m",
@@ -68,6 +68,18 @@ def train_classifier(features: np.ndarray, classes: np.ndarray, seed: int = 0):
     clf = RandomForestClassifier(n_estimators=12, max_depth=10, min_samples_leaf=2, class_weight="balanced",
                                  random_state=seed, n_jobs=1)
     return clf.fit(np.asarray(features, float), np.asarray(classes, int))
+
+
+def predict_classes(classifier, features: np.ndarray) -> np.ndarray:
+    """The forest's own ``predict`` (the class of the largest mean tree probability), without its input checks and
+    joblib dispatch: for the few dozen clusters of an update those cost 5 ms, more than the trees."""
+    if not hasattr(classifier, "estimators_"):   # another scikit-learn classifier
+        return classifier.predict(features)
+    x = np.asarray(features, dtype=np.float32)   # the trees' own dtype
+    proba = np.zeros((len(x), len(classifier.classes_)))
+    for tree in classifier.estimators_:
+        proba += tree.predict_proba(x, check_input=False)
+    return classifier.classes_.take(np.argmax(proba, axis=1))
 
 
 @lru_cache(maxsize=1)

@@ -45,10 +45,6 @@ class BoxSet:
         return BoxSet(self.centers_m[idx], self.rotations[idx], self.half_m[idx], tuple(self.names[i] for i in idx))
 
 
-def _body(geometry: MachineGeometry) -> dict:
-    return geometry.body.to_dict()
-
-
 def _set_yaw(rots: np.ndarray, c: np.ndarray, s: np.ndarray) -> None:
     """Fill rotations (K, 3, 3) about z with cosines ``c`` and sines ``s`` (K,)."""
     rots[:, 0, 0] = c
@@ -67,7 +63,7 @@ def machine_boxes_batch(geometry: MachineGeometry, base_m, track_yaw_rad, q, too
     axes are (along the link, across the arm plane, the link's normal in the arm plane), written in closed form
     (this is evaluated a few hundred times per update by the machine fit).
     """
-    b = _body(geometry)
+    b = geometry.body   # typed attributes: a dict of the body per call cost 5 ms an update (175 calls)
     base = np.asarray(base_m, float).reshape(-1, 3)
     q = np.asarray(q, float).reshape(-1, 4)
     k = len(q)
@@ -76,15 +72,15 @@ def machine_boxes_batch(geometry: MachineGeometry, base_m, track_yaw_rad, q, too
     grip = tool == "gripper"
     names = ("track", "house", "cab", "boom", "stick", *(("finger_a", "finger_b") if grip else ("bucket",)))
     nb = len(names)
-    th, hh, ch = b["track_height_m"], b["house_height_m"], b["cab_height_m"]
-    hl, hw = b["house_length_m"], b["house_width_m"]
+    th, hh, ch = b.track_height_m, b.house_height_m, b.cab_height_m
+    hl, hw = b.house_length_m, b.house_width_m
     cab_l, cab_w = 0.45 * hl, 0.42 * hw
-    lw = b["link_width_m"]
+    lw = b.link_width_m
     l1, l2, l3 = (float(x) for x in geometry.lengths_m)
-    halves = [[b["track_length_m"] / 2, b["track_width_m"] / 2, th / 2], [hl / 2, hw / 2, hh / 2],
+    halves = [[b.track_length_m / 2, b.track_width_m / 2, th / 2], [hl / 2, hw / 2, hh / 2],
               [cab_l / 2, cab_w / 2, ch / 2], [l1 / 2, lw / 2, 0.65 * lw], [l2 / 2, lw / 2, lw / 2]]
-    halves += ([[l3 / 2, 0.3 * b["bucket_width_m"], 0.06]] * 2 if grip
-               else [[l3 / 2, b["bucket_width_m"] / 2, 0.225 * geometry.bucket_m]])
+    halves += ([[l3 / 2, 0.3 * b.bucket_width_m, 0.06]] * 2 if grip
+               else [[l3 / 2, b.bucket_width_m / 2, 0.225 * geometry.bucket_m]])
     dims = np.array([th, hh, ch, hl, hw, cab_l, cab_w, geometry.boom_foot_x_m, geometry.boom_foot_z_m, l1, l2, l3])
     centers, rots = pose_boxes(np.ascontiguousarray(base), np.ascontiguousarray(psi, dtype=float),
                                np.ascontiguousarray(q), np.ascontiguousarray(opening, dtype=float), grip, dims)

@@ -19,7 +19,7 @@ from sitepose.core.kinematics import MachineGeometry
 from sitepose.core.poses import jsonable
 from sitepose.errors import InputError
 from sitepose.lidar.any_machine import SCALES, contradiction, estimate_any_excavator
-from sitepose.lidar.classify import CLASSES, cluster_descriptors, load_classifier
+from sitepose.lidar.classify import CLASSES, cluster_descriptors, load_classifier, predict_classes
 from sitepose.lidar.clusters import ClusterTracker, euclidean_clusters
 from sitepose.lidar.excavator import (
     ExcavatorEstimate,
@@ -151,7 +151,7 @@ def process_update(points, config: WorkspaceConfig | None = None, *, update: int
     cls = np.zeros(k, int)
     if k:
         feats = cluster_descriptors(v, heights, labels, k, cfg.scanner_xy_m)
-        cls = classifier.predict(feats)
+        cls = predict_classes(classifier, feats)
         bottom = feats[:, 10]
         g = cfg.geometry
         reach = g.boom_foot_x_m + g.boom_m + g.stick_m + g.bucket_m
