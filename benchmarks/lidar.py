@@ -75,6 +75,7 @@ def interleaved(points, repeats: int):
 
 def main(repeats: int = 15, trials: int = 20) -> dict:
     t_start = time.perf_counter()
+    load0 = round(os.getloadavg()[0], 2)
     pinned = pin_one_core()
     load_classifier()                  # fitted once per process, not per update
     # The study's update holds 324,000 points; the simulated sky returns nothing, so the same count needs 3.2 s.
@@ -89,6 +90,13 @@ def main(repeats: int = 15, trials: int = 20) -> dict:
     print("open3d (ms, same run)     :", {k: round(v, 1) for k, v in o3d_stages.items()})
     print(f"ratio ours/open3d = {ratio:.2f} (median of per-pair ratios); machines found {found}; "
           f"our totals min/median/max {min(totals):.0f}/{np.median(totals):.0f}/{max(totals):.0f} ms")
+    # The same scene over a 2.4 s update (about 240,000 points): the machine fits' fixed cost weighs more there.
+    upd240 = simulate_update(scene, Vlp16Mount(update_s=2.4), rng=11, n_slices=4)
+    st240, o3d240, ratio240, _ = interleaved(upd240.points_m, repeats)
+    small = {"points": len(upd240.points_m), "ours_ms": st240, "open3d_ms": o3d240, "ratio_ours_over_open3d": ratio240,
+             "machines_found": len(process_update(upd240.points_m).excavators)}
+    print(f"{len(upd240.points_m):,} points: ours {st240['total']:.1f} ms, open3d {o3d240['total']:.1f} ms, "
+          f"ratio {ratio240:.2f}")
     tracemalloc.start()
     process_update(pts)
     peak_mb = tracemalloc.get_traced_memory()[1] / 2**20
@@ -121,7 +129,8 @@ def main(repeats: int = 15, trials: int = 20) -> dict:
         print("  ", row)
     kin = table["methods"]["kinematic_fit"]
     result = {
-        "machine_note": "shared 2-core machine, other jobs running: timings are pessimistic",
+        "load_average_1min": {"start": load0, "end": round(os.getloadavg()[0], 2)},
+        "update_240k": small,
         "threads": os.environ.get("OMP_NUM_THREADS"), "affinity": pinned,
         "points": len(pts), "update_s_simulated": 3.2, "repeats": repeats,
         "ours_ms": stages, "open3d_ms": o3d_stages, "ours_total_ms_runs": totals,
@@ -131,7 +140,8 @@ def main(repeats: int = 15, trials: int = 20) -> dict:
         "table2": table, "table2_rows": table2_rows(table),
         "bars": {"d1_mean_m<=0.10": kin["d1"]["mean_m"], "d2_mean_m<=0.07": kin["d2"]["mean_m"],
                  "d3_mean_m<=0.08": kin["d3"]["mean_m"], "update_ms<=80": stages["total"],
-                 "ratio<=0.5": ratio, "machines_found": f"{table['machines_found']}/{table['machines_expected']}"},
+                 "ratio<=0.5": ratio, "update_ms_240k<=80": st240["total"], "ratio_240k<=0.5": ratio240,
+                 "machines_found": f"{table['machines_found']}/{table['machines_expected']}"},
         "wall_s": time.perf_counter() - t_start,
     }
     OUT.parent.mkdir(parents=True, exist_ok=True)
