@@ -11,12 +11,9 @@ from pathlib import Path
 
 from sitepose.io.results import read_jsonl, write_text_atomic
 
-__all__ = ["headline", "write_report"]
+__all__ = ["headline", "label", "write_report"]
 
 REBA_RISKS = ("negligible", "low", "medium", "high", "very high")
-_CSS = ("body{font-family:sans-serif;margin:2em;max-width:1200px}table{border-collapse:collapse;font-size:0.9em}"
-        "td,th{border:1px solid #ccc;padding:2px 6px;text-align:right}td:first-child{text-align:left}"
-        "section.fail h2{color:#b00}")
 
 
 def _mean(values) -> float | None:
@@ -90,9 +87,39 @@ def headline(stage: str, output: Path) -> dict:
         return {"error": f"cannot read {output}: {type(exc).__name__}: {exc}"}
 
 
+_LABELS = {"frames": "frames", "frames_with_image": "frames with an image", "bad_frames": "bad frames",
+           "unreadable_frames": "unreadable frames", "frames_with_machine": "frames with a machine",
+           "machines_per_frame": "machines per frame (mean)", "updates": "updates",
+           "updates_with_reason": "updates without a result", "machines_per_update": "machines per update (mean)",
+           "poses": "poses", "scored_poses": "scored poses", "trusted_poses": "trusted poses",
+           "reba_mean": "REBA mean", "reba_max": "REBA max", "rula_mean": "RULA mean", "alerts": "alerts"}
+
+
+def label(key: str) -> str:
+    """A headline figure's name as a column heading (rates are shown in per cent)."""
+    if key in _LABELS:
+        return _LABELS[key]
+    if key.startswith("detection_rate_"):
+        return f"{key[len('detection_rate_'):]} measured (%)"
+    if key.startswith("reba_"):
+        return f"REBA {key[5:].replace('_', ' ')} (poses)"
+    if key.startswith("alerts_"):
+        return f"alerts: {key[7:]}"
+    return key.replace("_", " ")
+
+
+def _shown(key: str, value):
+    if value is None:
+        return "n/a"
+    if key.startswith("detection_rate_"):
+        return round(100.0 * value, 1)
+    return value
+
+
 def write_report(root: Path, out: Path | None = None) -> tuple[Path, Path]:
     """Write ``report.html`` and ``report.csv`` (long form: job, stage, input, output, state, figure, value)."""
     from sitepose.batch.status import summarise
+    from sitepose.io.report import Section, render_report, table_html
 
     root = Path(root)
     rows, counts = summarise(root)
@@ -113,22 +140,19 @@ def write_report(root: Path, out: Path | None = None) -> tuple[Path, Path]:
             if not f:
                 w.writerow([job, r["stage"], inp, r["output"], r["state"], "error", r.get("error") or ""])
         names = list(dict.fromkeys(k for f in figs for k in f if k != "error"))
-        head = "".join(f"<th>{html.escape(c)}</th>" for c in ["input", "state", *names, "error"])
-        body = []
+        table = []
         for r, f in zip(jrows, figs, strict=True):
             inp = Path(r["input"] if isinstance(r["input"], str) else r["input"][0]).name
-            cells = [inp, r["state"], *("" if f.get(n) is None else f"{f[n]:g}" if isinstance(f[n], float)
-                                        else str(f[n]) for n in names), f.get("error") or r.get("error") or ""]
-            body.append("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in cells) + "</tr>")
+            table.append({"input": inp, "state": r["state"], **{label(n): _shown(n, f.get(n)) for n in names},
+                          "error": f.get("error") or r.get("error") or ""})
         c = counts[job]
         summary = ", ".join(f"{v} {k}" for k, v in c.items())
-        cls = ' class="fail"' if c.get("failed") else ""
-        sections.append(f"<section{cls}><h2>{html.escape(job)} ({html.escape(jrows[0]['stage'])})</h2>"
-                        f"<p>{html.escape(summary)}</p><table><tr>{head}</tr>{''.join(body)}</table></section>")
-    title = html.escape(f"sitepose batch {root}")
-    write_text_atomic(out, f"<!doctype html><html><head><meta charset='utf-8'><title>{title}</title>"
-                           f"<style>{_CSS}</style></head><body><h1>{title}</h1><p>Headline figures of every "
-                           f"output of the batch, read from the outputs themselves.</p>{''.join(sections)}"
-                           f"</body></html>")
+        pct = {k: "{:.1f}" for k in (table[0] if table else {}) if k.endswith("(%)")}
+        sections.append(Section(f"{job} ({jrows[0]['stage']})",
+                                f"<p>{html.escape(summary)}</p>" + table_html(table, pct), ok=not c.get("failed")))
+    render_report(out, f"sitepose batch {root}", sections,
+                  "<p>Headline figures of every output of the batch, read from the outputs themselves; the long "
+                  f'form of every figure is <a href="{html.escape(out.with_suffix(".csv").name)}">'
+                  f"{html.escape(out.with_suffix('.csv').name)}</a>.</p>")
     csv_path = write_text_atomic(out.with_suffix(".csv"), buf.getvalue())
     return out, csv_path
