@@ -90,4 +90,6 @@ def test_outputs_identical_to_single_commands_and_resume(site, tmp_path):
     p1 = read_jsonl(out / "scores" / "p1.jsonl")
     medium = sum(1 for q in p1 if q["reba"]["risk"] == "medium")
     assert any(row.endswith(f",reba_medium,{medium}") and "/p1.json" in row for row in rows)
-    assert "markers-track (markers track)" in html.read_text()
+    page = html.read_text()
+    assert "markers-track (markers track)" in page
+    assert "boom measured (%)" in page and "detection_rate_" not in page and "REBA medium (poses)" in page
