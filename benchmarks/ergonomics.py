@@ -147,13 +147,31 @@ def bench_video():
             "angle_mean_abs_err_deg": {k: float(np.mean(np.abs(meas[k] - truth[k]))) for k in ANGLES[:6]},
             "reba_abs_diff": float(np.mean(np.abs(ps.worse("reba")[0] - ts.worse("reba")[0]))),
             "rula_abs_diff": float(np.mean(np.abs(ps.worse("rula")[0] - ts.worse("rula")[0])))}
+    # A 20 s clip (300 frames at 15 fps), end to end: the report's one-off cost (about 1 s) spread as over a
+    # phone video, not over the 2.7 s clips above.
+    m = activity_motion("pushing", 300, rng=1)
+    m.params["yaw_deg"][:] = 160.0
+    frames = render_worker_frames(pose_skeleton(m.params))
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "long.mp4"
+        vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 15, (640, 480))
+        for f in frames:
+            vw.write(f)
+        vw.release()
+        backend = MediaPipeBackend()
+        t = time.perf_counter()
+        s = analyse_frames(open_source(str(path)), 15.0, Path(d) / "out", backend, ErgoContext(**m.context))
+        out["clip_20s"] = {"frames": s["frames"], "end_to_end_fps": s["frames"] / (time.perf_counter() - t),
+                           "loop_fps": s["loop_fps"]}
+        backend.close()
     out["pipeline_fps"] = float(np.mean(fps_runs))
     out["pipeline_loop_fps"] = float(np.mean(loop_runs))
     out["mediapipe_only_fps"] = float(np.mean(mp_only))
     out["note"] = ("640x480 rendered capsule humanoid (pyrender), one person; pipeline = decode + HOG every 15 "
                    "frames + MediaPipe on the crop + angles + REBA/RULA + JSONL + overlay video + report "
                    "(pipeline_fps); "
-                   "pipeline_loop_fps leaves out the one-off report (plots, CSV, HTML) at the end")
+                   "pipeline_loop_fps leaves out the one-off report (plots, CSV, HTML) at the end; clip_20s: one "
+                   "300-frame clip end to end, report included")
     return out
 
 
@@ -180,6 +198,7 @@ def main() -> None:
     rng = np.random.default_rng(0)
     res = {}
     t0 = time.perf_counter()
+    load0 = round(os.getloadavg()[0], 2)
     res["scoring"] = bench_scoring(rng)
     print("scoring", json.dumps(res["scoring"], indent=1))
     res["angles"] = bench_angles(rng)
@@ -191,11 +210,13 @@ def main() -> None:
     res["bars"] = {"angles_1M_poses_per_s": res["scoring"]["angles_poses_per_s"] >= 1e6,
                    "joints_100k_poses_per_s": res["scoring"]["joints_poses_per_s"] >= 1e5,
                    "video_10_fps": res["video"]["pipeline_fps"] >= 10.0,
+                   "video_20s_clip_end_to_end_10_fps": res["video"]["clip_20s"]["end_to_end_fps"] >= 10.0,
                    "video_loop_10_fps": res["video"]["pipeline_loop_fps"] >= 10.0,
                    "angles_within_1deg_no_noise": all(v["max_abs_err_deg"] < 1.0
                                                       for v in res["angles"]["noise_0mm"].values())}
     res["seconds"] = time.perf_counter() - t0
-    res["machine"] = f"{os.cpu_count()} CPUs, shared with other jobs while measured"
+    res["machine"] = {"cpus": os.cpu_count(), "load_average_1min_start": load0,
+                      "load_average_1min_end": round(os.getloadavg()[0], 2)}
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text(json.dumps(res, indent=1) + "\n")
     print("bars", res["bars"], f"{res['seconds']:.0f} s -> {OUT}")

@@ -47,7 +47,7 @@ def plot_timeseries(records: list[dict], path: Path, title: str = "") -> Path:
 def _timeseries_fig(records: list[dict], title: str = ""):
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(2, 1, figsize=(9, 4.6), sharex=True)
+    fig, axes = plt.subplots(2, 1, figsize=(9, 4.6), sharex=True, layout="constrained")
     t = np.array([r.get("t_s", r.get("frame", i)) for i, r in enumerate(records)], float)
     for ax, method, colors, top, first in ((axes[0], "reba", REBA_COLORS, 15, 0), (axes[1], "rula", RULA_COLORS, 7, 1)):
         ok = np.array([bool(r.get(method)) for r in records])
@@ -80,7 +80,7 @@ def _sides_fig(records: list[dict]):
     import matplotlib.pyplot as plt
 
     scored = [r for r in records if r.get("reba")]
-    fig, ax = plt.subplots(figsize=(7, 3.2))
+    fig, ax = plt.subplots(figsize=(7, 3.2), layout="constrained")
     labels, left, right = [], [], []
     for method, parts in PARTS.items():
         for p in parts:
@@ -97,33 +97,47 @@ def _sides_fig(records: list[dict]):
     return fig
 
 
-def write_pdf(records: list[dict], dt_s: float, path: Path, title: str = "Worker ergonomics") -> Path:
-    """A printable PDF: summary and time in each band, the time series, the left/right breakdown."""
+def _pool(records: list[dict]) -> tuple[list[dict], str]:
+    """The poses the summary figures speak of: the trusted ones where there are any, else every scored one."""
+    scored = [r for r in records if r.get("reba")]
+    trusted = [r for r in scored if (r.get("quality") or {}).get("ok", True)]
+    return (trusted, "trusted poses") if trusted else (scored, "all poses")
+
+
+def write_pdf(records: list[dict], dt_s: float, path: Path, title: str = "Worker ergonomics",
+              figures=None) -> Path:
+    """A printable PDF: summary and time in each band, the time series, the left/right breakdown.
+
+    ``figures``: the time-series and sides figures already drawn for the HTML report (reused, not rebuilt)."""
     import matplotlib.pyplot as plt
     from matplotlib.backends.backend_pdf import PdfPages
 
     from sitepose.io.results import write_bytes_atomic
 
     scored = [r for r in records if r.get("reba")]
+    pool, which = _pool(records)
     buf = io.BytesIO()
     with PdfPages(buf) as pdf:
         fig = plt.figure(figsize=(8.27, 11.69))
-        lines = [title, "", f"frames: {len({r.get('frame') for r in records})}, scored poses: {len(scored)}, "
-                 f"no person: {sum(1 for r in records if r.get('status') == 'no person')}", ""]
-        if scored:
-            worst = max(scored, key=lambda r: (r["reba"]["score"], r["rula"]["score"]))
-            lines.append(f"worst posture: frame {worst.get('frame')}, REBA {worst['reba']['score']} "
+        lines = [title, "", f"frames: {len({r.get('frame') for r in records})}, scored poses: {len(scored)} "
+                 f"({len(pool)} {which}), frames with no person: "
+                 f"{sum(1 for r in records if r.get('status') == 'no person')}", ""]
+        if pool:
+            worst = max(pool, key=lambda r: (r["reba"]["score"], r["rula"]["score"]))
+            lines.append(f"worst posture ({which}): frame {worst.get('frame')}, REBA {worst['reba']['score']} "
                          f"({worst['reba']['risk']}), RULA {worst['rula']['score']}")
             lines.append("")
-        lines.append("time in each band:")
+        lines.append(f"time in each band ({which}, person-seconds):")
         lines += [f"  {r['method']} {r['band']}: {r['seconds']:.1f} s ({r['share_pct']:.0f} %)"
-                  for r in band_times(scored, dt_s)]
+                  for r in band_times(pool, dt_s)]
         fig.text(0.08, 0.95, "\n".join(lines), va="top", family="monospace", fontsize=9)
         pdf.savefig(fig)
         plt.close(fig)
-        for f in (_timeseries_fig(records, title), _sides_fig(records)):
-            pdf.savefig(f, bbox_inches="tight")
-            plt.close(f)
+        own = figures is None
+        for f in (figures or (_timeseries_fig(records, ""), _sides_fig(pool))):
+            pdf.savefig(f)
+            if own:
+                plt.close(f)
     return write_bytes_atomic(path, buf.getvalue())
 
 
@@ -174,14 +188,20 @@ def write_report(out_dir: Path, records: list[dict], dt_s: float, title: str = "
     ``report.html`` (embedding the overlay video ``video_name`` beside it, where there is one)."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    import matplotlib.pyplot as plt
+
     scored = [r for r in records if r.get("reba")]
     trusted = [r for r in scored if (r.get("quality") or {}).get("ok", True)]
-    pool = trusted or scored   # the poses the summary, the bands, the sides and the worst posture all speak of
-    which = "trusted poses" if trusted else "all poses"
-    plot_timeseries(records, out_dir / "ergo_timeseries.png", "")
-    plot_sides(pool, out_dir / "ergo_sides.png")
+    pool, which = _pool(records)   # the poses the summary, the bands, the sides and the worst posture speak of
+    # Each figure is built once and drawn into the PNG and the PDF (constrained layout: no cropping pass).
+    figs = (_timeseries_fig(records, ""), _sides_fig(pool))
+    for fig, name in zip(figs, ("ergo_timeseries.png", "ergo_sides.png"), strict=True):
+        save_figure(fig, out_dir / name, close=False, tight=False)
+        fig.set_layout_engine("none")   # the layout the PNG drew is kept: the PDF's draw needs no second solve
     write_csv(records, out_dir / csv_name)
-    write_pdf(records, dt_s, out_dir / "report.pdf", title)
+    write_pdf(records, dt_s, out_dir / "report.pdf", title, figures=figs)
+    for f in figs:
+        plt.close(f)
     sections = []
     summary = [{"frames": len({r.get("frame") for r in records}), "scored poses": len(scored),
                 "trusted poses": len(trusted), "frames with no person": sum(1 for r in records

@@ -24,15 +24,20 @@ class Section:
     ok: bool = True
 
 
-def save_figure(fig, path: str | Path, dpi: int = 110) -> Path:
-    """Save a matplotlib figure as PNG atomically and close it."""
+def save_figure(fig, path: str | Path, dpi: int = 110, *, close: bool = True, tight: bool = True) -> Path:
+    """Save a matplotlib figure as PNG atomically (and close it, unless ``close`` is False).
+
+    ``tight``: crop to the drawn content (``bbox_inches="tight"``, an extra drawing pass); a figure laid out by
+    its own layout engine (``layout="constrained"``) needs none.
+    """
     import io
 
     import matplotlib.pyplot as plt  # here, not at import: a bare install reads reports' other parts
 
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight")
-    plt.close(fig)
+    fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight" if tight else None)
+    if close:
+        plt.close(fig)
     return write_bytes_atomic(path, buf.getvalue())
 
 
