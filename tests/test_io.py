@@ -436,3 +436,22 @@ def test_h264_writer_killed_leaves_nothing_under_final_name(tmp_path):
     proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=30)
     assert partial.exists() and not out.exists()
+
+
+def test_frame_total_for_progress_bars(tmp_path):
+    import cv2
+    import numpy as np
+
+    from sitepose.io.video import ImageFolderSource, ListSource, frame_total, open_source
+    from sitepose.io.video_writer import VideoWriter
+
+    for i in range(3):
+        cv2.imwrite(str(tmp_path / f"{i}.png"), np.zeros((20, 20, 3), np.uint8))
+    assert frame_total(ImageFolderSource(tmp_path)) == 3 and frame_total(ImageFolderSource(tmp_path), 2) == 2
+    assert frame_total(ListSource([np.zeros((4, 4, 3))] * 5)) == 5
+    v = VideoWriter(tmp_path / "v.mp4", fps=10.0, frame_size=(64, 48))
+    for _ in range(12):
+        v.write(np.zeros((48, 64, 3), np.uint8))
+    v.release()
+    assert frame_total(open_source(str(tmp_path / "v.mp4"))) == 12
+    assert frame_total(open_source(str(tmp_path / "v.mp4")), 5) == 5

@@ -228,11 +228,11 @@ def video(source: str = typer.Argument(..., help="Video file, image folder, imag
     """3D pose (MediaPipe, offline), REBA/RULA per frame and person, quality gate, overlay video and HTML report."""
     from sitepose.ergonomics.backends.mediapipe import MediaPipeBackend
     from sitepose.ergonomics.video import analyse_frames
-    from sitepose.io.video import open_source
+    from sitepose.io.video import frame_total, open_source
 
     ctx = _context(context_file, load_kg, coupling, static, repeated, rapid, shock, sitting, supported, wrist_twist)
     src = open_source(int(source) if source.isdigit() else source)
-    total = max_frames or getattr(src, "frame_count", None) or None
+    total = frame_total(src, max_frames)
     if model is not None:
         from sitepose.ergonomics.backends.onnx import OnnxPoseBackend
 

@@ -280,7 +280,7 @@ def predict(images: str = typer.Argument(..., help="Image, folder of images, vid
 
     from sitepose.io.machines import load_machine
     from sitepose.io.results import JsonlWriter, write_json_atomic
-    from sitepose.io.video import LossTally, gap_record, open_source
+    from sitepose.io.video import LossTally, frame_total, gap_record, open_source
     from sitepose.keypoints.draw import draw_machines
     from sitepose.keypoints.modelfile import load_model
     from sitepose.keypoints.predict import Predictor
@@ -298,7 +298,7 @@ def predict(images: str = typer.Argument(..., help="Image, folder of images, vid
                           choose=choose)
     geom = load_machine(machine) if cam is not None else None
     source = open_source(images)
-    total = len(source.paths) if hasattr(source, "paths") else None
+    total = frame_total(source)
     ids = _coco_ids(images) if coco_results is not None else {}
     results: list[dict] = []
     seen: list[tuple[int, list]] = []

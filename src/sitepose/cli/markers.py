@@ -49,9 +49,9 @@ def write_csv(path: Path, rows: list[dict], columns: list[str]) -> None:
 
 
 def _iterate(source, tracker, max_frames: int | None, label: str):
-    total = len(source.paths) if hasattr(source, "paths") else None
-    if max_frames is not None and total is not None:
-        total = min(total, max_frames)
+    from sitepose.io.video import frame_total
+
+    total = frame_total(source, max_frames)
     with progress(transient=True) as bar:
         task = bar.add_task(label, total=total)
         for frame in source:

@@ -22,8 +22,8 @@ import numpy as np
 from sitepose.errors import InputError
 from sitepose.io.limits import MAX_IMAGE_PIXELS, MAX_IMAGE_SIDE_PX, check_image_dims
 
-__all__ = ["IMAGE_SUFFIXES", "VIDEO_SUFFIXES", "Frame", "FrameSource", "ImageFolderSource", "ListSource",
-           "LossTally", "VideoSource", "gap_record", "open_source", "read_image"]
+__all__ = ["IMAGE_SUFFIXES", "VIDEO_SUFFIXES", "Frame", "FrameSource", "ImageFolderSource", "ListSource", "LossTally",
+           "VideoSource", "frame_total", "gap_record", "open_source", "read_image"]
 
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp", ".pgm", ".ppm"}
 VIDEO_SUFFIXES = {".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg"}
@@ -129,6 +129,21 @@ def _check_header_size(path: Path) -> None:
         return
     if max(w, h) > MAX_IMAGE_SIDE_PX or w * h > MAX_IMAGE_PIXELS:
         check_image_dims(w, h, str(path))
+
+
+def frame_total(source, max_frames: int | None = None) -> int | None:
+    """How many frames ``source`` will give (for a progress bar): a folder's images, a list's frames, a video's
+    stated count (None for a camera or a stream, or a container that states none), at most ``max_frames``."""
+    total: int | None
+    if hasattr(source, "paths"):
+        total = len(source.paths)
+    elif hasattr(source, "images"):
+        total = len(source.images)
+    else:
+        total = getattr(source, "total", None)
+    if max_frames is not None and total is not None:
+        return min(total, max_frames)
+    return total if total is not None else max_frames
 
 
 @dataclass
