@@ -97,12 +97,29 @@ def bench_angles(rng):
     return out
 
 
-def bench_video():
+def run_clip(frames, context, folder: Path) -> tuple[dict, float]:
+    """Write ``frames`` as a 15 fps MP4 in ``folder`` and run ``ergo video``'s analysis on it into folder/out:
+    (its summary, the seconds it took end to end)."""
     import cv2
 
     from sitepose.ergonomics.backends.mediapipe import MediaPipeBackend
     from sitepose.ergonomics.video import analyse_frames
     from sitepose.io.video import open_source
+
+    path = folder / "v.mp4"
+    vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 15, (640, 480))
+    for f in frames:
+        vw.write(f)
+    vw.release()
+    backend = MediaPipeBackend()
+    t = time.perf_counter()
+    s = analyse_frames(open_source(str(path)), 15.0, folder / "out", backend, context)
+    seconds = time.perf_counter() - t
+    backend.close()
+    return s, seconds
+
+
+def bench_video():
     from sitepose.synthetic.workers import render_worker_frames
 
     out = {"activities": {}}
@@ -113,17 +130,9 @@ def bench_video():
         j = pose_skeleton(m.params)
         frames = render_worker_frames(j)
         with tempfile.TemporaryDirectory() as d:
-            path = Path(d) / "v.mp4"
-            vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 15, (640, 480))
-            for f in frames:
-                vw.write(f)
-            vw.release()
-            backend = MediaPipeBackend()
-            t = time.perf_counter()
-            s = analyse_frames(open_source(str(path)), 15.0, Path(d) / "out", backend, ErgoContext(**m.context))
-            fps_runs.append(s["frames"] / (time.perf_counter() - t))
+            s, seconds = run_clip(frames, ErgoContext(**m.context), Path(d))
+            fps_runs.append(s["frames"] / seconds)
             loop_runs.append(s["loop_fps"])
-            backend.close()
             recs = [json.loads(x) for x in (Path(d) / "out" / "poses.jsonl").read_text().splitlines()]
         import mediapipe as mp
 
@@ -153,17 +162,8 @@ def bench_video():
     m.params["yaw_deg"][:] = 160.0
     frames = render_worker_frames(pose_skeleton(m.params))
     with tempfile.TemporaryDirectory() as d:
-        path = Path(d) / "long.mp4"
-        vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 15, (640, 480))
-        for f in frames:
-            vw.write(f)
-        vw.release()
-        backend = MediaPipeBackend()
-        t = time.perf_counter()
-        s = analyse_frames(open_source(str(path)), 15.0, Path(d) / "out", backend, ErgoContext(**m.context))
-        out["clip_20s"] = {"frames": s["frames"], "end_to_end_fps": s["frames"] / (time.perf_counter() - t),
-                           "loop_fps": s["loop_fps"]}
-        backend.close()
+        s, seconds = run_clip(frames, ErgoContext(**m.context), Path(d))
+        out["clip_20s"] = {"frames": s["frames"], "end_to_end_fps": s["frames"] / seconds, "loop_fps": s["loop_fps"]}
     out["pipeline_fps"] = float(np.mean(fps_runs))
     out["pipeline_loop_fps"] = float(np.mean(loop_runs))
     out["mediapipe_only_fps"] = float(np.mean(mp_only))
