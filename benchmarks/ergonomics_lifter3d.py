@@ -3,9 +3,9 @@ MediaPipe's measured 2D error, against MediaPipe's own world landmarks, on all 1
 not used in training. Writes benchmarks/results/ergonomics_lifter3d.json. Run with OMP_NUM_THREADS=1.
 
 Steps: (1) MediaPipe's 2D error (per joint, in units of the person's 2D spread) measured on renders of the 14
-activities from training views; (2) the lifter trained on synthetic annotations of the 14 activities from training
-views, 2D inputs perturbed by that error; (3) both evaluated on renders from held-out views (camera azimuths 45,
-135, 225, 315 deg about a worker facing +x; training views keep 25 deg away from them).
+activities from 6 training views, 3 frames each; (2) the lifter trained on 30,000 synthetic annotations of the 14
+activities from training views, 2D inputs perturbed by that error; (3) both evaluated on renders from held-out
+views (camera azimuths 45, 135, 225, 315 deg about a worker facing +x; training views keep 25 deg away from them).
 """
 
 from __future__ import annotations
@@ -34,6 +34,7 @@ OUT = Path(__file__).parent / "results" / "ergonomics_lifter3d.json"
 W, H, F = 640, 480, 550.0
 TEST_AZ = (45.0, 135.0, 225.0, 315.0)
 ROOT = JOINTS.index("pelvis")
+STEPS = 6000   # with 30,000 poses: 6,000 poses and 1,500 steps gave 146 mm (PA 77 mm, upper arm 12.9 deg)
 
 
 def train_azimuth(rng) -> float:
@@ -79,7 +80,7 @@ def main() -> None:
     t0 = time.perf_counter()
     rng = np.random.default_rng(0)
     # (1) MediaPipe's 2D error on training views
-    calib = render_set([train_azimuth(rng)], 1, rng)
+    calib = [c for _ in range(6) for c in render_set([train_azimuth(rng)], 3, rng)]   # 6 views x 3 frames
     res2d = []
     for _name, _az, _j, _cam, kp, imgs, _ in calib:
         for i, p in run_mediapipe_one(imgs):
@@ -90,7 +91,7 @@ def main() -> None:
     bias = np.nanmean(res2d, axis=0)
     print("2D error per joint (spread units)", np.round(np.linalg.norm(sigma, axis=1), 3))
     # (2) training data from training views, 2D perturbed by the measured error
-    n = 6000
+    n = 30000
     kps, cams, Ks = [], [], []
     names = sorted(ACTIVITIES)
     for i in range(n):
@@ -105,7 +106,7 @@ def main() -> None:
         Ks.append([[F, 0, W / 2], [0, F, H / 2], [0, 0, 1]])
     data = Coco3D(np.array(cams), np.array(kps), np.array(Ks, float), np.tile([W, H], (n, 1)), ())
     t = time.perf_counter()
-    model, hist = train_lifter(data, LifterConfig(hidden=256), steps=1500, rng=0)
+    model, hist = train_lifter(data, LifterConfig(hidden=256), steps=STEPS, rng=0)
     print(f"lifter loss {hist[0] * 1000:.0f} -> {hist[-1] * 1000:.0f} mm in {time.perf_counter() - t:.0f} s")
     train_s = time.perf_counter() - t
     path = Path(tempfile.mkdtemp()) / "ergonomics_lifter3d.pt"  # a benchmark artefact, not shipped
@@ -139,7 +140,7 @@ def main() -> None:
         total += len(imgs)
     lifter.close()
     out = {"views_test_azimuth_deg": TEST_AZ, "frames": total, "found": found, "train_s": train_s,
-           "train_poses": n, "steps": 1500,
+           "train_poses": n, "steps": STEPS,
            "mp_2d_error_spread_units": np.linalg.norm(sigma, axis=1).round(4).tolist()}
     for key in per:
         mp = np.array([x[1] for x in per[key]])

@@ -289,6 +289,7 @@ def activity_motion(name: str, n_frames: int = 60, fps: float = 30.0, rng=None, 
 # --- rendering (pyrender, headless EGL): a humanoid of capsules in work clothes, for video tests ---
 
 _SKIN, _SHIRT, _VEST, _PANTS, _BOOT = (224, 172, 140), (40, 90, 190), (255, 140, 0), (60, 60, 72), (45, 35, 25)
+_HAIR = (50, 35, 25)
 
 
 def _capsule(a, b, radius, color):
@@ -315,9 +316,26 @@ def worker_meshes(joints_m) -> list:
     head = trimesh.creation.icosphere(radius=0.11, subdivisions=2)
     head.apply_translation(j["head"])
     head.visual.vertex_colors = np.tile(np.array([*_SKIN, 255], np.uint8), (len(head.vertices), 1))
-    ms = [head, _capsule(j["thorax"], 0.6 * j["head"] + 0.4 * j["thorax"], 0.05, _SKIN),
-          _capsule(j["pelvis"], j["thorax"], 0.15, _VEST), _capsule(j["l_shoulder"], j["r_shoulder"], 0.07, _VEST),
-          _capsule(j["l_hip"], j["r_hip"], 0.09, _PANTS)]
+    # A face, and hair on the back of the head: without them a pose model cannot tell the worker's front from
+    # the back (and swaps left and right).
+    side = (j["l_shoulder"] - j["r_shoulder"]) / (np.linalg.norm(j["l_shoulder"] - j["r_shoulder"]) + 1e-12)
+    up = j["head"] - j["thorax"]
+    up = up / (np.linalg.norm(up) + 1e-12)
+    face = np.cross(side, up)
+    face = face / (np.linalg.norm(face) + 1e-12)
+    hair = trimesh.creation.icosphere(radius=0.108, subdivisions=2)
+    hair.apply_translation(j["head"] - 0.03 * face + 0.015 * up)
+    hair.visual.vertex_colors = np.tile(np.array([*_HAIR, 255], np.uint8), (len(hair.vertices), 1))
+    ms = [head, hair]
+    for k in (-1.0, 1.0):
+        eye = trimesh.creation.icosphere(radius=0.016, subdivisions=1)
+        eye.apply_translation(j["head"] + 0.095 * face + 0.035 * k * side + 0.02 * up)
+        eye.visual.vertex_colors = np.tile(np.array([20, 20, 20, 255], np.uint8), (len(eye.vertices), 1))
+        ms.append(eye)
+    ms.append(_capsule(j["head"] + 0.09 * face, j["head"] + 0.125 * face - 0.02 * up, 0.014, _SKIN))   # nose
+    ms += [_capsule(j["thorax"], 0.6 * j["head"] + 0.4 * j["thorax"], 0.05, _SKIN),
+           _capsule(j["pelvis"], j["thorax"], 0.15, _VEST), _capsule(j["l_shoulder"], j["r_shoulder"], 0.07, _VEST),
+           _capsule(j["l_hip"], j["r_hip"], 0.09, _PANTS)]
     left = (j["l_hip"] - j["r_hip"]) / (np.linalg.norm(j["l_hip"] - j["r_hip"]) + 1e-12)
     fwd = np.cross(left, [0.0, 0.0, 1.0])
     for s in ("l_", "r_"):
