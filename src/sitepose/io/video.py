@@ -318,6 +318,18 @@ class VideoSource:
             index += 1
             return f
 
+        def release(frames):
+            """The decoded frames in order, each after the gap of the packets lost before it."""
+            nonlocal yielded_any
+            for vf in frames:
+                gap = flush_lost_before(vf.pts) if vf.pts is not None else None
+                if gap is not None:
+                    yield gap
+                f = emit(vf)
+                if f is not None:
+                    yielded_any = True
+                    yield f
+
         try:
             packets = self._container.demux(st)
             while True:
@@ -340,23 +352,8 @@ class VideoSource:
                     frames, err = self._decode(pkt)
                     pending[key] = f"undecodable data: {err}" if err else pending.get(key, "")
                     tainted = tainted or bool(err)
-                for vf in frames:
-                    gap = flush_lost_before(vf.pts) if vf.pts is not None else None
-                    if gap is not None:
-                        yield gap
-                    f = emit(vf)
-                    if f is not None:
-                        yielded_any = True
-                        yield f
-            frames, _ = self._decode(None)
-            for vf in frames:
-                gap = flush_lost_before(vf.pts) if vf.pts is not None else None
-                if gap is not None:
-                    yield gap
-                f = emit(vf)
-                if f is not None:
-                    yielded_any = True
-                    yield f
+                yield from release(frames)
+            yield from release(self._decode(None)[0])   # what the decoder still holds
             gap = flush_lost_before(None)
             if gap is not None:
                 if not yielded_any:
