@@ -38,19 +38,9 @@ def test_bad_machine_yaml_one_line_exit_2(tmp_path):
 
 
 def _commands():
-    from typer.main import get_command
+    from fuzz.cases import commands  # every leaf command of the app, as the fuzz suite walks them
 
-    out = {}
-
-    def walk(group, path):
-        for name, cmd in group.commands.items():
-            if hasattr(cmd, "commands"):
-                walk(cmd, [*path, name])
-            else:
-                out[" ".join([*path, name])] = cmd
-
-    walk(get_command(app), [])
-    return out
+    return commands()
 
 
 def test_every_command_has_quiet_and_verbose():
