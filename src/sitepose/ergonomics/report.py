@@ -191,8 +191,8 @@ def write_report(out_dir: Path, records: list[dict], dt_s: float, title: str = "
     import matplotlib.pyplot as plt
 
     scored = [r for r in records if r.get("reba")]
-    trusted = [r for r in scored if (r.get("quality") or {}).get("ok", True)]
     pool, which = _pool(records)   # the poses the summary, the bands, the sides and the worst posture speak of
+    trusted = pool if which == "trusted poses" else []
     # Each figure is built once and drawn into the PNG and the PDF (constrained layout: no cropping pass).
     figs = (_timeseries_fig(records, ""), _sides_fig(pool))
     for fig, name in zip(figs, ("ergo_timeseries.png", "ergo_sides.png"), strict=True):

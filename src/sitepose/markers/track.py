@@ -118,7 +118,8 @@ class RoiDetector:
             if ids and (every or (ids >= self._plain_ids and self._plain_due > 0)):
                 dets = self._read_windows(gray, found, self.FIND_MARGIN, self.FIND_MIN_MARGIN_PX)
                 if {d.tag_id for d in dets} >= ids:
-                    self._plain_due -= 0 if every else 1
+                    if not every:
+                        self._plain_due -= 1
                     return dets
         self.plain_scans += 1
         dets = self.detector.detect(gray)
