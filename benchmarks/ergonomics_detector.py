@@ -102,7 +102,7 @@ def main() -> None:
         t = time.perf_counter()
         b = blaze(img)
         times["blazepose"].append(time.perf_counter() - t)
-        # the backend's chain: HOG boxes, then BlazePose on the image with HOG's people painted over
+        # the backend's chain: HOG boxes, then BlazePose's detections that are not HOG's people
         chain = h + blaze._backend.find_people(img, h)
         rows.append({"kind": kind, "posture": name, "people": len(truth), "hog": recall(h, truth),
                      "blazepose": recall(b, truth), "chain": recall(chain, truth),

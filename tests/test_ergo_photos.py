@@ -23,7 +23,18 @@ PEOPLE = {
     "COCO_val2014_000000000241.jpg": [(15, 280, 215, 600),    # man sitting on the left
                                       (150, 5, 310, 640),     # man standing in the middle (legs cut at the bottom)
                                       (280, 280, 420, 540)],  # woman sitting on the right
+    "COCO_val2014_000000000328.jpg": [(45, 65, 265, 420),     # three men seated side by side, bent forward
+                                      (200, 90, 400, 470),
+                                      (340, 60, 590, 490)],
+    "COCO_val2014_000000000338.jpg": [(330, 140, 420, 327),   # man in a cap (cut at the bottom)
+                                      (440, 170, 500, 325)],  # woman at the door
     "COCO_val2014_000000000474.jpg": [(40, 110, 280, 460)],   # boy bent forward, catching
+    "COCO_val2014_000000000536.jpg": [(85, 65, 185, 336),     # three women seated, cut at the bottom
+                                      (170, 80, 280, 336),
+                                      (300, 130, 430, 336)],
+    # two men in front of a bus (downscaled to 640 px); not listed: a person cut at the right border, face out of
+    # the image (BlazePose's detector needs a face: not found), and a sliver of one at the left border
+    "bus.jpg": [(45, 315, 195, 710), (178, 320, 272, 680)],
     "grace_hopper.jpg": [(40, 20, 480, 600)],                 # head-and-shoulders portrait, cut at the bottom
     "zidane.jpg": [(50, 150, 320, 360), (360, 20, 575, 360)],  # two men cut at the bottom (downscaled to 640 px)
 }
@@ -86,7 +97,9 @@ def test_bent_worker_is_measured_bent():
     (p,) = [q for q in found if _centre_inside(q.box_px, PEOPLE["COCO_val2014_000000000474.jpg"][0])]
     rec = score_joints(p.joints_m).record(0)
     assert rec["angles"]["measured"]["trunk_flexion_deg"] > 20.0
-    assert min(rec["angles"]["measured"]["l_knee_flexion_deg"], rec["angles"]["measured"]["r_knee_flexion_deg"]) > 45
+    # the far knee is at BlazePose's visibility threshold (0.4-0.5 with the crop): every knee seen is bent
+    knees = [rec["angles"]["measured"][k] for k in ("l_knee_flexion_deg", "r_knee_flexion_deg")]
+    assert any(k is not None for k in knees) and all(k > 45 for k in knees if k is not None)
 
 
 @pytest.mark.parametrize("border", ["left", "right", "top", "bottom"])

@@ -8,8 +8,9 @@ Only ``model_complexity=1`` ships inside the wheel (0 and 2 try to download), so
 
 Tracking: each track keeps its own MediaPipe instance (so BlazePose's own frame-to-frame tracking works on its
 crop) and a box updated from its landmarks; HOG runs every ``detect_every`` frames on a down-scaled image and starts
-tracks for boxes that overlap no track; then BlazePose's own detector looks at the whole frame with every tracked
-person painted over, to find people HOG missed (bent or kneeling workers), until it finds no one new.
+tracks for boxes that overlap no track; then BlazePose's own detector looks at the whole frame and at overlapping
+windows and keeps every detection (not only the best, as ``solutions.pose`` does), and BlazePose's landmark model
+checks each one on the detector's own rotated region: people HOG missed (bent, kneeling, seated, side by side).
 
 References
 ----------
@@ -19,6 +20,7 @@ Triggs B. (2005), Histograms of oriented gradients for human detection, CVPR.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -64,6 +66,105 @@ def padded_crop(image: np.ndarray, x0: int, y0: int, size: int) -> np.ndarray:
     return out
 
 
+# BlazePose's detector as in mediapipe/modules/pose_detection/pose_detection_cpu.pbtxt (Apache-2.0), with its score
+# threshold exposed; the landmark model is the wheel's registered PoseLandmarkByRoiCpu subgraph.
+_DETECT_GRAPH = """
+input_stream: "image"
+output_stream: "detections"
+node { calculator: "ImageToTensorCalculator" input_stream: "IMAGE:image" output_stream: "TENSORS:tensors"
+  output_stream: "LETTERBOX_PADDING:padding"
+  options { [mediapipe.ImageToTensorCalculatorOptions.ext] { output_tensor_width: 224 output_tensor_height: 224
+    keep_aspect_ratio: true output_tensor_float_range { min: -1.0 max: 1.0 } border_mode: BORDER_ZERO } } }
+node { calculator: "InferenceCalculator" input_stream: "TENSORS:tensors" output_stream: "TENSORS:raw"
+  options { [mediapipe.InferenceCalculatorOptions.ext] {
+    model_path: "mediapipe/modules/pose_detection/pose_detection.tflite" delegate { xnnpack {} } } } }
+node { calculator: "SsdAnchorsCalculator" output_side_packet: "anchors"
+  options { [mediapipe.SsdAnchorsCalculatorOptions.ext] { num_layers: 5 min_scale: 0.1484375 max_scale: 0.75
+    input_size_height: 224 input_size_width: 224 anchor_offset_x: 0.5 anchor_offset_y: 0.5
+    strides: 8 strides: 16 strides: 32 strides: 32 strides: 32 aspect_ratios: 1.0 fixed_anchor_size: true } } }
+node { calculator: "TensorsToDetectionsCalculator" input_stream: "TENSORS:raw" input_side_packet: "ANCHORS:anchors"
+  output_stream: "DETECTIONS:all"
+  options { [mediapipe.TensorsToDetectionsCalculatorOptions.ext] { num_classes: 1 num_boxes: 2254 num_coords: 12
+    box_coord_offset: 0 keypoint_coord_offset: 4 num_keypoints: 4 num_values_per_keypoint: 2 sigmoid_score: true
+    score_clipping_thresh: 100.0 reverse_output_order: true x_scale: 224.0 y_scale: 224.0 h_scale: 224.0
+    w_scale: 224.0 min_score_thresh: %r } } }
+node { calculator: "NonMaxSuppressionCalculator" input_stream: "all" output_stream: "kept"
+  options { [mediapipe.NonMaxSuppressionCalculatorOptions.ext] { min_suppression_threshold: 0.3
+    overlap_type: INTERSECTION_OVER_UNION algorithm: WEIGHTED } } }
+node { calculator: "DetectionLetterboxRemovalCalculator" input_stream: "DETECTIONS:kept"
+  input_stream: "LETTERBOX_PADDING:padding" output_stream: "DETECTIONS:detections" }
+"""
+_LANDMARK_GRAPH = """
+input_stream: "image"
+input_stream: "roi"
+output_stream: "landmarks"
+output_stream: "world_landmarks"
+node { calculator: "PoseLandmarkByRoiCpu" input_side_packet: "MODEL_COMPLEXITY:model_complexity"
+  input_stream: "IMAGE:image" input_stream: "ROI:roi"
+  output_stream: "LANDMARKS:landmarks" output_stream: "WORLD_LANDMARKS:world_landmarks" }
+"""
+
+
+class _BlazePoseGraphs:
+    """BlazePose's two models from the mediapipe wheel as two small graphs: every person the detector sees in a
+    window (``solutions.pose`` keeps only the best), and the 33 landmarks in a given rotated region."""
+
+    def __init__(self, min_score: float) -> None:
+        from google.protobuf import text_format
+        from mediapipe.calculators.tensor import (  # noqa: F401 - register the options' proto extensions
+            image_to_tensor_calculator_pb2,
+            inference_calculator_pb2,
+            tensors_to_detections_calculator_pb2,
+        )
+        from mediapipe.calculators.tflite import ssd_anchors_calculator_pb2  # noqa: F401
+        from mediapipe.calculators.util import non_max_suppression_calculator_pb2  # noqa: F401
+        from mediapipe.framework import calculator_pb2
+        from mediapipe.framework.formats import rect_pb2
+        from mediapipe.python.solution_base import PacketDataType, SolutionBase
+
+        def graph(text):
+            return text_format.Parse(text, calculator_pb2.CalculatorGraphConfig())
+
+        self._rect = rect_pb2.NormalizedRect
+        self._detector = SolutionBase(graph_config=graph(_DETECT_GRAPH % float(min_score)), outputs=["detections"])
+        self._landmarks = SolutionBase(graph_config=graph(_LANDMARK_GRAPH), side_inputs={"model_complexity": 1},
+                                       outputs=["landmarks", "world_landmarks"],
+                                       stream_type_hints={"roi": PacketDataType.PROTO})
+
+    def detect(self, rgb: np.ndarray, window) -> list[tuple[float, np.ndarray]]:
+        """(score, keypoints px (4, 2): mid-hip, full-body size point, mid-shoulder, upper-body size point) of
+        every person the detector finds in ``window`` (x0, y0, x1, y1) of ``rgb``, in image px."""
+        x0, y0, x1, y1 = (round(v) for v in window)
+        crop = np.ascontiguousarray(rgb[y0:y1, x0:x1])
+        h, w = crop.shape[:2]
+        res = self._detector.process({"image": crop})
+        return [(float(d.score[0]),
+                 np.array([(k.x * w + x0, k.y * h + y0) for k in d.location_data.relative_keypoints]))
+                for d in res.detections or []]
+
+    def landmarks(self, rgb: np.ndarray, keypoints_px: np.ndarray):
+        """(world (33, 3) m, image (33, 2) px, visibility (33,)) in the detection's region (a square of 2.5 times
+        the hip-to-size-point distance about the mid-hip, turned upright as MediaPipe's own pipeline does), or
+        None when the landmark model says no person is there."""
+        h, w = rgb.shape[:2]
+        (hx, hy), (sx, sy) = keypoints_px[0], keypoints_px[1]
+        side = 2.5 * math.hypot(sx - hx, sy - hy)
+        rot = math.pi / 2 - math.atan2(hy - sy, sx - hx)
+        rot -= 2 * math.pi * math.floor((rot + math.pi) / (2 * math.pi))
+        roi = self._rect(x_center=hx / w, y_center=hy / h, width=side / w, height=side / h, rotation=rot)
+        res = self._landmarks.process({"image": rgb, "roi": roi})
+        if res.landmarks is None or res.world_landmarks is None:
+            return None
+        world = np.array([[p.x, p.y, p.z] for p in res.world_landmarks.landmark])
+        img = np.array([[p.x * w, p.y * h] for p in res.landmarks.landmark])
+        vis = np.array([p.visibility for p in res.landmarks.landmark])
+        return world, img, vis
+
+    def close(self) -> None:
+        self._detector.close()
+        self._landmarks.close()
+
+
 def _no_collapse(new, old, keep: float = 0.9):
     """The new box, grown about its centre to at least ``keep`` of the old box's size (a crop never collapses)."""
     cx, cy = (new[0] + new[2]) / 2, (new[1] + new[3]) / 2
@@ -78,6 +179,7 @@ class _Track:
     box: tuple
     model: object
     misses: int = 0
+    seed: tuple | None = None  # discovery's landmarks of this frame, used if the track's own model misses
 
 
 @dataclass
@@ -88,11 +190,14 @@ class MediaPipeBackend:
     ----------
     max_people : most tracks at once.
     detect_every : run the HOG detector every this many frames (it costs more than the pose model).
-    discover, discover_every : look for people HOG missed (BlazePose's detector on windows, tracked people masked)
-        every this many frames, and on every detection frame while nobody is tracked.
+    discover, discover_every : look for people HOG missed (BlazePose's detector on windows, every detection checked
+        by the landmark model) every this many frames, and on every detection frame while nobody is tracked.
+    discover_min_score : the detector's score (0..1) from which a detection is checked (MediaPipe's own is 0.5).
     min_visibility : landmarks below this visibility (BlazePose's own score, 0..1), or outside the image, are not
         seen: their joints are NaN and no angle is measured from them (``not_observed`` names them).
     min_seen_joints, min_seen_px : a result with fewer seen joints, or whose seen joints span less, is no person.
+    discover_min_height : a new person's landmarks (seen or not) span at least this fraction of the image height
+        (BlazePose's detector also fires on a hand or a head at a small scale).
     small_windows_min_px : discovery also tries half-size windows on images at least this large (short side).
     crop_margins : half-sides of the square crop about a track's box, as fractions of the box's longer side, tried
         in turn until BlazePose finds the person.
@@ -107,6 +212,8 @@ class MediaPipeBackend:
     detect_widths_px: tuple = (400, 560)
     discover: bool = True
     discover_every: int = 45
+    discover_min_score: float = 0.3
+    discover_min_height: float = 0.1
     crop_margins: tuple = (0.65, 0.8, 1.0, 0.5)
     min_seen_joints: int = 5
     small_windows_min_px: int = 600
@@ -132,14 +239,19 @@ class MediaPipeBackend:
         return self._detector(image)
 
     def find_people(self, image, known: list | tuple = (), limit: int | None = None) -> list[tuple]:
-        """Boxes of people not among ``known`` boxes: BlazePose's own detector (it ships in the mediapipe wheel) on
-        the whole frame and on overlapping square windows at two scales, with every known person painted over,
-        until no window shows anyone new. Finds bent, crouched and kneeling people that HOG (trained on upright
-        pedestrians) misses; ``limit`` caps how many new people."""
+        """Boxes of people not among ``known`` boxes (:meth:`_find`)."""
+        return [box for box, _ in self._find(image, known, limit)]
+
+    def _find(self, image, known=(), limit: int | None = None) -> list[tuple]:
+        """(box, landmarks) of people not among ``known`` boxes: BlazePose's own detector (it ships in the mediapipe
+        wheel) on the whole frame and on overlapping square windows at two scales keeps every detection, best score
+        first; the landmark model checks each in the detector's region, and a plausible person whose box overlaps
+        no known or found box is new. Finds bent, crouched, kneeling and seated people that HOG (trained on upright
+        pedestrians) misses, several per window; ``limit`` caps how many new people."""
         h, w = image.shape[:2]
         windows = [(0.0, 0.0, float(w), float(h))]
         # half-size windows only where a person could be too small for BlazePose in a full-height window (they cost
-        # a pass of about 15 more model runs on every discovery frame)
+        # about 15 more detector runs on every discovery frame)
         sides = (float(min(h, w)), min(h, w) / 2.0) if min(h, w) >= self.small_windows_min_px else (float(min(h, w)),)
         for side in sides:
             # overlapping squares at half-side steps, the last one flush with the far edge (every pixel covered)
@@ -147,33 +259,36 @@ class MediaPipeBackend:
             xs = np.linspace(0.0, w - side, int(np.ceil((w - side) / (side / 2))) + 1)
             windows += [(x, y, x + side, y + side) for y in ys for x in xs]
         if self._finder is None:
-            self._finder = self._mp.solutions.pose.Pose(static_image_mode=True, model_complexity=1)
-        fill = np.median(image[::4, ::4].reshape(-1, image.shape[-1]), axis=0).astype(image.dtype)
-        boxes, new = list(known), []
+            self._finder = _BlazePoseGraphs(self.discover_min_score)
+        rgb = np.ascontiguousarray(image[:, :, ::-1])
+        found = sorted((d for win in windows for d in self._finder.detect(rgb, win)), key=lambda d: -d[0])
+        boxes, new, tried = list(known), [], []
         limit = self.max_people if limit is None else limit
-        found = True
-        while found and len(new) < limit:
-            found = False
-            masked = image.copy()
-            for x0, y0, x1, y1 in boxes:
-                mx, my = 0.25 * (x1 - x0), 0.1 * (y1 - y0)
-                masked[int(max(0, y0 - my)):int(min(h, y1 + my)), int(max(0, x0 - mx)):int(min(w, x1 + mx))] = fill
-            for win in windows:
-                res = self._run(self._finder, masked, win, margin=0.5)
-                if res is None:
-                    continue
-                cand, box = self._person(-1, *res, shape=image.shape)
-                if self._plausible(cand) and all(_overlap(box, b) < 0.5 for b in boxes):
-                    boxes.append(box)
-                    new.append(box)
-                    found = True
-                    break
+        for _, kp in found:
+            if len(new) >= limit:
+                break
+            size = math.hypot(*(kp[1] - kp[0]))
+            # the same person seen again in another window (hips and shoulders within a fifth of its size), or a
+            # known one (both inside its box): no landmark run
+            if any(np.hypot(*(kp[0] - t[0])) < 0.2 * size and np.hypot(*(kp[2] - t[2])) < 0.2 * size for t in tried):
+                continue
+            tried.append(kp)
+            if any(all(b[0] <= x <= b[2] and b[1] <= y <= b[3] for x, y in (kp[0], kp[2])) for b in known):
+                continue
+            res = self._finder.landmarks(rgb, kp)
+            if res is None:
+                continue
+            cand, box = self._person(-1, *res, shape=image.shape)
+            if (self._plausible(cand) and float(np.ptp(res[1], axis=0).max()) >= self.discover_min_height * h
+                    and all(_overlap(box, b) < 0.5 for b in boxes)):
+                boxes.append(box)
+                new.append((box, res))
         return new
 
     def _discover(self, image) -> None:
-        """Start tracks for the people HOG missed (:meth:`find_people`)."""
-        for box in self.find_people(image, [t.box for t in self._tracks], self.max_people - len(self._tracks)):
-            self._tracks.append(_Track(self._next_id, box, self._new_model()))
+        """Start tracks for the people HOG missed (:meth:`_find`); each keeps discovery's landmarks for this frame."""
+        for box, res in self._find(image, [t.box for t in self._tracks], self.max_people - len(self._tracks)):
+            self._tracks.append(_Track(self._next_id, box, self._new_model(), seed=res))
             self._next_id += 1
 
     def _run(self, model, image, box, margin: float = 0.65):
@@ -255,6 +370,7 @@ class MediaPipeBackend:
                 res = self._run(t.model, view, t.box, margin)
                 if res is not None:
                     break
+            res, t.seed = res if res is not None else t.seed, None
             person, box = self._person(t.tid, *res, shape=image.shape) if res is not None else (None, None)
             if person is None or not self._plausible(person):
                 t.misses += 1
