@@ -4,10 +4,13 @@ and with the geometry estimated from the points (``estimate_geometry``), in the 
 
 Per mode: machines found (an estimate whose base lies within 2 m of the true base), phantom machines (estimates
 within 2 m of no true base), tool-point error of the found ones, targets found (an estimated target within 1 m of
-the true centre: a target hidden behind a machine is missed) and their centroid error, and the update time on one
-core. Bars of issue #17: >= 95 %
-found, tool within 0.3 m, target centroid within 0.2 m. Writes benchmarks/results/lidar_any_machine.json.
-``python benchmarks/lidar_any_machine.py [scenes]`` (default 10).
+the true centre) and their centroid error, targets seen (30 points or more on the target: the others hide behind
+a machine or below the scanner's lowest beam) and found of those, and the update time on one core. Bars of issue
+#17: >= 95 % found, tool within 0.3 m, target centroid within 0.2 m. Writes benchmarks/results/lidar_any_machine.json.
+Streams (``build_stream``: the same builder's machines at work, joints moving up to 4-10 deg per update): with
+the geometry estimated and refined over the stream (:class:`sitepose.lidar.workspace.WorkspaceTracker`), the tool
+point on the first update and on the later ones.
+``python benchmarks/lidar_any_machine.py [scenes] [streams] [updates]`` (default 10, 10, 5).
 """
 
 from __future__ import annotations
@@ -27,11 +30,40 @@ import numpy as np  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
-from lidar_boxes_scene import build_scene  # noqa: E402
+from lidar_boxes_scene import build_scene, build_stream  # noqa: E402
 from sitepose.lidar.classify import load_classifier  # noqa: E402
-from sitepose.lidar.workspace import WorkspaceConfig, process_update  # noqa: E402
+from sitepose.lidar.workspace import WorkspaceConfig, WorkspaceTracker, process_update  # noqa: E402
 
 OUT = Path(__file__).parent / "results" / "lidar_any_machine.json"
+
+
+def _tip_errors(r, truth) -> list:
+    """Per true machine: the tool-point error of the estimate whose base lies within 2 m (None: not found)."""
+    out = []
+    for m in truth["machines"]:
+        near = [e for _, e in r.excavators if np.hypot(*(e.base_m[:2] - m["base_m"][:2])) < 2.0]
+        out.append(float(np.linalg.norm(near[0].end_effector_m - m["tip_m"])) if near else None)
+    return out
+
+
+def _summary(errors: list, ms: list) -> dict:
+    e = np.array([x for x in errors if x is not None])
+    return {"machines": len(errors), "found": len(e), "tip_error_m_median": float(np.median(e)),
+            "tip_within_0.3m_of_found": float(np.mean(e < 0.3)), "update_ms_median": float(np.median(ms))}
+
+
+def run_streams(n_streams: int, updates: int) -> dict:
+    """First and later updates of streams of machines at work, the geometry refined over each stream."""
+    first, later, ms_first, ms_later = [], [], [], []
+    for seed in range(n_streams):
+        tracker = WorkspaceTracker(WorkspaceConfig(estimate_geometry=True))
+        for u, (pts, truth) in enumerate(build_stream(seed, 1 + seed % 2, updates)):
+            t = time.perf_counter()
+            r = tracker.step(pts, u, float(u))
+            (ms_later if u else ms_first).append(1e3 * (time.perf_counter() - t))
+            (later if u else first).extend(_tip_errors(r, truth))
+    return {"streams": n_streams, "updates": updates, "first_update": _summary(first, ms_first),
+            "later_updates": _summary(later, ms_later)}
 
 
 def run(n_scenes: int) -> dict:
@@ -44,6 +76,7 @@ def run(n_scenes: int) -> dict:
     for name, cfg in modes.items():
         found, tip, tgt, ms, boom_err = 0, [], [], [], []
         total = phantoms = 0
+        seen = []
         for pts, truth in scenes:
             t = time.perf_counter()
             r = process_update(pts, cfg)
@@ -61,21 +94,25 @@ def run(n_scenes: int) -> dict:
             for tg in truth["targets"]:
                 d = [float(np.linalg.norm(x.centroid_m - tg["centroid_m"])) for _, x in r.targets]
                 tgt.append(min(d) if d else None)
+                seen.append(tg["n_points"] >= 30)
         tip_a = np.array(tip)
         tg_a = np.array([d for d in tgt if d is not None and d < 1.0])      # found: an estimate within 1 m
         out[name] = {"found": found, "machines": total, "found_fraction": found / total,
                      "phantom_machines": phantoms,
                      "tip_error_m_median": float(np.median(tip_a)) if len(tip_a) else None,
                      "tip_within_0.3m_of_found": float(np.mean(tip_a < 0.3)) if len(tip_a) else None,
-                     "targets_found": len(tg_a), "targets": len(tgt),
+                     "targets_found": len(tg_a), "targets": len(tgt), "targets_seen": int(sum(seen)),
+                     "targets_found_of_seen": sum(1 for d, s in zip(tgt, seen) if s and d is not None and d < 1.0),
                      "target_centroid_error_m_median": float(np.median(tg_a)) if len(tg_a) else None,
                      "target_within_0.2m": float(np.mean(tg_a < 0.2)) if len(tg_a) else None,
                      "boom_length_error_m_median": float(np.median(boom_err)) if boom_err else None,
                      "update_ms_median": float(np.median(ms))}
-    OUT.parent.mkdir(parents=True, exist_ok=True)
-    OUT.write_text(json.dumps(out, indent=1) + "\n")
     return out
 
 
 if __name__ == "__main__":
-    print(json.dumps(run(int(sys.argv[1]) if len(sys.argv) > 1 else 10), indent=1))
+    args = [int(a) for a in sys.argv[1:]] + [10, 10, 5][len(sys.argv) - 1:]
+    result = {**run(args[0]), "estimated_geometry_streams": run_streams(args[1], args[2])}
+    OUT.parent.mkdir(parents=True, exist_ok=True)
+    OUT.write_text(json.dumps(result, indent=1) + "\n")
+    print(json.dumps(result, indent=1))

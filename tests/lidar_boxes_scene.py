@@ -10,7 +10,7 @@ placement and house size.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -142,28 +142,27 @@ def ray_boxes(origin, dirs, boxes, max_range_m: float = 100.0) -> np.ndarray:
     return t_best
 
 
-def build_scene(seed: int, n_machines: int = 1, noise_m: float = 0.015):
-    """Points (N, 3) of 1-2 random machines and a target box by each, seen from a pole-mounted spinning scanner,
-    and their truth: per machine the tool point and base, per target its centre."""
-    rng = np.random.default_rng(seed)
-    machines, targets, boxes = [], [], []
+def _draw_scene(rng, n_machines: int):
+    """1-2 random machines and, by each, a target box on the ground just out of the tool's reach."""
+    machines, targets = [], []
     for k in range(n_machines):
         ang = rng.uniform(-np.pi, np.pi) if k == 0 else machines[0][1] + rng.uniform(2.0, 4.3)
         dist = rng.uniform(10, 16)
         base = dist * np.array([np.cos(ang), np.sin(ang)])
         m = random_machine(rng, base)
-        mb = machine_boxes(m)
-        # a target on the ground in front of the machine, just out of the tool's reach
         heading = m.yaw_rad + m.swing_rad
         tip = m.pins()[3]
         reach = np.hypot(*(tip[:2] - base)) + rng.uniform(0.8, 1.5)
         side = rng.uniform(-0.6, 0.6)
         tc_xy = base + reach * np.array([np.cos(heading + side), np.sin(heading + side)])
         size = rng.uniform([0.8, 0.8, 0.5], [1.6, 1.6, 1.2])
-        tb = (np.array([*tc_xy, size[2] / 2]), _yaw(rng.uniform(-np.pi, np.pi)), size / 2)
         machines.append((m, ang))
-        targets.append(tb)
-        boxes += mb + [tb]
+        targets.append((np.array([*tc_xy, size[2] / 2]), _yaw(rng.uniform(-np.pi, np.pi)), size / 2))
+    return [m for m, _ in machines], targets
+
+
+def _scan(machines, targets, rng, noise_m: float):
+    boxes = [b for m in machines for b in machine_boxes(m)] + list(targets)
     origin = np.array([0.0, 0.0, 3.0])
     az = np.radians(np.arange(0, 360, 0.2))
     el = np.radians(np.arange(-35, 15, 0.25))
@@ -174,6 +173,39 @@ def build_scene(seed: int, n_machines: int = 1, noise_m: float = 0.015):
     t = t[ok] + rng.normal(0, noise_m, ok.sum())
     pts = origin + dirs[ok] * t[:, None]
     truth = {"machines": [{"tip_m": m.pins()[3], "base_m": np.array([*m.base_xy, 0.0]), "tool": m.tool,
-                           "mass_t": m.mass_t, "boom_m": m.boom_m, "stick_m": m.stick_m} for m, _ in machines],
-             "targets": [{"centroid_m": c} for c, _, _ in targets]}
+                           "mass_t": m.mass_t, "boom_m": m.boom_m, "stick_m": m.stick_m} for m in machines],
+             "targets": [{"centroid_m": c, "n_points": int((np.abs((pts - c) @ r) <= h + 0.05).all(1).sum())}
+                         for c, r, h in targets]}
     return pts, truth
+
+
+def build_scene(seed: int, n_machines: int = 1, noise_m: float = 0.015):
+    """Points (N, 3) of 1-2 random machines and a target box by each, seen from a pole-mounted spinning scanner,
+    and their truth: per machine the tool point and base, per target its centre and its points (0: hidden)."""
+    rng = np.random.default_rng(seed)
+    machines, targets = _draw_scene(rng, n_machines)
+    return _scan(machines, targets, rng, noise_m)
+
+
+def build_stream(seed: int, n_machines: int = 1, updates: int = 6, noise_m: float = 0.015):
+    """``updates`` consecutive scans of :func:`build_scene`'s machines at work: each update the swing and the boom,
+    stick and tool joints move on at their own rates (up to 4, 6, 8 and 10 deg per update), turning back before
+    the arm would reach into the ground. Yields (points, truth) per update."""
+    rng = np.random.default_rng(seed)
+    machines, targets = _draw_scene(rng, n_machines)
+    step_rad = np.radians([4.0, 6.0, 8.0, 10.0])
+    rates = [rng.uniform(-1, 1, 4) * step_rad for _ in machines]
+    for u in range(updates):
+        if u:
+            for i, m in enumerate(machines):
+                for _ in range(2):
+                    d = rates[i]
+                    moved = replace(m, swing_rad=m.swing_rad + d[0],
+                                    boom_rad=float(np.clip(m.boom_rad + d[1], 0.05, 0.9)),
+                                    stick_rel_rad=float(np.clip(m.stick_rel_rad + d[2], -2.2, -0.8)),
+                                    tool_rel_rad=float(np.clip(m.tool_rel_rad + d[3], -2.0, -0.3)))
+                    if moved.pins()[1:, 2].min() > 0.3 + 0.25 * m.tool_m:
+                        machines[i] = moved
+                        break
+                    rates[i] = -rates[i]
+        yield _scan(machines, targets, rng, noise_m)

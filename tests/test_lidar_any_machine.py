@@ -57,12 +57,30 @@ def test_scaled_geometry_scales_every_length():
 
 def test_geometry_prior_narrows_with_each_update():
     p = GeometryPrior()
-    p.update([1.0, 3.0, 1.5, 0.6, 1.2], [0.2, 0.4, 0.2, 0.1, 0.2])
-    p.update([1.2, 3.4, 1.5, 0.6, 1.2], [0.2, 0.4, 0.2, 0.1, 0.2])
+    std = [0.2, 0.4, 0.2, 0.2, 0.2, 0.2]
+    p.update([1.0, 3.0, 1.5, 0.6, 1.2, 0.5], std)
+    p.update([1.2, 3.4, 1.5, 0.6, 1.2, 0.5], std)
     np.testing.assert_allclose(p.mean[:2], [1.1, 3.2])
     np.testing.assert_allclose(np.sqrt(p.var[:2]), np.array([0.2, 0.4]) / np.sqrt(2))
-    p.update([2.0, 3.2, 1.5, 0.6, 1.2], [2.0, 0.4, 0.2, 0.1, 0.2])     # an uncertain update moves it little
+    p.update([2.0, 3.2, 1.5, 0.6, 1.2, 0.5], [2.0, *std[1:]])     # an uncertain update moves it little
     assert 1.1 < p.mean[0] < 1.12 and p.n == 3
+
+
+def test_geometry_prior_does_not_hold_an_early_wrong_estimate():
+    """A fit's covariance knows the noise, not the model's misfit: each std is floored, and the mean's std is at
+    least the estimates' scatter over sqrt(n). On streams of the independent builder the overconfident prior held
+    later estimates near the first: tool point median 0.56 m over the later updates, 0.44 m now."""
+    from sitepose.lidar.any_machine import STD_FLOOR
+
+    p = GeometryPrior()
+    p.update([1.0, 6.0, 2.6, 1.0, 1.5, 0.6], np.full(6, 1e-3))
+    np.testing.assert_allclose(np.sqrt(p.var), STD_FLOOR)
+    for _ in range(4):
+        p.update([1.0, 4.0, 2.0, 0.8, 1.5, 0.6], np.full(6, 1e-3))
+    booms = np.array([6.0, 4.0, 4.0, 4.0, 4.0])
+    assert abs(p.mean[1] - 4.0) < 0.05                  # the plain mean would say 4.4: the first is not held
+    assert np.sqrt(p.var[1]) >= booms.std() / np.sqrt(5) - 1e-12
+    np.testing.assert_allclose(np.sqrt(p.var[0]), STD_FLOOR[0] / np.sqrt(5))
 
 
 def test_geometry_estimate_on_the_projects_own_machine():

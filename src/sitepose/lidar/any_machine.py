@@ -45,6 +45,8 @@ from sitepose.lidar.shape import machine_shape_reason
 __all__ = ["GEOMETRY_KEYS", "GeometryPrior", "contradiction", "estimate_any_excavator", "scaled_geometry"]
 
 GEOMETRY_KEYS = ("body_scale", "boom_m", "stick_m", "tool_m", "boom_foot_z_m", "boom_foot_x_m")
+# The least std of one update's estimate of each of GEOMETRY_KEYS (body scale; boom, stick, tool, foot z, foot x in m).
+STD_FLOOR = np.array([0.1, 0.3, 0.2, 0.15, 0.2, 0.2])
 SCALES = (0.8, 1.15, 1.6, 2.2)            # x the small excavator's 2.6 m boom: 2.1 to 5.7 m, refined after
 
 
@@ -78,16 +80,21 @@ class GeometryPrior:
     mean: np.ndarray | None = None
     var: np.ndarray | None = None
     n: int = 0
+    samples: list = field(default_factory=list)
 
     def update(self, g, std) -> None:
-        v = np.maximum(np.asarray(std, float) ** 2, 1e-6)
+        """Add one update's estimate ``g`` with its std. Each std is floored at :data:`STD_FLOOR` (the fit's
+        covariance knows the noise, not the model's misfit) and the mean's variance is at least the estimates'
+        scatter over n: an early wrong estimate must not hold the later ones."""
+        v = np.maximum(np.asarray(std, float), STD_FLOOR) ** 2
         g = np.asarray(g, float)
+        self.samples.append(g)
         if self.mean is None:
             self.mean, self.var = g.copy(), v
         else:
             w = 1 / self.var + 1 / v
             self.mean = (self.mean / self.var + g / v) / w
-            self.var = 1 / w
+            self.var = np.maximum(1 / w, np.var(self.samples, axis=0) / len(self.samples))
         self.n += 1
 
 
@@ -166,12 +173,11 @@ def estimate_any_excavator(points_m, base: MachineGeometry, ground_normal=(0, 0,
     pg = (p - o_g) @ r_g.T
     rng_ = np.random.default_rng(rng)
     sub = pg if len(pg) <= max_points else pg[rng_.choice(len(pg), max_points, replace=False)]
-    scales = SCALES if prior is None or prior.mean is None else (float(prior.mean[0]),)
-    if base_is_the_machine and (prior is None or prior.mean is None):
-        scales = (1.0,)
+    # Starts: the machine file, or the shipped machine at each of SCALES (in a stream too: the learnt geometry as
+    # the only start held later estimates near an early wrong one; it enters as a prior in the refinement).
+    starts = [scaled_geometry(base, 1.0)] if base_is_the_machine else [scaled_geometry(base, s) for s in SCALES]
     best = None
-    for s in scales:
-        g = scaled_geometry(base, s) if prior is None or prior.mean is None else _geometry_of(base, prior.mean)
+    for g in starts:
         e = estimate_excavator(p, g, ground_normal, ground_offset_m, scanner_xy_m=scanner_xy_m, rng=rng,
                                max_points=max_points)
         if not e:

@@ -35,6 +35,7 @@ from sitepose.lidar.machine_model import default_machine, machine_boxes, signed_
 from sitepose.lidar.objects import estimate_target, point_to_points
 from sitepose.lidar.segment import segment_cloud
 from sitepose.lidar.shape import machine_shape_reason
+from sitepose.lidar.split import ground_objects
 
 __all__ = ["SEGMENT_CLASSES", "WorkspaceConfig", "WorkspaceTracker", "WorkspaceUpdate", "local_plane",
            "process_update"]
@@ -157,6 +158,8 @@ def process_update(points, config: WorkspaceConfig | None = None, *, update: int
         reach = g.boom_foot_x_m + g.boom_m + g.stick_m + g.bucket_m
         labels, cls = _merge_fragments(v, labels, cls, bottom, reach * (max(SCALES) if cfg.estimate_geometry else 1),
                                        ground_pieces_apart=cfg.estimate_geometry)
+        if cfg.estimate_geometry:
+            labels, cls = _cut_ground_objects(v, heights, labels, cls)
         seg_of = np.array([_SEG[CLASSES[c]] if c >= 0 else _SEG["unclustered"] for c in cls] + [_SEG["unclustered"]],
                           np.int8)
         vseg = seg_of[labels]                               # label -1 picks the last entry: unclustered
@@ -280,6 +283,19 @@ def _prior_key(priors: dict, pts, gate_m: float = 3.0):
     xy = np.median(pts[:, :2], 0)
     best = min(priors, key=lambda k: np.hypot(k[0] - xy[0], k[1] - xy[1]), default=None)
     return best if best is not None and np.hypot(best[0] - xy[0], best[1] - xy[1]) <= gate_m else None
+
+
+def _cut_ground_objects(points, heights, labels, cls):
+    """Objects on the ground beside a machine (:func:`sitepose.lidar.split.ground_objects`) cut out of each
+    excavator cluster as clusters of their own, classed as targets. Returns new (labels, classes)."""
+    exc, tgt = CLASSES.index("excavator"), CLASSES.index("target")
+    labels, cls = labels.copy(), list(cls)
+    for c in [c for c, k in enumerate(cls) if k == exc]:
+        idx = np.flatnonzero(labels == c)
+        for obj in ground_objects(points[idx], heights[idx]):
+            labels[idx[obj]] = len(cls)
+            cls.append(tgt)
+    return labels, np.asarray(cls, int)
 
 
 def _nearest(estimates: list, xy, gate_m: float):

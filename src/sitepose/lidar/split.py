@@ -1,0 +1,60 @@
+"""Objects standing on the ground beside a machine, cut out of the machine's cluster.
+
+A load or a pile just beyond the tool joins the machine's cluster wherever the tool comes within the clustering
+tolerance of it; the machine fit then takes it for the tool and the target is lost. Such an object stands on the
+ground apart from the machine's undercarriage, and above it lies either nothing or a gap before the tool:
+
+1. the cluster's points near the ground are grouped at ``body_gap_m`` (a machine's two tracks and its car body
+   stay one group);
+2. each group's column is the cluster's points over its footprint (its xy bounding box grown by ``margin_m``):
+   its first vertical gap of ``gap_m`` from the ground up gives the object's top; the object is the group with the
+   cluster's points below that top linked to it (steps of ``link_m``);
+3. where the cluster has several groups, the one with the most points is the undercarriage and every other is an
+   object, unless the object reaches the undercarriage below its top (a second track, linked through the car body)
+   or its column rises to ``max_height_m`` without a gap (the arm reaching down: a bucket on the ground);
+4. a cluster with one group is a body or an object on its own (seen in pieces where it shadows itself); the
+   object is cut out only where it is as low as an object (``max_object_m``) and the rest of the cluster stands
+   off the ground and rises well above the object's top (a link of the arm, not another face of the object).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sitepose.lidar.clusters import euclidean_clusters
+
+__all__ = ["ground_objects"]
+
+
+def ground_objects(points_m, heights_m, *, low_m: float = 0.3, body_gap_m: float = 1.0, min_points: int = 8,
+                   margin_m: float = 0.15, gap_m: float = 0.25, max_height_m: float = 2.5,
+                   max_object_m: float = 1.3, link_m: float = 0.2) -> list[np.ndarray]:
+    """Index arrays into ``points_m`` (N, 3) of the objects standing on the ground apart from the body; heights_m
+    (N,) is each point's height above the ground. Empty where there is nothing to cut out."""
+    p = np.asarray(points_m, float)
+    h = np.asarray(heights_m, float)
+    low = np.flatnonzero(h < low_m)
+    if len(low) < min_points:
+        return []
+    lab = euclidean_clusters(p[low], body_gap_m, min_points)
+    groups = int(lab.max()) + 1
+    out = []
+    for g in range(1 if groups > 1 else 0, groups):       # labels are ordered by size: 0 is the undercarriage
+        foot = p[low[lab == g], :2]
+        lo, hi = foot.min(0) - margin_m, foot.max(0) + margin_m
+        col = np.flatnonzero(((p[:, :2] >= lo) & (p[:, :2] <= hi)).all(1))
+        z = np.sort(h[col])
+        steps = np.flatnonzero(np.diff(z) > gap_m)
+        top = z[steps[0]] if len(steps) else z[-1]
+        below = np.flatnonzero(h <= top)
+        comp = euclidean_clusters(p[below], link_m, 1)
+        obj = below[np.isin(comp, np.unique(comp[np.isin(below, low[lab == g])]))]
+        if groups > 1:       # apart from the undercarriage (a second track is linked to it through the car body)
+            cut = (len(steps) > 0 or top < max_height_m) and not np.isin(low[lab == 0], obj).any()
+        else:
+            rest = np.setdiff1d(np.arange(len(p)), obj)
+            cut = (top <= max_object_m and len(rest) >= min_points and h[rest].min() >= low_m
+                   and h[rest].max() > top + 2 * gap_m)
+        if cut:
+            out.append(obj)
+    return out
