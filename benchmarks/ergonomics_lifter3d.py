@@ -4,8 +4,11 @@ not used in training. Writes benchmarks/results/ergonomics_lifter3d.json. Run wi
 
 Steps: (1) MediaPipe's 2D error (per joint, in units of the person's 2D spread) measured on renders of the 14
 activities from 6 training views, 3 frames each; (2) the lifter trained on 30,000 synthetic annotations of the 14
-activities from training views, 2D inputs perturbed by that error; (3) both evaluated on renders from held-out
-views (camera azimuths 45, 135, 225, 315 deg about a worker facing +x; training views keep 25 deg away from them).
+activities from training views, 2D inputs perturbed by that error, and on MediaPipe's own 2D of renders from 10
+more training views (4 frames each, weighted 10 x): its errors are not Gaussian, and the lifter learns them; the
+lifter trained on the synthetic annotations alone is measured in the same run; (3) all evaluated on renders from
+held-out views (camera azimuths 45, 135, 225, 315 deg about a worker facing +x; training views keep 25 deg away
+from them).
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ W, H, F = 640, 480, 550.0
 TEST_AZ = (45.0, 135.0, 225.0, 315.0)
 ROOT = JOINTS.index("pelvis")
 STEPS = 6000   # with 30,000 poses: 6,000 poses and 1,500 steps gave 146 mm (PA 77 mm, upper arm 12.9 deg)
+REAL_VIEWS, REAL_FRAMES, REAL_WEIGHT = 10, 4, 10
 
 
 def train_azimuth(rng) -> float:
@@ -104,18 +108,25 @@ def main() -> None:
         kps.append(kp)
         cams.append(c)
         Ks.append([[F, 0, W / 2], [0, F, H / 2], [0, 0, 1]])
-    data = Coco3D(np.array(cams), np.array(kps), np.array(Ks, float), np.tile([W, H], (n, 1)), ())
-    t = time.perf_counter()
-    model, hist = train_lifter(data, LifterConfig(hidden=256), steps=STEPS, rng=0)
-    print(f"lifter loss {hist[0] * 1000:.0f} -> {hist[-1] * 1000:.0f} mm in {time.perf_counter() - t:.0f} s")
-    train_s = time.perf_counter() - t
-    path = Path(tempfile.mkdtemp()) / "ergonomics_lifter3d.pt"  # a benchmark artefact, not shipped
-    save_lifter(model, path)
+    real_kp, real_cam = real_pairs(np.random.default_rng(1))       # its own generator: the test set stays put
+    print(f"{len(real_kp)} frames of MediaPipe's 2D on training views")
+    paths, train_s = {}, 0.0
+    for key, weight in (("lifter", REAL_WEIGHT), ("lifter_synthetic_only", 0)):
+        k_px = np.concatenate([np.array(kps)] + [real_kp] * weight)
+        c_m = np.concatenate([np.array(cams)] + [real_cam] * weight)
+        data = Coco3D(c_m, k_px, np.tile(np.array(Ks[0], float), (len(k_px), 1, 1)), np.tile([W, H], (len(k_px), 1)),
+                      ())
+        t = time.perf_counter()
+        model, hist = train_lifter(data, LifterConfig(hidden=256), steps=STEPS, rng=0)
+        print(f"{key}: loss {hist[0] * 1000:.0f} -> {hist[-1] * 1000:.0f} mm in {time.perf_counter() - t:.0f} s")
+        train_s = train_s or time.perf_counter() - t
+        paths[key] = Path(tempfile.mkdtemp()) / f"{key}.pt"          # a benchmark artefact, not shipped
+        save_lifter(model, paths[key])
     # (3) held-out views
     test = render_set(TEST_AZ, 1, rng)
-    lifter = LiftedBackend(path, backend=None, focal_px=F)
-    per = {"mediapipe": [], "lifter": []}
-    arm = {"mediapipe": [], "lifter": []}
+    lifters = {key: LiftedBackend(path, backend=None, focal_px=F) for key, path in paths.items()}
+    per = {"mediapipe": [], **{key: [] for key in paths}}
+    arm = {key: [] for key in per}
     found = 0
     total = 0
     for name, _az, _j, cam, _kp, imgs, wfc in test:
@@ -125,10 +136,10 @@ def main() -> None:
             # MediaPipe world landmarks back to camera axes: p.joints_m is level-world (x away, y left, z up)
             mp_w = np.asarray(p.joints_m)
             mp_c = np.stack([-mp_w[:, 1], -mp_w[:, 2], mp_w[:, 0]], -1)
-            lf_c = lifter.lift_camera(p.keypoints_pred_px[None], (H, W))[0]
+            lifted = {key: lf.lift_camera(p.keypoints_pred_px[None], (H, W))[0] for key, lf in lifters.items()}
             R = wfc.rotation
             tw = (R @ truth_c.T).T
-            for key, pc in (("mediapipe", mp_c), ("lifter", lf_c)):
+            for key, pc in (("mediapipe", mp_c), *lifted.items()):
                 ok = np.isfinite(pc).all(1)
                 pcz = np.where(ok[:, None], pc, 0.0)
                 per[key].append((name, float(mpjpe_mm(pcz[None], truth_c[None])[0]),
@@ -138,9 +149,10 @@ def main() -> None:
                 keys = ("l_upper_arm_flexion_deg", "r_upper_arm_flexion_deg")
                 arm[key] += [abs(float(a_p[k] - a_t[k])) for k in keys if np.isfinite(a_p[k])]
         total += len(imgs)
-    lifter.close()
+    for lf in lifters.values():
+        lf.close()
     out = {"views_test_azimuth_deg": TEST_AZ, "frames": total, "found": found, "train_s": train_s,
-           "train_poses": n, "steps": STEPS,
+           "train_poses": n, "steps": STEPS, "real_2d_frames": len(real_kp), "real_2d_weight": REAL_WEIGHT,
            "mp_2d_error_spread_units": np.linalg.norm(sigma, axis=1).round(4).tolist()}
     for key in per:
         mp = np.array([x[1] for x in per[key]])
@@ -157,8 +169,21 @@ def main() -> None:
                    "joints (MediaPipe visibility < 0.5) count at the root in MediaPipe's MPJPE and are NaN for angles")
     out["seconds"] = time.perf_counter() - t0
     OUT.write_text(json.dumps(out, indent=1) + "\n")
-    print(json.dumps({k: v for k, v in out.items() if k in ("mediapipe", "lifter", "bars", "found", "frames")},
-                     indent=1), f"{out['seconds']:.0f} s")
+    shown = ("mediapipe", "lifter", "lifter_synthetic_only", "bars", "found")
+    print(json.dumps({k: v for k, v in out.items() if k in shown}, indent=1), f"{out['seconds']:.0f} s")
+
+
+def real_pairs(rng) -> tuple[np.ndarray, np.ndarray]:
+    """MediaPipe's 2D (K, 18, 2) px and the truth's camera joints (K, 18, 3) m on renders from REAL_VIEWS training
+    views, REAL_FRAMES frames each (frames where MediaPipe gives every joint)."""
+    kp_px, cam_m = [], []
+    for _ in range(REAL_VIEWS):
+        for _name, _az, _j, cam, _kp, imgs, _ in render_set([train_azimuth(rng)], REAL_FRAMES, rng):
+            for i, p in run_mediapipe_one(imgs):
+                if p.keypoints_pred_px is not None and np.isfinite(p.keypoints_pred_px).all():
+                    kp_px.append(p.keypoints_pred_px)
+                    cam_m.append(cam[i])
+    return np.array(kp_px), np.array(cam_m)
 
 
 def run_mediapipe_one(imgs):
