@@ -12,7 +12,7 @@ import pytest
 
 from sitepose.core.poses import jsonable
 from sitepose.errors import InputError
-from sitepose.io.results import JsonlWriter, read_jsonl, write_json_atomic
+from sitepose.io.results import JsonlWriter, RewriteThrottle, read_jsonl, write_json_atomic
 from sitepose.io.video import ImageFolderSource, ListSource, open_source, read_image
 
 
@@ -30,6 +30,15 @@ def test_atomic_json_and_jsonl(tmp_path):
         w.write({"frame": 1, "v": np.nan})
         # Every record is on disk before the writer is closed (a crash keeps it).
         assert read_jsonl(tmp_path / "r.jsonl") == [{"frame": 0}, {"frame": 1, "v": None}]
+
+
+def test_rewrite_throttle_spends_at_most_its_share_on_rewrites():
+    th = RewriteThrottle(share=0.2)
+    assert th.due(0.0)
+    th.wrote(0.0, 0.001)                       # a cheap rewrite: due again 4 ms later
+    assert not th.due(0.004) and th.due(0.005)
+    th.wrote(10.0, 11.0)                       # a 1 s rewrite: the next after 4 s, so rewriting is 1 s in 5
+    assert not th.due(14.999) and th.due(15.0)
 
 
 def test_read_jsonl_skips_torn_line(tmp_path):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import typer
@@ -46,7 +47,7 @@ def process(
     """Segment each update, find excavators and targets, and write poses and distances d1, d2, d3."""
     import numpy as np
 
-    from sitepose.io.results import write_json_atomic
+    from sitepose.io.results import RewriteThrottle, write_json_atomic
     from sitepose.lidar.io import read_updates, write_segmented_ply
     from sitepose.lidar.workspace import WorkspaceConfig, WorkspaceTracker
 
@@ -78,6 +79,7 @@ def process(
         writer = JsonlWriter(out)
     updates, last_good = [], None
     n_exc = bad = n_upd = n_contra = 0
+    throttle = RewriteThrottle()
     recorder = None
     if record is not None:
         from sitepose.lidar.recording import McapRecorder
@@ -113,7 +115,10 @@ def process(
                     writer.write(rec)                       # one line per update, as it goes (a live view tails it)
                 else:
                     updates.append(rec)
-                    write_json_atomic(out, {"updates": updates})   # after every update: a crash loses none
+                    if throttle.due(time.monotonic()):      # a crash loses only the updates since the last rewrite
+                        started = time.monotonic()
+                        write_json_atomic(out, {"updates": updates})
+                        throttle.wrote(started, time.monotonic())
                 bar.advance(task)
     finally:
         if writer is not None:

@@ -14,13 +14,14 @@ import json
 import os
 import sys
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 
 from sitepose.core.poses import jsonable
 from sitepose.errors import OutputError
 
-__all__ = ["JsonlWriter", "check_output_dir", "check_output_parent", "check_output_path", "read_jsonl",
-           "write_bytes_atomic", "write_json_atomic", "write_text_atomic"]
+__all__ = ["JsonlWriter", "RewriteThrottle", "check_output_dir", "check_output_parent", "check_output_path",
+           "read_jsonl", "write_bytes_atomic", "write_json_atomic", "write_text_atomic"]
 
 STDOUT = "-"
 
@@ -250,3 +251,20 @@ def read_jsonl(path: str | Path) -> list[dict]:
             except json.JSONDecodeError:
                 break
     return out
+
+
+@dataclass
+class RewriteThrottle:
+    """When a growing document rewritten after each record is due for its next rewrite: every record while
+    rewriting is cheap, and at most ``share`` of the wall time once it is not (a long stream's rewrites would
+    otherwise grow with the square of its length). Times in seconds of any monotonic clock."""
+
+    share: float = 0.2
+    next_s: float = float("-inf")
+
+    def due(self, now_s: float) -> bool:
+        return now_s >= self.next_s
+
+    def wrote(self, start_s: float, end_s: float) -> None:
+        """Record a rewrite that ran from ``start_s`` to ``end_s``."""
+        self.next_s = end_s + (end_s - start_s) * (1 - self.share) / self.share
