@@ -271,7 +271,7 @@ def activity_motion(name: str, n_frames: int = 60, fps: float = 30.0, rng=None, 
     t = np.arange(n_frames) / fps
     s = 0.5 * (1 - np.cos(2 * np.pi * t / act.period_s))
     params = {}
-    for k in set(act.key0) | set(act.key1):
+    for k in sorted(set(act.key0) | set(act.key1)):      # sorted: a set of str iterates by the hash seed
         a, b = act.key0.get(k, _DEFAULT[k]), act.key1.get(k, _DEFAULT[k])
         params[k] = a + (b - a) * s + jitter_deg * np.sin(2 * np.pi * t / (3.0 + rng.uniform()) + rng.uniform(0, 6.3))
     params["yaw_deg"] = np.full(n_frames, rng.uniform(-180, 180))
