@@ -37,13 +37,15 @@ from sitepose.lidar.workspace import WorkspaceConfig, WorkspaceTracker, process_
 OUT = Path(__file__).parent / "results" / "lidar_any_machine.json"
 
 
+def _found(r, m):
+    """The estimate of true machine ``m``: the first whose base lies within 2 m of the true base (None: missed)."""
+    return next((e for _, e in r.excavators if np.hypot(*(e.base_m[:2] - m["base_m"][:2])) < 2.0), None)
+
+
 def _tip_errors(r, truth) -> list:
-    """Per true machine: the tool-point error of the estimate whose base lies within 2 m (None: not found)."""
-    out = []
-    for m in truth["machines"]:
-        near = [e for _, e in r.excavators if np.hypot(*(e.base_m[:2] - m["base_m"][:2])) < 2.0]
-        out.append(float(np.linalg.norm(near[0].end_effector_m - m["tip_m"])) if near else None)
-    return out
+    """Per true machine: the tool-point error of its estimate (None: not found)."""
+    return [None if (e := _found(r, m)) is None else float(np.linalg.norm(e.end_effector_m - m["tip_m"]))
+            for m in truth["machines"]]
 
 
 def _summary(errors: list, ms: list) -> dict:
@@ -83,14 +85,13 @@ def run(n_scenes: int) -> dict:
             ms.append(1e3 * (time.perf_counter() - t))
             phantoms += sum(all(np.hypot(*(e.base_m[:2] - m["base_m"][:2])) >= 2.0 for m in truth["machines"])
                             for _, e in r.excavators)
-            for m in truth["machines"]:
+            for m, err in zip(truth["machines"], _tip_errors(r, truth)):
                 total += 1
-                near = [e for _, e in r.excavators if np.hypot(*(e.base_m[:2] - m["base_m"][:2])) < 2.0]
-                if near:
+                if err is not None:
                     found += 1
-                    tip.append(float(np.linalg.norm(near[0].end_effector_m - m["tip_m"])))
-                    if near[0].geometry:
-                        boom_err.append(abs(near[0].geometry["boom_m"] - m["boom_m"]))
+                    tip.append(err)
+                    if (e := _found(r, m)).geometry:
+                        boom_err.append(abs(e.geometry["boom_m"] - m["boom_m"]))
             for tg in truth["targets"]:
                 d = [float(np.linalg.norm(x.centroid_m - tg["centroid_m"])) for _, x in r.targets]
                 tgt.append(min(d) if d else None)

@@ -79,8 +79,12 @@ class GeometryPrior:
 
     mean: np.ndarray | None = None
     var: np.ndarray | None = None
-    n: int = 0
     samples: list = field(default_factory=list)
+
+    @property
+    def n(self) -> int:
+        """The updates it has learnt from."""
+        return len(self.samples)
 
     def update(self, g, std) -> None:
         """Add one update's estimate ``g`` with its std. Each std is floored at :data:`STD_FLOOR` (the fit's
@@ -94,8 +98,7 @@ class GeometryPrior:
         else:
             w = 1 / self.var + 1 / v
             self.mean = (self.mean / self.var + g / v) / w
-            self.var = np.maximum(1 / w, np.var(self.samples, axis=0) / len(self.samples))
-        self.n += 1
+            self.var = np.maximum(1 / w, np.var(self.samples, axis=0) / self.n)
 
 
 _LO = np.array([0.5, 1.6, 0.8, 0.3, 0.4, -0.5])
