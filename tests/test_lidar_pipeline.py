@@ -390,28 +390,77 @@ def test_batched_end_effectors_equal_the_single_pose_function(tool):
 
 @pytest.mark.parametrize("tool", ["bucket", "gripper"])
 def test_compiled_kernels_equal_the_numpy_distances(tool):
-    from sitepose.lidar.kernels import box_distances, nearest_box_residuals_and_differences, residuals_to_nearest_box
-    from sitepose.lidar.machine_model import BoxSet, machine_boxes_batch, signed_distance_boxes
+    from sitepose.lidar import excavator as ex
+    from sitepose.lidar.kernels import box_distances, machine_residuals, machine_residuals_and_differences
+    from sitepose.lidar.machine_model import BoxSet, box_dims, machine_boxes_batch, signed_distance_boxes
 
     g = small_excavator()
     rng = np.random.default_rng(4)
     k = 6
-    c, r, h, _ = machine_boxes_batch(g, rng.normal(0, 2, (k, 3)), rng.uniform(-3, 3, k), g.limits.sample(k, rng),
-                                     tool, rng.uniform(0.2, 1.5, k))
+    xs = np.c_[rng.normal(0, 2, (k, 2)), rng.uniform(-3, 3, (k, 2)), g.limits.sample(k, rng)[:, 1:],
+               rng.uniform(0.2, 1.5, k)][:, : 8 if tool == "gripper" else 7]
+    q = np.c_[ex._wrap(xs[:, 3] - xs[:, 2]), xs[:, 4:7]]
+    c, r, h, _ = machine_boxes_batch(g, np.c_[xs[:, :2], np.zeros(k)], xs[:, 2], q, tool,
+                                     xs[:, 7] if tool == "gripper" else 0.0)
     h = np.ascontiguousarray(h)
     pts = rng.normal(0, 3, (300, 3))
     sd = signed_distance_boxes(pts, BoxSet(c.reshape(-1, 3), r.reshape(-1, 3, 3), h.reshape(-1, 3), ()))
     # the direct formula: |R^T (p - c)| - h, its positive part's length plus its largest part where negative
     local = np.einsum("bnj,bji->bni", pts[None] - c.reshape(-1, 3)[:, None], r.reshape(-1, 3, 3))
-    q = np.abs(local) - h.reshape(-1, 3)[:, None]
-    np.testing.assert_allclose(sd, np.linalg.norm(np.maximum(q, 0), axis=-1) + np.minimum(q.max(-1), 0), atol=1e-12)
+    d = np.abs(local) - h.reshape(-1, 3)[:, None]
+    np.testing.assert_allclose(sd, np.linalg.norm(np.maximum(d, 0), axis=-1) + np.minimum(d.max(-1), 0), atol=1e-12)
     ref = np.abs(sd).reshape(k, c.shape[1], -1)
     np.testing.assert_allclose(box_distances(pts, c, r, h), ref, atol=1e-12)
-    np.testing.assert_allclose(residuals_to_nearest_box(pts, c, r, h), ref.min(1), atol=1e-12)
-    r0, diff = nearest_box_residuals_and_differences(pts, c, r, h, 0.5)
+    dims, halves, _ = box_dims(g, tool)
+    np.testing.assert_allclose(machine_residuals(xs, pts, dims, halves, tool == "gripper"), ref.min(1), atol=1e-12)
+    # forward differences against the box nearest at x, each perturbed pose evaluated in full by NumPy
+    r0, diff = machine_residuals_and_differences(xs[0], pts, dims, halves, tool == "gripper", 0.5)
     near = ref[0].argmin(0)
     np.testing.assert_allclose(r0, ref[0].min(0), atol=1e-12)
-    np.testing.assert_allclose(diff, ((ref[1:, near, np.arange(300)] - r0) / 0.5).T, atol=1e-12)
+    for j in range(xs.shape[1]):
+        xj = xs[0].copy()
+        xj[j] += 0.5
+        qj = np.r_[ex._wrap(xj[3] - xj[2]), xj[4:7]][None]
+        cj, rj, hj, _ = machine_boxes_batch(g, np.r_[xj[:2], 0.0][None], xj[2:3], qj, tool,
+                                            xj[7:8] if tool == "gripper" else 0.0)
+        dj = np.abs(signed_distance_boxes(pts, BoxSet(cj[0], rj[0], np.ascontiguousarray(hj[0]), ())))
+        np.testing.assert_allclose(diff[:, j], (dj[near, np.arange(300)] - r0) / 0.5, atol=1e-12)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_compiled_solver_reaches_scipy_minpack_on_the_same_problem(seed, two_machines):
+    """The compiled Levenberg-Marquardt against SciPy's MINPACK on the same transformed problem (robust residuals,
+    limits by the sine map), from perturbed starts on a simulated machine: no worse a robust cost."""
+    from scipy.optimize import least_squares
+
+    from sitepose.lidar import excavator as ex
+
+    g = small_excavator()
+    u = two_machines
+    k = next(i for i, tr in enumerate(u.truth["excavators"]) if tr["tool"] == "bucket")
+    pts = voxel_downsample(u.points_m[(u.labels == LABELS["excavator"]) & (u.instance == k)], 0.1).points_m
+    sub = ex._uniform_subsample(pts, 200, np.random.default_rng(seed))
+    fit = estimate_excavator(pts, g, tool="bucket", rng=seed)
+    rng = np.random.default_rng(seed)
+    x0 = fit.params[:7] + rng.normal(0, [0.3, 0.3, 0.1, 0.1, 0.1, 0.15, 0.3])
+    ours = ex._fit(x0, sub, g, "bucket", 40)
+    lo, hi = np.asarray(g.limits.lower_rad[1:]), np.asarray(g.limits.upper_rad[1:])
+    x0c = x0.copy()
+    x0c[4:] = np.clip(x0[4:], lo + 0.02 * (hi - lo), hi - 0.02 * (hi - lo))
+    u0 = x0c.copy()
+    u0[4:] = np.arcsin(2 * (x0c[4:] - lo) / (hi - lo) - 1)
+
+    def to_x(u):
+        x = u.copy()
+        x[4:] = lo + (hi - lo) / 2 * (1 + np.sin(u[4:]))
+        return x
+
+    ref = least_squares(lambda u: ex.soft_l1_residuals(ex._residuals(to_x(u), sub, g, "bucket"), 0.05)[0], u0,
+                        method="lm", max_nfev=400, xtol=1e-3, ftol=1e-3, x_scale=ex._X_SCALE[:7])
+    robust = [np.sum(ex.soft_l1_residuals(r, 0.05)[0] ** 2) for r in (ours.fun, ex._residuals(to_x(ref.x), sub, g,
+                                                                                               "bucket"))]
+    assert robust[0] <= robust[1] * 1.02 + 1e-9
+    assert np.all(ours.x[4:] >= lo - 1e-9) and np.all(ours.x[4:] <= hi + 1e-9)
 
 
 @pytest.fixture(scope="module")

@@ -33,6 +33,7 @@ from sitepose.lidar.excavator import (
     ExcavatorEstimate,
     _choose_tool,
     _estimate,
+    _fitter,
     _residuals_batch,
     estimate_excavator,
     fit_pose,
@@ -181,8 +182,11 @@ def estimate_any_excavator(points_m, base: MachineGeometry, ground_normal=(0, 0,
     starts = [scaled_geometry(base, 1.0)] if base_is_the_machine else [scaled_geometry(base, s) for s in SCALES]
     best = None
     for g in starts:
+        # SciPy's solver: the figures and tests of machines of unknown size were measured with it; on the
+        # compiled one the same 20 scenes measured 26-27 of 30 found and a tool point 0.36-0.40 m (a choice among
+        # candidates that swings with each solver's local minima; docs/lab-notes/2026-12-24-compiled-fit.md).
         e = estimate_excavator(p, g, ground_normal, ground_offset_m, scanner_xy_m=scanner_xy_m, rng=rng,
-                               max_points=max_points)
+                               max_points=max_points, solver="minpack")
         if not e:
             continue
         # Each size's pose fit is refined with the geometry freed; the refined fits compete on their robust
@@ -199,7 +203,7 @@ def estimate_any_excavator(points_m, base: MachineGeometry, ground_normal=(0, 0,
     _, tool, x, gv, r, jac, std, geom = best
     # The tool is the least seen link and its choice (bucket or gripper, its angle) was made at the scaled size:
     # made again with the refined geometry, and the geometry refined once more where that changed the tool.
-    res, tool2 = _choose_tool(SimpleNamespace(x=x, fun=r, jac=jac), sub, geom, None, 12)
+    res, tool2 = _choose_tool(SimpleNamespace(x=x, fun=r, jac=jac), sub, geom, None, _fitter("minpack"))
     if tool2 != tool or not np.array_equal(res.x[:7], x[:7]):
         x2, gv2, r2, jac2, std2 = _refine(res.x, gv, sub, base, tool2, prior)
         if np.minimum(np.abs(r2), 0.3).mean() < np.minimum(np.abs(r), 0.3).mean():

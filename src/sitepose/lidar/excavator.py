@@ -2,7 +2,8 @@
 
 The machine is the box model of :mod:`sitepose.lidar.machine_model` posed by ``core.kinematics``; its base
 (x, y), track yaw, arm heading, boom, stick and bucket angles (and the gripper opening) are fitted to the points by
-robust least squares (SciPy ``least_squares``, soft-L1 loss) of point-to-surface distances. The start comes from
+robust least squares (soft-L1 loss, Levenberg-Marquardt compiled in :mod:`sitepose.lidar.kernels`) of
+point-to-surface distances. The start comes from
 the study's steps: the base from the minimum-area box of the body, the arm heading from the points beyond the
 body, and the boom/stick/bucket angles from a coarse search in the arm plane. The end effector then follows from
 the joint angles, even where the tool itself is sparse or hidden. Uncertainty: the fit's covariance
@@ -17,6 +18,7 @@ Lundeen K.M. et al. (2016), Automation in Construction 65:51-64 (the kinematic c
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from types import SimpleNamespace
 
@@ -25,13 +27,18 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from sitepose.core.kinematics import MachineGeometry
-from sitepose.lidar.kernels import nearest_box_residuals_and_differences, residuals_to_nearest_box
+from sitepose.lidar.kernels import (
+    arm_grid_search,
+    fit_machine_lm,
+    machine_residuals,
+    machine_residuals_and_differences,
+)
 from sitepose.lidar.machine_model import (
     SUPERSTRUCTURE,
     BoxSet,
+    box_dims,
     end_effector_point,
     machine_boxes,
-    machine_boxes_batch,
 )
 
 __all__ = ["ExcavatorEstimate", "estimate_excavator", "ground_frame", "soft_l1_residuals"]
@@ -104,31 +111,23 @@ def _q(params):
     return np.array([x, y, 0.0]), psi, np.array([_wrap(theta - psi), boom, stick, bucket])
 
 
-def _boxes_of(xs, geometry, tool):
-    xs = np.atleast_2d(xs)
-    base = np.concatenate([xs[:, :2], np.zeros((len(xs), 1))], 1)
-    q = np.stack([_wrap(xs[:, 3] - xs[:, 2]), xs[:, 4], xs[:, 5], xs[:, 6]], 1)
-    opening = xs[:, 7] if tool == "gripper" else 0.0
-    return machine_boxes_batch(geometry, base, xs[:, 2], q, tool, opening)
-
-
 def _residuals_batch(xs, pts, geometry, tool):
     """Point-to-model distance (K, N) for K parameter vectors (K, P)."""
-    c, r, h, _ = _boxes_of(xs, geometry, tool)
-    return residuals_to_nearest_box(pts, c, r, np.ascontiguousarray(h))
+    dims, halves, _ = box_dims(geometry, tool)
+    return machine_residuals(np.ascontiguousarray(np.atleast_2d(xs), dtype=float),
+                             np.ascontiguousarray(pts, dtype=float), dims, halves, tool == "gripper")
 
 
 def _residuals(x, pts, geometry, tool):
-    return _residuals_batch(x[None], pts, geometry, tool)[0]
+    return _residuals_batch(x, pts, geometry, tool)[0]
 
 
 def _residuals_and_jacobian(x, pts, geometry, tool):
-    """Residuals (N,) at ``x`` and their forward differences (N, P), from one batched model evaluation of ``x`` and
-    its P perturbations; each point keeps the box it is nearest to at ``x`` (the derivative of the minimum away
-    from its switching points)."""
-    eps = 1e-4
-    c, r, h, _ = _boxes_of(np.vstack([x, x + eps * np.eye(len(x))]), geometry, tool)
-    return nearest_box_residuals_and_differences(pts, c, r, np.ascontiguousarray(h), eps)
+    """Residuals (N,) at ``x`` and their forward differences (N, P); each point keeps the box it is nearest to at
+    ``x`` (the derivative of the minimum away from its switching points)."""
+    dims, halves, _ = box_dims(geometry, tool)
+    return machine_residuals_and_differences(np.asarray(x, float), np.ascontiguousarray(pts, dtype=float), dims,
+                                             halves, tool == "gripper", 1e-4)
 
 
 def _arm_plane_search(pts, geometry, center, theta):
@@ -149,36 +148,11 @@ def _arm_plane_search(pts, geometry, center, theta):
     lo3, hi3 = np.array([lo[1], lo[2], max(lo[3], -2.0)]), np.array([hi[1], hi[2], min(hi[3], 0.5)])
     p0 = np.array([geometry.boom_foot_x_m, geometry.boom_foot_z_m])
 
-    sx, sy = sz[:, 0:1], sz[:, 1:2]                                    # (N, 1): broadcast over the grid
-
-    def seg(ax, ay, bx, by):
-        """Distance (N, K) of the arm points to the segments a->b (K,), components written out (fast)."""
-        ux, uy = bx - ax, by - ay
-        t = np.clip(((sx - ax) * ux + (sy - ay) * uy) / (ux * ux + uy * uy), 0.0, 1.0)
-        ex, ey = sx - ax - t * ux, sy - ay - t * uy
-        return np.sqrt(ex * ex + ey * ey)
+    s_m, z_m = np.ascontiguousarray(sz[:, 0]), np.ascontiguousarray(sz[:, 1])
+    lengths = np.array([geometry.boom_m, geometry.stick_m, geometry.bucket_m], float)
 
     def best(grid):
-        # The boom segment depends on the boom angle only and the stick segment on boom and stick: each is
-        # evaluated on its own sub-grid and broadcast to the full grid.
-        gb, gs, gk = (np.asarray(g_, float) for g_ in grid)
-        a1 = gb
-        p1x, p1y = p0[0] + geometry.boom_m * np.cos(a1), p0[1] + geometry.boom_m * np.sin(a1)       # (B,)
-        a2 = gb[:, None] + gs[None, :]
-        p2x, p2y = p1x[:, None] + geometry.stick_m * np.cos(a2), p1y[:, None] + geometry.stick_m * np.sin(a2)
-        a3 = a2[:, :, None] + gk[None, None, :]
-        p3x = p2x[:, :, None] + geometry.bucket_m * np.cos(a3)
-        p3y = p2y[:, :, None] + geometry.bucket_m * np.sin(a3)
-        nb_, ns_, nk_ = len(gb), len(gs), len(gk)
-        d1 = seg(np.full(nb_, p0[0]), np.full(nb_, p0[1]), p1x, p1y)                          # (N, B)
-        d2 = seg(np.repeat(p1x, ns_), np.repeat(p1y, ns_), p2x.ravel(), p2y.ravel())           # (N, B*S)
-        d12 = np.minimum(d1[:, :, None], d2.reshape(-1, nb_, ns_)).reshape(-1, nb_ * ns_)
-        d3 = seg(np.repeat(p2x.ravel(), nk_), np.repeat(p2y.ravel(), nk_), p3x.ravel(), p3y.ravel())
-        dist = np.minimum(np.repeat(d12, nk_, axis=1), d3)
-        k = int(np.argmin(np.minimum(dist, 0.6).mean(0)))
-        ib, rem = divmod(k, ns_ * nk_)
-        is_, ik = divmod(rem, nk_)
-        return np.array([gb[ib], gs[is_], gk[ik]])
+        return arm_grid_search(s_m, z_m, p0, lengths, *(np.asarray(g_, float) for g_ in grid), 0.6)
 
     # Coarse to fine: a 10 x 10 x 5 grid over the limits, then a 5 x 5 x 5 grid around its best cell.
     n = np.array([10, 10, 5])
@@ -190,12 +164,14 @@ def _arm_plane_search(pts, geometry, center, theta):
 
 def estimate_excavator(points_m, geometry: MachineGeometry, ground_normal=(0, 0, 1), ground_offset_m: float = 0.0,
                        *, tool: str | None = None, scanner_xy_m=(0.0, 0.0), max_points: int = 200,
-                       max_nfev: int = 12, previous: ExcavatorEstimate | None = None,
+                       max_nfev: int | None = None, previous: ExcavatorEstimate | None = None, solver: str = "compiled",
                        rng=None) -> ExcavatorEstimate:
     """Fit one machine's pose to its points (N, 3), scan frame; ``tool`` None tries bucket and gripper.
 
     ``previous``: this machine's estimate from the last update of a stream (its ``params``, ground frame). Its pose
     starts the fit; when that fits within 5 cm rms, the starts from the points alone are skipped.
+    ``solver``: "compiled" (:func:`sitepose.lidar.kernels.fit_machine_lm`, 20 evaluations a fit by default) or
+    "minpack" (SciPy's, 12), which machines of unknown size use.
 
     Returns angles in degrees, the base (swing axis at ground) and end effector in the scan frame, and the end
     effector's 1-sigma uncertainty from the fit.
@@ -205,6 +181,7 @@ def estimate_excavator(points_m, geometry: MachineGeometry, ground_normal=(0, 0,
     if len(p) < 30:
         return failed_estimate(f"excavator: {len(p)} points, need at least 30", len(p))
     rng = np.random.default_rng(rng)
+    fit = _fitter(solver, max_nfev)
     r_g, o_g = ground_frame(ground_normal, ground_offset_m)
     pg = (p - o_g) @ r_g.T
     sub = _uniform_subsample(pg, max_points, rng)
@@ -212,19 +189,19 @@ def estimate_excavator(points_m, geometry: MachineGeometry, ground_normal=(0, 0,
     if previous is not None and len(previous.params) >= 7:
         # The last pose replaces the starts from the points (their arm-plane search and the retries); the tool
         # is chosen afresh, as below, so that a wrong first choice does not stick.
-        warm = _fit(previous.params[:7], sub, geometry, "bucket", max_nfev)
+        warm = fit(previous.params[:7], sub, geometry, "bucket")
         if _rms(warm) < 0.05:
-            fitted = _choose_tool(warm, sub, geometry, tool, max_nfev)
+            fitted = _choose_tool(warm, sub, geometry, tool, fit)
             fitted = fitted if _rms(fitted[0]) < 0.05 else None
     if fitted is None:
         scanner = ((np.array([*scanner_xy_m, 0.0]) - o_g) @ r_g.T)[:2]
-        fitted = _cold_fit(pg, sub, geometry, tool, scanner, max_nfev)
+        fitted = _cold_fit(pg, sub, geometry, tool, scanner, fit)
     if fitted is None:
         return failed_estimate("excavator: no arm points beyond the body", len(p))
     return _estimate(*fitted, geometry, r_g, o_g, len(p))
 
 
-def _cold_fit(pg, sub, geometry, tool, scanner, max_nfev):
+def _cold_fit(pg, sub, geometry, tool, scanner, fit):
     """The fit from the points alone (ground frame): (fit, tool name), or None without arm points."""
     b = geometry.body
     th = b.track_height_m
@@ -250,7 +227,7 @@ def _cold_fit(pg, sub, geometry, tool, scanner, max_nfev):
         if angles is None:
             continue
         starts.append(np.array([*center, psi0, theta0, *angles]))
-        r = _fit(starts[-1], sub, geometry, "bucket", max_nfev)
+        r = fit(starts[-1], sub, geometry, "bucket")
         tried.append(r)
         if _rms(r) < 0.05:
             break
@@ -262,22 +239,22 @@ def _cold_fit(pg, sub, geometry, tool, scanner, max_nfev):
         for shift in ((2, np.pi / 2), (3, 0.3), (3, -0.3)):
             x1 = res.x.copy()
             x1[shift[0]] += shift[1]
-            tried.append(_fit(x1, sub, geometry, "bucket", max_nfev))
+            tried.append(fit(x1, sub, geometry, "bucket"))
             if _rms(tried[-1]) < 0.05:
                 break
         res = min(tried, key=_cost)
-    res, tl = _choose_tool(res, sub, geometry, tool, max_nfev)
+    res, tl = _choose_tool(res, sub, geometry, tool, fit)
     if tool != "bucket" and _rms(res) > 0.05:
         # A poor fit may be a gripper machine whose bucket fit went astray: the gripper from the first starts.
-        best = min((_fit(np.r_[x0, 0.6], sub, geometry, "gripper", max_nfev) for x0 in starts), key=_cost)
+        best = min((fit(np.r_[x0, 0.6], sub, geometry, "gripper") for x0 in starts), key=_cost)
         if _cost(best) < _cost(res):
             res, tl = best, "gripper"
     return res, tl
 
 
-def _choose_tool(res, sub, geometry, tool, max_nfev):
+def _choose_tool(res, sub, geometry, tool, fit):
     """(fit, tool name) from a bucket fit ``res``: its tool angle retried, then the gripper where it fits better."""
-    res = _retry_tool_angle(res, sub, geometry, max_nfev)
+    res = _retry_tool_angle(res, sub, geometry, fit)
     if tool == "bucket":
         return res, "bucket"
     # Gripper or bucket: the gripper model at a few openings and tool angles (one jaw alone fits several), started
@@ -288,8 +265,8 @@ def _choose_tool(res, sub, geometry, tool, max_nfev):
                       np.radians([15, 35, 55, 80]))
     costs = np.minimum(_residuals_batch(cand, sub, geometry, "gripper"), 0.3).mean(1)
     if tool == "gripper" or costs.min() < _cost(res):
-        fits = [_fit(cand[i], sub, geometry, "gripper", max_nfev) for i in np.argsort(costs, kind="stable")[:2]]
-        return _retry_tool_angle(min(fits, key=_cost), sub, geometry, max_nfev, "gripper"), "gripper"
+        fits = [fit(cand[i], sub, geometry, "gripper") for i in np.argsort(costs, kind="stable")[:2]]
+        return _retry_tool_angle(min(fits, key=_cost), sub, geometry, fit, "gripper"), "gripper"
     return res, "bucket"
 
 
@@ -344,16 +321,20 @@ def _tool_grid(x, angles, openings=None):
     return np.concatenate([cand, np.repeat(a, len(o))[:, None], np.tile(o, len(a))[:, None]], 1)
 
 
-def _retry_tool_angle(res, pts, geometry, max_nfev, tool="bucket"):
+def _retry_tool_angle(res, pts, geometry, fit, tool="bucket"):
     """The tool is the loosest part (a small, often shadowed link): if another tool angle over its range (and, for
-    the gripper, another opening), the rest held, scores better than the fit, refit from there and keep the better
-    of the two."""
+    the gripper, another opening; with the compiled solver, the stick also 0.15 rad either way), the rest held,
+    scores better than the fit, refit from there and keep the better of the two."""
     lo, hi = geometry.limits.lower_rad[3], geometry.limits.upper_rad[3]
-    cand = _tool_grid(res.x, np.linspace(lo, hi, 14)[1:-1], np.radians([15, 35, 55, 80]) if tool == "gripper" else None)
+    lo2, hi2 = geometry.limits.lower_rad[2], geometry.limits.upper_rad[2]
+    cand = np.concatenate([_tool_grid(np.r_[res.x[:5], np.clip(res.x[5] + ds, lo2, hi2), res.x[6:]],
+                                      np.linspace(lo, hi, 14)[1:-1],
+                                      np.radians([15, 35, 55, 80]) if tool == "gripper" else None)
+                           for ds in fit.stick_offsets_rad])
     costs = np.minimum(_residuals_batch(cand, pts, geometry, tool), 0.3).mean(1)
     if costs.min() >= _cost(res):
         return res
-    alt = _fit(cand[int(np.argmin(costs))], pts, geometry, tool, max_nfev)
+    alt = fit(cand[int(np.argmin(costs))], pts, geometry, tool)
     return alt if _cost(alt) < _cost(res) else res
 
 
@@ -414,10 +395,9 @@ def soft_l1_residuals(r: np.ndarray, scale_m: float) -> tuple[np.ndarray, np.nda
 def _fit(x0, pts, geometry, tool, max_nfev):
     """Robust fit of the pose parameters ``x0`` (7, or 8 with the gripper opening) to the points.
 
-    Soft-L1 loss (scale 5 cm) and the joint limits, solved with MINPACK's Levenberg-Marquardt through
-    ``least_squares(method="lm")``: the loss enters as the residual transform ``sqrt(rho(r))`` (the same cost) and
-    the limits as ``x = lo + (hi - lo) (1 + sin u) / 2``, so the solver runs in compiled code (SciPy's bounded
-    "trf" spends twice the model's own time in Python per iteration on this 200 x 8 problem).
+    Soft-L1 loss (scale 5 cm) and the joint limits, solved by Levenberg-Marquardt in compiled code
+    (:func:`sitepose.lidar.kernels.fit_machine_lm`): the loss enters as the residual transform ``sqrt(rho(r))``
+    (the same cost) and the limits as ``x = lo + (hi - lo) (1 + sin u) / 2``.
     Returns ``x``, the raw residuals ``fun`` (N,) and Jacobian ``jac`` (N, P) at ``x``, and ``nfev``.
     """
     grip = tool == "gripper"
@@ -427,8 +407,24 @@ def _fit(x0, pts, geometry, tool, max_nfev):
     x0[4:] = np.clip(x0[4:], lo + 0.02 * (hi - lo), hi - 0.02 * (hi - lo))   # sin' vanishes at the limits
     u0 = x0.copy()
     u0[4:] = np.arcsin(2 * (x0[4:] - lo) / (hi - lo) - 1)
+    dims, halves, _ = box_dims(geometry, tool)
+    x, r, j, nfev = fit_machine_lm(u0, np.ascontiguousarray(pts, dtype=float), dims, halves, grip, lo, hi,
+                                   _X_SCALE[: len(u0)], max_nfev, 1e-3, 1e-3, _SOFT_L1_SCALE_M)
+    return SimpleNamespace(x=x, fun=r, jac=j, nfev=nfev)
+
+
+def _fit_minpack(x0, pts, geometry, tool, max_nfev):
+    """:func:`_fit` by SciPy's MINPACK (``least_squares(method="lm")``) on the same transformed problem: the solver
+    that machines of unknown size (:mod:`sitepose.lidar.any_machine`) were measured and tested with."""
+    grip = tool == "gripper"
+    lo = np.array([*geometry.limits.lower_rad[1:], *([0.0] if grip else [])])
+    hi = np.array([*geometry.limits.upper_rad[1:], *([np.radians(120)] if grip else [])])
+    x0 = np.array(x0, float)
+    x0[4:] = np.clip(x0[4:], lo + 0.02 * (hi - lo), hi - 0.02 * (hi - lo))
+    u0 = x0.copy()
+    u0[4:] = np.arcsin(2 * (x0[4:] - lo) / (hi - lo) - 1)
     half = (hi - lo) / 2
-    last = {}                       # the solver asks for the Jacobian where it has just evaluated: one evaluation
+    last: dict = {}                 # the solver asks for the Jacobian where it has just evaluated: one evaluation
 
     def evaluate(u):
         if "u" not in last or not np.array_equal(u, last["u"]):
@@ -439,19 +435,40 @@ def _fit(x0, pts, geometry, tool, max_nfev):
             last.update(u=u.copy(), x=x, r=r, j=j, rt=rt, d=d)
         return last
 
-    def fun(u):
-        return evaluate(u)["rt"]
-
     def jac(u):
         e = evaluate(u)
         dx = np.ones(len(u))
         dx[4:] = half * np.cos(u[4:])
         return e["d"][:, None] * e["j"] * dx
 
-    res = least_squares(fun, u0, jac=jac, method="lm", max_nfev=max_nfev, xtol=1e-3, ftol=1e-3,
-                        x_scale=_X_SCALE[: len(u0)])
+    res = least_squares(lambda u: evaluate(u)["rt"], u0, jac=jac, method="lm", max_nfev=max_nfev, xtol=1e-3,
+                        ftol=1e-3, x_scale=_X_SCALE[: len(u0)])
     e = evaluate(res.x)
     return SimpleNamespace(x=e["x"], fun=e["r"], jac=e["j"], nfev=res.nfev)
+
+
+@dataclass(frozen=True)
+class _Fitter:
+    """A solver, the stick offsets its tool retry tries, and its evaluation budget: ``fitter(x0, pts, g, tool)``."""
+
+    fit: Callable
+    stick_offsets_rad: tuple
+    max_nfev: int
+
+    def __call__(self, x0, pts, geometry, tool):
+        return self.fit(x0, pts, geometry, tool, self.max_nfev)
+
+
+# The compiled solver makes a fit cheap enough for a wider tool retry (it found a gripper a joint off on the
+# project's scenes); MINPACK keeps the retry the unknown-size machines were measured with.
+_SOLVERS = {"compiled": (_fit, (0.0, -0.15, 0.15), 20), "minpack": (_fit_minpack, (0.0,), 12)}
+
+
+def _fitter(solver: str = "compiled", max_nfev: int | None = None) -> _Fitter:
+    if solver not in _SOLVERS:
+        raise ValueError(f"solver: {solver!r}, expected one of {sorted(_SOLVERS)}")
+    fn, offsets, nfev = _SOLVERS[solver]
+    return _Fitter(fn, offsets, nfev if max_nfev is None else max_nfev)
 
 
 def _end_effectors(geometry, xs, tool):

@@ -1,7 +1,9 @@
-"""Compiled inner loops of the machine fit: box poses and point-to-box distances for many poses at once (numba).
+"""Compiled inner loops of the machine fit (numba): box poses, point-to-box distances for many poses at once,
+the arm-plane grid search and the Levenberg-Marquardt solver itself.
 
 Written by hand because the fit evaluates these a few dozen times per update on small arrays (about 200 points
-x 8 boxes x 9 poses), where NumPy's per-call overhead, not arithmetic, dominates (tested against direct formulas).
+x 8 boxes x 9 poses), where NumPy's and SciPy's per-call overhead, not arithmetic, dominates (tested against
+direct formulas and against SciPy's solver).
 """
 
 from __future__ import annotations
@@ -9,7 +11,21 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["box_distances", "nearest_box_residuals_and_differences", "pose_boxes", "residuals_to_nearest_box"]
+__all__ = ["arm_grid_search", "box_distances", "fit_machine_lm", "machine_residuals",
+           "machine_residuals_and_differences", "pose_boxes"]
+
+
+@numba.njit(cache=True, inline="always")
+def _box_distance(px, py, pz, c, rot, half):
+    """Signed distance of one point to one box surface (negative inside): ``c`` (3,), ``rot`` (3, 3), ``half`` (3,)."""
+    dx, dy, dz = px - c[0], py - c[1], pz - c[2]
+    outside, inner = 0.0, -np.inf
+    for j in range(3):
+        q = abs(dx * rot[0, j] + dy * rot[1, j] + dz * rot[2, j]) - half[j]
+        inner = max(inner, q)
+        if q > 0.0:
+            outside += q * q
+    return np.sqrt(outside) + min(inner, 0.0)
 
 
 @numba.njit(cache=True)
@@ -23,53 +39,11 @@ def box_distances(points_m, centers_m, rotations, half_m, signed=False):
     out = np.empty((k, nb, n))
     for a in range(k):
         for b in range(nb):
-            c0, c1, c2 = centers_m[a, b, 0], centers_m[a, b, 1], centers_m[a, b, 2]
             for i in range(n):
-                dx, dy, dz = points_m[i, 0] - c0, points_m[i, 1] - c1, points_m[i, 2] - c2
-                outside, inner = 0.0, -np.inf
-                for j in range(3):
-                    q = abs(dx * rotations[a, b, 0, j] + dy * rotations[a, b, 1, j] + dz * rotations[a, b, 2, j])
-                    q -= half_m[a, b, j]
-                    inner = max(inner, q)
-                    if q > 0.0:
-                        outside += q * q
-                d = np.sqrt(outside) + min(inner, 0.0)
+                d = _box_distance(points_m[i, 0], points_m[i, 1], points_m[i, 2], centers_m[a, b], rotations[a, b],
+                                  half_m[a, b])
                 out[a, b, i] = d if signed else abs(d)
     return out
-
-
-@numba.njit(cache=True)
-def residuals_to_nearest_box(points_m, centers_m, rotations, half_m):
-    """Distance (K, N) of each point to the nearest box surface of each of K poses."""
-    d = box_distances(points_m, centers_m, rotations, half_m)
-    k, nb, n = d.shape
-    out = np.empty((k, n))
-    for a in range(k):
-        for i in range(n):
-            m = d[a, 0, i]
-            for b in range(1, nb):
-                m = min(m, d[a, b, i])
-            out[a, i] = m
-    return out
-
-
-@numba.njit(cache=True)
-def nearest_box_residuals_and_differences(points_m, centers_m, rotations, half_m, eps):
-    """Residuals (N,) of pose 0 and forward differences (N, K-1) of poses 1.. (pose 0 + eps along each
-    parameter), each point against the box nearest to it in pose 0."""
-    d = box_distances(points_m, centers_m, rotations, half_m)
-    k, nb, n = d.shape
-    r0 = np.empty(n)
-    jac = np.empty((n, k - 1))
-    for i in range(n):
-        best = 0
-        for b in range(1, nb):
-            if d[0, b, i] < d[0, best, i]:
-                best = b
-        r0[i] = d[0, best, i]
-        for a in range(1, k):
-            jac[i, a - 1] = (d[a, best, i] - r0[i]) / eps
-    return r0, jac
 
 
 @numba.njit(cache=True)
@@ -130,3 +104,209 @@ def pose_boxes(base_m, track_yaw_rad, q, opening_rad, grip, dims):
             rot[0, 1], rot[1, 1] = -s, c
             rot[0, 2], rot[1, 2], rot[2, 2] = -sa * c, -sa * s, ca
     return centers, rots
+
+
+@numba.njit(cache=True)
+def _params_to_poses(xs, grip):
+    """Bases (K, 3), track yaws (K,), joint angles (K, 4) and openings (K,) of parameter vectors (K, P): x, y,
+    track yaw, arm heading, boom, stick, tool [, gripper opening]."""
+    k = xs.shape[0]
+    base = np.zeros((k, 3))
+    q = np.empty((k, 4))
+    opening = np.zeros(k)
+    for i in range(k):
+        base[i, 0], base[i, 1] = xs[i, 0], xs[i, 1]
+        d = xs[i, 3] - xs[i, 2]
+        q[i, 0] = np.arctan2(np.sin(d), np.cos(d))
+        q[i, 1], q[i, 2], q[i, 3] = xs[i, 4], xs[i, 5], xs[i, 6]
+        if grip:
+            opening[i] = xs[i, 7]
+    return base, xs[:, 2].copy(), q, opening
+
+
+@numba.njit(cache=True)
+def machine_residuals(xs, points_m, dims, half_m, grip):
+    """Distance (K, N) of the points to the nearest box of the machine at each of K parameter vectors (K, P);
+    ``dims`` as :func:`pose_boxes`, ``half_m`` (B, 3) the boxes' half sizes."""
+    base, psi, q, opening = _params_to_poses(xs, grip)
+    centers, rots = pose_boxes(base, psi, q, opening, grip, dims)
+    k, nb, n = centers.shape[0], centers.shape[1], points_m.shape[0]
+    out = np.empty((k, n))
+    for a in range(k):
+        for i in range(n):
+            m = np.inf
+            for b in range(nb):
+                m = min(m, abs(_box_distance(points_m[i, 0], points_m[i, 1], points_m[i, 2], centers[a, b],
+                                             rots[a, b], half_m[b])))
+            out[a, i] = m
+    return out
+
+
+@numba.njit(cache=True)
+def machine_residuals_and_differences(x, points_m, dims, half_m, grip, eps):
+    """Residuals (N,) at ``x`` and their forward differences (N, P), each point against its nearest box at ``x``."""
+    p = x.shape[0]
+    xs = np.empty((p + 1, p))
+    for a in range(p + 1):
+        xs[a] = x
+        if a > 0:
+            xs[a, a - 1] += eps
+    base, psi, q, opening = _params_to_poses(xs, grip)
+    centers, rots = pose_boxes(base, psi, q, opening, grip, dims)
+    n, nb = points_m.shape[0], centers.shape[1]
+    r0 = np.empty(n)
+    jac = np.empty((n, p))
+    for i in range(n):
+        px, py, pz = points_m[i, 0], points_m[i, 1], points_m[i, 2]
+        best, m = 0, np.inf
+        for b in range(nb):
+            d = abs(_box_distance(px, py, pz, centers[0, b], rots[0, b], half_m[b]))
+            if d < m:
+                best, m = b, d
+        r0[i] = m
+        for a in range(1, p + 1):
+            jac[i, a - 1] = (abs(_box_distance(px, py, pz, centers[a, best], rots[a, best], half_m[best])) - m) / eps
+    return r0, jac
+
+
+@numba.njit(cache=True)
+def _soft_l1(r, scale):
+    """sqrt(rho(r)) of the soft-L1 loss and its derivative (as excavator.soft_l1_residuals)."""
+    z = np.sqrt(1.0 + (r / scale) ** 2)
+    return r * np.sqrt(2.0 / (1.0 + z)), np.sqrt((1.0 + z) / 2.0) / z
+
+
+@numba.njit(cache=True)
+def _trust_region_step(w, v, b, delta):
+    """The scaled step ``-(A + lam I)^-1 g`` (A = V diag(w) V^T, ``b = V^T g``) with the least ``lam >= 0`` that
+    keeps its length within ``delta``; returns (step, lam)."""
+    seen = w > 1e-12 * max(w.max(), 1e-300)
+    c = np.where(seen, b / np.where(seen, w, 1.0), 0.0)      # Gauss-Newton, least squares where A is singular
+    if np.sqrt(np.sum(c * c)) <= delta:
+        return -(v @ c), 0.0
+    lo, hi = 0.0, np.sqrt(np.sum(b * b)) / delta          # |p(hi)| <= |g| / hi = delta
+    lam = hi
+    for _ in range(60):                                   # bisection on the monotone |p(lam)|: to 0.1 delta
+        lam = 0.5 * (lo + hi) if lo > 0 else np.sqrt(max(lo, 1e-12 * hi) * hi)
+        c = b / (w + lam)
+        n = np.sqrt(np.sum(c * c))
+        if abs(n - delta) <= 0.1 * delta:
+            break
+        if n > delta:
+            lo = lam
+        else:
+            hi = lam
+    return -(v @ (b / (w + lam))), lam
+
+
+@numba.njit(cache=True)
+def fit_machine_lm(u0, points_m, dims, half_m, grip, lo, hi, x_scale, max_nfev, xtol, ftol, soft_scale_m):
+    """Levenberg-Marquardt fit of the machine's parameters to its points, compiled whole: the soft-L1 loss as
+    the residual transform ``sqrt(rho(r))`` and the joint limits (parameters 4..) as
+    ``x = lo + (hi - lo) (1 + sin u) / 2``. MINPACK's trust-region scheme (lmder: diagonal scaling ``1 / x_scale``,
+    initial radius 100 |D u0|, its radius updates and its ftol / xtol tests), the step from an eigen-decomposition.
+
+    Written by hand: MINPACK through SciPy spent 6 of the 7 ms of a fit in Python around a 0.2 ms model
+    (measured on the benchmark's two-machine update). Returns x, residuals (N,) and Jacobian (N, P) in x at x,
+    and the number of model evaluations.
+    """
+    p = u0.shape[0]
+    half = (hi - lo) / 2.0
+    eps = 1e-4
+
+    def to_x(u):
+        x = u.copy()
+        for j in range(4, p):
+            x[j] = lo[j - 4] + half[j - 4] * (1.0 + np.sin(u[j]))
+        return x
+
+    def system(u, r, jx):
+        rt, d = _soft_l1(r, soft_scale_m)
+        ju = np.empty_like(jx)
+        for j in range(p):
+            s = half[j - 4] * np.cos(u[j]) if j >= 4 else 1.0
+            ju[:, j] = d * jx[:, j] * s
+        return rt, ju
+
+    dg = 1.0 / x_scale
+    u = u0.copy()
+    x = to_x(u)
+    r, jx = machine_residuals_and_differences(x, points_m, dims, half_m, grip, eps)
+    nfev = 1
+    rt, ju = system(u, r, jx)
+    fnorm = np.sqrt(np.dot(rt, rt))
+    xnorm = np.sqrt(np.sum((dg * u) ** 2))
+    delta = 100.0 * xnorm if xnorm > 0 else 100.0
+    first = True
+    while nfev < max_nfev and fnorm > 0:
+        jh = ju / dg                                       # the Jacobian in the scaled variables D u
+        w, v = np.linalg.eigh(jh.T @ jh)
+        ph, lam = _trust_region_step(np.maximum(w, 0.0), v, v.T @ (jh.T @ rt), delta)
+        pnorm = np.sqrt(np.sum(ph * ph))
+        if first:
+            delta = min(delta, pnorm)
+            first = False
+        u_new = u + ph / dg
+        x_new = to_x(u_new)
+        r_new, jx_new = machine_residuals_and_differences(x_new, points_m, dims, half_m, grip, eps)
+        nfev += 1
+        rt_new, ju_new = system(u_new, r_new, jx_new)
+        fnorm1 = np.sqrt(np.dot(rt_new, rt_new))
+        actred = 1.0 - (fnorm1 / fnorm) ** 2 if 0.1 * fnorm1 < fnorm else -1.0
+        t1 = np.sqrt(np.sum((jh @ ph) ** 2)) / fnorm
+        t2 = np.sqrt(lam) * pnorm / fnorm
+        prered = t1 * t1 + 2.0 * t2 * t2
+        dirder = -(t1 * t1 + t2 * t2)
+        ratio = actred / prered if prered != 0 else 0.0
+        if ratio <= 0.25:
+            temp = 0.5 if actred >= 0 else 0.5 * dirder / (dirder + 0.5 * actred)
+            if 0.1 * fnorm1 >= fnorm or temp < 0.1:
+                temp = 0.1
+            delta = temp * min(delta, pnorm / 0.1)
+        elif lam == 0.0 or ratio >= 0.75:
+            delta = pnorm / 0.5
+        if ratio >= 1e-4:
+            u, x, r, jx, rt, ju, fnorm = u_new, x_new, r_new, jx_new, rt_new, ju_new, fnorm1
+            xnorm = np.sqrt(np.sum((dg * u) ** 2))
+        if (abs(actred) <= ftol and prered <= ftol and 0.5 * ratio <= 1.0) or delta <= xtol * xnorm:
+            break
+    return x, r, jx, nfev
+
+
+@numba.njit(cache=True, inline="always")
+def _segment_distance(px, py, ax, ay, bx, by):
+    ux, uy = bx - ax, by - ay
+    t = min(max(((px - ax) * ux + (py - ay) * uy) / (ux * ux + uy * uy), 0.0), 1.0)
+    ex, ey = px - ax - t * ux, py - ay - t * uy
+    return np.sqrt(ex * ex + ey * ey)
+
+
+@numba.njit(cache=True)
+def arm_grid_search(s_m, z_m, foot_m, lengths_m, boom_rad, stick_rad, tool_rad, cap_m):
+    """The (boom, stick, tool) angles of the grid ``boom_rad x stick_rad x tool_rad`` whose three link segments,
+    from the boom foot ``foot_m`` (s, z) in the arm plane, lie nearest the arm points (s, z): the least mean of
+    the points' distances to the nearest segment, each capped at ``cap_m`` (the first such cell on ties)."""
+    n = s_m.shape[0]
+    l1, l2, l3 = lengths_m[0], lengths_m[1], lengths_m[2]
+    d1 = np.empty(n)
+    d12 = np.empty(n)
+    best, arg = np.inf, (0, 0, 0)
+    for ib in range(boom_rad.shape[0]):
+        a1 = boom_rad[ib]
+        p1x, p1y = foot_m[0] + l1 * np.cos(a1), foot_m[1] + l1 * np.sin(a1)
+        for i in range(n):
+            d1[i] = _segment_distance(s_m[i], z_m[i], foot_m[0], foot_m[1], p1x, p1y)
+        for js in range(stick_rad.shape[0]):
+            a2 = a1 + stick_rad[js]
+            p2x, p2y = p1x + l2 * np.cos(a2), p1y + l2 * np.sin(a2)
+            for i in range(n):
+                d12[i] = min(d1[i], _segment_distance(s_m[i], z_m[i], p1x, p1y, p2x, p2y))
+            for kt in range(tool_rad.shape[0]):
+                a3 = a2 + tool_rad[kt]
+                p3x, p3y = p2x + l3 * np.cos(a3), p2y + l3 * np.sin(a3)
+                total = 0.0
+                for i in range(n):
+                    total += min(d12[i], _segment_distance(s_m[i], z_m[i], p2x, p2y, p3x, p3y), cap_m)
+                if total < best:
+                    best, arg = total, (ib, js, kt)
+    return np.array([boom_rad[arg[0]], stick_rad[arg[1]], tool_rad[arg[2]]])

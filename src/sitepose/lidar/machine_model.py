@@ -16,8 +16,8 @@ import numpy as np
 from sitepose.core.kinematics import MachineGeometry, forward_kinematics
 from sitepose.lidar.kernels import box_distances, pose_boxes
 
-__all__ = ["BODY_PARTS", "SUPERSTRUCTURE", "BoxSet", "default_machine", "end_effector_point", "machine_boxes",
-           "machine_boxes_batch", "signed_distance_boxes"]
+__all__ = ["BODY_PARTS", "SUPERSTRUCTURE", "BoxSet", "box_dims", "default_machine", "end_effector_point",
+           "machine_boxes", "machine_boxes_batch", "signed_distance_boxes"]
 
 BODY_PARTS = ("track", "house", "cab")
 # The machine body that d3 measures to: the superstructure the tool can strike (house and cab).
@@ -54,24 +54,12 @@ def _set_yaw(rots: np.ndarray, c: np.ndarray, s: np.ndarray) -> None:
     rots[:, 2, 2] = 1.0
 
 
-def machine_boxes_batch(geometry: MachineGeometry, base_m, track_yaw_rad, q, tool: str = "bucket",
-                        opening_rad=0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple]:
-    """Boxes of ``K`` poses at once: centres (K, B, 3), rotations (K, B, 3, 3), half sizes (K, B, 3), names.
-
-    ``base_m`` (K, 3), ``track_yaw_rad`` (K,), ``q`` (K, 4), ``opening_rad`` (K,) or scalar. The links follow
-    :func:`sitepose.core.kinematics.forward_kinematics` in the arm plane placed along the heading; each link box's
-    axes are (along the link, across the arm plane, the link's normal in the arm plane), written in closed form
-    (this is evaluated a few hundred times per update by the machine fit).
-    """
+def box_dims(geometry: MachineGeometry, tool: str = "bucket") -> tuple[np.ndarray, np.ndarray, tuple]:
+    """What poses the boxes of a machine: ``dims`` of :func:`sitepose.lidar.kernels.pose_boxes`, the boxes' half
+    sizes (B, 3) and their names."""
     b = geometry.body   # typed attributes: a dict of the body per call cost 5 ms an update (175 calls)
-    base = np.asarray(base_m, float).reshape(-1, 3)
-    q = np.asarray(q, float).reshape(-1, 4)
-    k = len(q)
-    psi = np.broadcast_to(np.asarray(track_yaw_rad, float), (k,))
-    opening = np.broadcast_to(np.asarray(opening_rad, float), (k,))
     grip = tool == "gripper"
     names = ("track", "house", "cab", "boom", "stick", *(("finger_a", "finger_b") if grip else ("bucket",)))
-    nb = len(names)
     th, hh, ch = b.track_height_m, b.house_height_m, b.cab_height_m
     hl, hw = b.house_length_m, b.house_width_m
     cab_l, cab_w = 0.45 * hl, 0.42 * hw
@@ -82,9 +70,28 @@ def machine_boxes_batch(geometry: MachineGeometry, base_m, track_yaw_rad, q, too
     halves += ([[l3 / 2, 0.3 * b.bucket_width_m, 0.06]] * 2 if grip
                else [[l3 / 2, b.bucket_width_m / 2, 0.225 * geometry.bucket_m]])
     dims = np.array([th, hh, ch, hl, hw, cab_l, cab_w, geometry.boom_foot_x_m, geometry.boom_foot_z_m, l1, l2, l3])
+    return dims, np.array(halves), names
+
+
+def machine_boxes_batch(geometry: MachineGeometry, base_m, track_yaw_rad, q, tool: str = "bucket",
+                        opening_rad=0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple]:
+    """Boxes of ``K`` poses at once: centres (K, B, 3), rotations (K, B, 3, 3), half sizes (K, B, 3), names.
+
+    ``base_m`` (K, 3), ``track_yaw_rad`` (K,), ``q`` (K, 4), ``opening_rad`` (K,) or scalar. The links follow
+    :func:`sitepose.core.kinematics.forward_kinematics` in the arm plane placed along the heading; each link box's
+    axes are (along the link, across the arm plane, the link's normal in the arm plane), written in closed form
+    (this is evaluated a few hundred times per update by the machine fit).
+    """
+    base = np.asarray(base_m, float).reshape(-1, 3)
+    q = np.asarray(q, float).reshape(-1, 4)
+    k = len(q)
+    psi = np.broadcast_to(np.asarray(track_yaw_rad, float), (k,))
+    opening = np.broadcast_to(np.asarray(opening_rad, float), (k,))
+    dims, halves, names = box_dims(geometry, tool)
     centers, rots = pose_boxes(np.ascontiguousarray(base), np.ascontiguousarray(psi, dtype=float),
-                               np.ascontiguousarray(q), np.ascontiguousarray(opening, dtype=float), grip, dims)
-    return centers, rots, np.broadcast_to(np.array(halves), (k, nb, 3)), names
+                               np.ascontiguousarray(q), np.ascontiguousarray(opening, dtype=float),
+                               tool == "gripper", dims)
+    return centers, rots, np.broadcast_to(halves, (k, len(names), 3)), names
 
 
 def machine_boxes(geometry: MachineGeometry, base_m, track_yaw_rad: float, q, tool: str = "bucket",
