@@ -413,6 +413,11 @@ def test_compiled_kernels_equal_the_numpy_distances(tool):
     np.testing.assert_allclose(box_distances(pts, c, r, h), ref, atol=1e-12)
     dims, halves, _ = box_dims(g, tool)
     np.testing.assert_allclose(machine_residuals(xs, pts, dims, halves, tool == "gripper"), ref.min(1), atol=1e-12)
+    # a grid varying the tool alone (the boxes before it reused) equals each vector evaluated alone
+    grid = np.repeat(xs[:1], 4, 0)
+    grid[:, 6] = np.linspace(-1.5, 0.3, 4)
+    alone = np.concatenate([machine_residuals(grid[i:i + 1], pts, dims, halves, tool == "gripper") for i in range(4)])
+    np.testing.assert_array_equal(machine_residuals(grid, pts, dims, halves, tool == "gripper"), alone)
     # forward differences against the box nearest at x, each perturbed pose evaluated in full by NumPy
     r0, diff = machine_residuals_and_differences(xs[0], pts, dims, halves, tool == "gripper", 0.5)
     near = ref[0].argmin(0)

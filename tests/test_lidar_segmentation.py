@@ -80,6 +80,38 @@ def test_euclidean_clusters_match_the_gaps():
     assert len(euclidean_clusters(np.zeros((0, 3)))) == 0
 
 
+def _reference_clusters(p, tolerance_m, min_points):
+    """The textbook construction: every pair within the tolerance (cKDTree), connected components, by size."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
+    pairs = cKDTree(p).query_pairs(tolerance_m, output_type="ndarray")
+    g = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(p), len(p)))
+    comp = connected_components(g, directed=False)[1]
+    sizes = np.bincount(comp)
+    rank = np.empty(len(sizes), np.int64)
+    rank[np.argsort(-sizes, kind="stable")] = np.arange(len(sizes))
+    return np.where(sizes[comp] < min_points, -1, rank[comp])
+
+
+@given(st.integers(1, 600), st.floats(0.03, 0.6), st.integers(1, 6), st.integers(0, 2**31 - 1),
+       st.sampled_from(["uniform", "clumps", "grid"]))
+@settings(max_examples=60, deadline=None)
+def test_euclidean_clusters_equal_all_pairs_components(n, tolerance_m, min_points, seed, layout):
+    """The compiled cell grid against every pair within the tolerance: the same labels, point for point (also
+    points exactly on cell borders and at the tolerance's distance, as on a voxel grid)."""
+    rng = np.random.default_rng(seed)
+    if layout == "uniform":
+        p = rng.uniform(-2, 2, (n, 3)) * rng.uniform(0.2, 3, 3)
+    elif layout == "clumps":
+        p = rng.normal(0, 0.2, (n, 3)) + rng.integers(0, 4, (n, 1)) * rng.uniform(0.3, 1.5, 3)
+    else:
+        p = rng.integers(-8, 8, (n, 3)) * 0.1 + 0.05
+    np.testing.assert_array_equal(euclidean_clusters(p, tolerance_m, min_points),
+                                  _reference_clusters(p, tolerance_m, min_points))
+
+
 def test_incremental_clusters_equal_batch_and_keep_ids():
     a = _block() + 0.05
     b = _block() + [3.05, 0.05, 0.05]

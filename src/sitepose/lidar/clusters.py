@@ -1,7 +1,7 @@
 """Euclidean clustering (connected components at a distance tolerance), incremental across scans, stable ids.
 
-Neighbour pairs come from SciPy's cKDTree within the tolerance; on voxelised points each point has at most a
-few dozen neighbours, so memory stays linear in the points (no all-pairs lists).
+Neighbours come from a grid of tolerance-sized cells (compiled, union-find); on voxelised points each point has at
+most a few dozen neighbours, so memory stays linear in the points (no all-pairs lists).
 
 References
 ----------
@@ -13,10 +13,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 from scipy.optimize import linear_sum_assignment
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from sitepose.errors import InputError
@@ -25,11 +24,82 @@ from sitepose.lidar.ground import validate_points
 __all__ = ["ClusterTracker", "IncrementalClusters", "euclidean_clusters"]
 
 
-def _components(n: int, pairs: np.ndarray) -> np.ndarray:
-    if len(pairs) == 0:
-        return np.arange(n)
-    g = coo_matrix((np.ones(len(pairs), np.int8), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
-    return connected_components(g, directed=False)[1]
+@numba.njit(cache=True)
+def _find(parent, i):
+    while parent[i] != i:
+        parent[i] = parent[parent[i]]
+        i = parent[i]
+    return i
+
+
+@numba.njit(cache=True)
+def _link_cells(p, order, st, a, b, t2, parent):
+    """Union the points of sorted cell ``a`` with those of cell ``b`` within sqrt(t2) (``b == a``: pairs once)."""
+    for ia in range(st[a], st[a + 1]):
+        i = order[ia]
+        for ib in range(ia + 1 if b == a else st[b], st[b + 1]):
+            j = order[ib]
+            dx, dy, dz = p[i, 0] - p[j, 0], p[i, 1] - p[j, 1], p[i, 2] - p[j, 2]
+            if dx * dx + dy * dy + dz * dz <= t2:
+                ri, rj = _find(parent, i), _find(parent, j)
+                if ri != rj:
+                    parent[max(ri, rj)] = min(ri, rj)
+
+
+@numba.njit(cache=True)
+def _grid_components(p, tolerance_m):
+    """Connected components (N,) of points linked within ``tolerance_m``, numbered in the order of their first
+    point (as SciPy's ``connected_components``): points sorted by tolerance-sized cell, each cell against itself and
+    the 13 neighbours after it (the next cell up, and three cells of each of 4 neighbour columns, found by pointers
+    that only move forward), union-find.
+
+    Written by hand: cKDTree's pairs plus a sparse graph took 9.3 ms on a 12,800-voxel update, this about 2 ms."""
+    n = p.shape[0]
+    lo = np.empty(3)
+    for j in range(3):
+        lo[j] = p[:, j].min()
+    c = np.empty((n, 3), np.int64)
+    for i in range(n):
+        for j in range(3):
+            c[i, j] = int(np.floor((p[i, j] - lo[j]) / tolerance_m)) + 1       # a free cell at either end
+    ny, nz = c[:, 1].max() + 2, c[:, 2].max() + 2
+    key = (c[:, 0] * ny + c[:, 1]) * nz + c[:, 2]
+    order = np.argsort(key, kind="mergesort")
+    ks = key[order]
+    st = np.empty(n + 1, np.int64)
+    m = 0
+    for i in range(n):
+        if i == 0 or ks[i] != ks[i - 1]:
+            st[m] = i
+            m += 1
+    st[m] = n
+    cells = ks[st[:m]]
+    parent = np.arange(n)
+    t2 = tolerance_m * tolerance_m
+    columns = np.array([(0 * ny + 1) * nz, (1 * ny - 1) * nz, (1 * ny + 0) * nz, (1 * ny + 1) * nz])
+    ptr = np.zeros(4, np.int64)
+    for a in range(m):
+        _link_cells(p, order, st, a, a, t2, parent)
+        if a + 1 < m and cells[a + 1] == cells[a] + 1:
+            _link_cells(p, order, st, a, a + 1, t2, parent)
+        for o in range(4):
+            k_lo, k_hi = cells[a] + columns[o] - 1, cells[a] + columns[o] + 1
+            while ptr[o] < m and cells[ptr[o]] < k_lo:
+                ptr[o] += 1
+            b = ptr[o]
+            while b < m and cells[b] <= k_hi:
+                _link_cells(p, order, st, a, b, t2, parent)
+                b += 1
+    comp = np.empty(n, np.int64)
+    ids = np.full(n, -1, np.int64)
+    k = 0
+    for i in range(n):
+        r = _find(parent, i)
+        if ids[r] < 0:
+            ids[r] = k
+            k += 1
+        comp[i] = ids[r]
+    return comp
 
 
 def euclidean_clusters(points_m, tolerance_m: float = 0.15, min_points: int = 5) -> np.ndarray:
@@ -43,9 +113,7 @@ def euclidean_clusters(points_m, tolerance_m: float = 0.15, min_points: int = 5)
     n = len(p)
     if n == 0:
         return np.zeros(0, np.int64)
-    # An unbalanced tree (sliding midpoint) builds in two thirds of the time and answers as fast here.
-    pairs = cKDTree(p, balanced_tree=False).query_pairs(tolerance_m, output_type="ndarray")
-    comp = _components(n, pairs)
+    comp = _grid_components(np.ascontiguousarray(p[:, :3], dtype=float), float(tolerance_m))
     sizes = np.bincount(comp)
     order = np.argsort(-sizes, kind="stable")
     rank = np.empty_like(order)

@@ -127,17 +127,24 @@ def _params_to_poses(xs, grip):
 @numba.njit(cache=True)
 def machine_residuals(xs, points_m, dims, half_m, grip):
     """Distance (K, N) of the points to the nearest box of the machine at each of K parameter vectors (K, P);
-    ``dims`` as :func:`pose_boxes`, ``half_m`` (B, 3) the boxes' half sizes."""
+    ``dims`` as :func:`pose_boxes`, ``half_m`` (B, 3) the boxes' half sizes. A box posed as in the previous vector
+    (grids that vary the arm only) keeps its distances."""
     base, psi, q, opening = _params_to_poses(xs, grip)
     centers, rots = pose_boxes(base, psi, q, opening, grip, dims)
     k, nb, n = centers.shape[0], centers.shape[1], points_m.shape[0]
     out = np.empty((k, n))
+    d = np.empty((nb, n))
     for a in range(k):
+        for b in range(nb):
+            if a > 0 and np.all(centers[a, b] == centers[a - 1, b]) and np.all(rots[a, b] == rots[a - 1, b]):
+                continue
+            for i in range(n):
+                d[b, i] = abs(_box_distance(points_m[i, 0], points_m[i, 1], points_m[i, 2], centers[a, b], rots[a, b],
+                                            half_m[b]))
         for i in range(n):
-            m = np.inf
-            for b in range(nb):
-                m = min(m, abs(_box_distance(points_m[i, 0], points_m[i, 1], points_m[i, 2], centers[a, b],
-                                             rots[a, b], half_m[b])))
+            m = d[0, i]
+            for b in range(1, nb):
+                m = min(m, d[b, i])
             out[a, i] = m
     return out
 
