@@ -26,6 +26,7 @@ from scipy.optimize import least_squares
 
 from sitepose.core.body import MachineBody
 from sitepose.core.kinematics import MachineGeometry
+from sitepose.lidar.arm_fit import refit_arm
 from sitepose.lidar.arm_geometry import apex_start, arm_plane_points, fit_arm_chain
 from sitepose.lidar.excavator import (
     _SOFT_L1_SCALE_M,
@@ -106,6 +107,14 @@ _LO = np.array([0.5, 1.6, 0.8, 0.3, 0.4, -0.5])
 _HI = np.array([3.0, 7.5, 3.8, 2.0, 4.5, 2.5])
 
 
+def _pose_bounds(base: MachineGeometry, npose: int) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds of a pose vector (7 or 8 with the gripper's opening): base, yaw and heading free, the joints within
+    ``base``'s limits, the opening within 0-120 deg."""
+    lo = np.r_[np.full(4, -np.inf), base.limits.lower_rad[1:], 0.0][:npose]
+    hi = np.r_[np.full(4, np.inf), base.limits.upper_rad[1:], np.radians(120)][:npose]
+    return lo, hi
+
+
 def _refine(x0, g0, pts, base, tool, prior: GeometryPrior | None, max_nfev: int = 15):
     """Pose and geometry together: (pose x, geometry g, residuals, jacobian, g's std)."""
     npose = len(x0)
@@ -127,10 +136,14 @@ def _refine(x0, g0, pts, base, tool, prior: GeometryPrior | None, max_nfev: int 
         r, _ = soft_l1_residuals(residuals(u), _SOFT_L1_SCALE_M)
         return np.r_[r, prior_res(np.clip(u[npose:], _LO, _HI))]
 
-    u0 = np.r_[x0, np.clip(g0, _LO, _HI)]
+    # The joints within the machine's limits and the gripper's opening within 0-120 deg, as in the pose fit
+    # (unbounded, the tool's angle and opening wandered over whole turns: an opening past 180 deg puts the tool
+    # point behind the wrist).
+    lo_x, hi_x = _pose_bounds(base, npose)
+    u0 = np.r_[np.clip(x0, lo_x + 1e-6, hi_x - 1e-6), np.clip(g0, _LO, _HI)]
     res = least_squares(fun, u0, method="trf", diff_step=eps / np.maximum(np.abs(u0), 1e-3),
                         x_scale=np.r_[_X_SCALE[:npose], 0.1, 0.3, 0.2, 0.1, 0.2, 0.2], max_nfev=max_nfev,
-                        bounds=(np.r_[np.full(npose, -np.inf), _LO], np.r_[np.full(npose, np.inf), _HI]))
+                        bounds=(np.r_[lo_x, _LO], np.r_[hi_x, _HI]))
     x, g = res.x[:npose], res.x[npose:]
     r = residuals(res.x)
     # Jacobian of the raw distances, forward differences (the covariance's J).
@@ -190,7 +203,9 @@ def estimate_any_excavator(points_m, base: MachineGeometry, ground_normal=(0, 0,
         if not e:
             continue
         # Each size's pose fit is refined with the geometry freed; the refined fits compete on their robust
-        # cost, doubled for a fit whose boxes do not have a machine's shape (:mod:`sitepose.lidar.shape`).
+        # cost, doubled for a fit whose boxes do not have a machine's shape (:mod:`sitepose.lidar.shape`): not
+        # ranked after every fit that has one (that lost the project's own small machine, whose boom is half hidden:
+        # its tight fit covers 33 % of the boom, the next had 3.5 x its cost and a tool point 1.6 m off).
         x, gv, r, jac, std = _refine(e.params, _vector(g, base), sub, base, e.tool, prior)
         geom = _geometry_of(base, gv)
         bx = machine_boxes(geom, *fit_pose(x), e.tool, x[7] if e.tool == "gripper" else 0.0)
@@ -206,7 +221,7 @@ def estimate_any_excavator(points_m, base: MachineGeometry, ground_normal=(0, 0,
     res, tool2 = _choose_tool(SimpleNamespace(x=x, fun=r, jac=jac), sub, geom, None, _fitter("minpack"))
     if tool2 != tool or not np.array_equal(res.x[:7], x[:7]):
         x2, gv2, r2, jac2, std2 = _refine(res.x, gv, sub, base, tool2, prior)
-        if np.minimum(np.abs(r2), 0.3).mean() < np.minimum(np.abs(r), 0.3).mean():
+        if _better(pg, base, (x2, gv2, r2, tool2), (x, gv, r, tool)):
             tool, x, gv, r, jac, std = tool2, x2, gv2, r2, jac2, std2
             geom = _geometry_of(base, gv)
     # The arm's own geometry (model-free chain in the arm plane: boom foot, joints, tool reach) seeds one more
@@ -214,12 +229,83 @@ def estimate_any_excavator(points_m, base: MachineGeometry, ground_normal=(0, 0,
     seed = _chain_seed(pg, x, gv, base, tool)
     if seed is not None:
         x2, gv2, r2, jac2, std2 = _refine(seed[0], seed[1], sub, base, tool, prior)
-        if np.minimum(np.abs(r2), 0.3).mean() < np.minimum(np.abs(r), 0.3).mean():
+        if _better(pg, base, (x2, gv2, r2, tool), (x, gv, r, tool)):
             x, gv, r, jac, std = x2, gv2, r2, jac2, std2
             geom = _geometry_of(base, gv)
+    if ARM_REFIT:
+        # The arm refitted apart from the body (:mod:`sitepose.lidar.arm_fit`): the scaled body's proportions no
+        # longer pull it, and its link lengths come from the arm's own points.
+        # Kept where it leaves the candidate a machine's shape: a refit that lays the stick away from its few
+        # points (a stick seen by a handful) would have the shape gate refuse a machine the joint fit found.
+        arm = _arm_refit(pg, x, gv, base, tool, rng_)
+        if arm is not None and (not _shape_reason(pg, arm[0], _geometry_of(base, arm[1]), arm[2])
+                                or _shape_reason(pg, x, geom, tool)):
+            x, gv, tool = arm
+            geom = _geometry_of(base, gv)
+            r, jac = _pose_residuals_and_jacobian(x, sub, geom, tool)
     est = _estimate(SimpleNamespace(x=x, fun=r, jac=jac), tool, geom, r_g, o_g, len(p))
     est = replace(est, method="kinematic fit, geometry estimated")
     return AnyMachineResult(est, geom, gv, std)
+
+
+ARM_REFIT = True
+ARM_POINTS = 250            # arm points the refit uses at most (a random subset)
+
+
+def _arm_refit(pg, x, gv, base, tool, rng):
+    """(pose x, geometry g, tool) with the arm refitted on the points off the fitted body
+    (:func:`sitepose.lidar.arm_fit.refit_arm`); the body, its base, the arm plane's sideways offset and the boom
+    foot stay the joint fit's. None where the arm has too few points."""
+    geom = _geometry_of(base, gv)
+    base_g, psi, q = fit_pose(x)
+    body = machine_boxes(geom, base_g, psi, q, tool, x[7] if tool == "gripper" else 0.0).subset(BODY_PARTS)
+    arm = pg[signed_distance_boxes(pg, body).min(0) > 0.1]
+    if len(arm) > ARM_POINTS:
+        arm = arm[rng.choice(len(arm), ARM_POINTS, replace=False)]
+    lim = geom.limits
+    v0 = np.r_[0.0, x[3], gv[4], x[4], gv[1], x[5], gv[2], x[6], gv[3], [x[7]] if tool == "gripper" else []]
+    # The sideways offset and the boom foot's height held at the joint fit's (within +-1 mm; the refit's bounds
+    # need lower < upper): the arm plane free sideways let a side view's boxes slide a link's width towards the
+    # scanner (the points then on their back faces), and the foot free in height, hidden in the house, let the
+    # boom tilt about its visible part (issue #17's machine seen from the front: boom 40.7 deg for 31).
+    held = 1e-3
+    lower = [-held, x[3] - 0.5, gv[4] - held, lim.lower_rad[1], _LO[1], lim.lower_rad[2], _LO[2],
+             lim.lower_rad[3], _LO[3]]
+    upper = [held, x[3] + 0.5, gv[4] + held, lim.upper_rad[1], _HI[1], lim.upper_rad[2], _HI[2],
+             lim.upper_rad[3], _HI[3]]
+    fit = refit_arm(arm, v0, x[:2], geom.boom_foot_x_m, geom.body.link_width_m, geom.body.bucket_width_m, tool,
+                    lower, upper)
+    if fit is None:
+        return None
+    v = fit.v
+    d = np.array([np.cos(v[1]), np.sin(v[1])])
+    x_new = np.r_[x[:2] + v[0] * np.array([-d[1], d[0]]), x[2], v[1], v[3], v[5], v[7],
+                  [v[9]] if fit.tool == "gripper" else []]
+    g_new = np.array(gv, float)
+    g_new[1:5] = v[4], v[6], v[8], v[2]
+    return x_new, np.clip(g_new, _LO, _HI), fit.tool
+
+
+def _better(pg, base, new, old) -> bool:
+    """Whether fit ``new`` (x, g, residuals, tool) replaces ``old``: a lower robust cost, and a machine's shape
+    unless ``old`` has none either."""
+    if np.minimum(np.abs(new[2]), 0.3).mean() >= np.minimum(np.abs(old[2]), 0.3).mean():
+        return False
+    return (not _shape_reason(pg, new[0], _geometry_of(base, new[1]), new[3])
+            or bool(_shape_reason(pg, old[0], _geometry_of(base, old[1]), old[3])))
+
+
+def _shape_reason(pg, x, geometry, tool) -> str:
+    """Why fit ``x`` with ``geometry`` has no machine's shape (:mod:`sitepose.lidar.shape`); "" where it has one."""
+    bx = machine_boxes(geometry, *fit_pose(x), tool, x[7] if tool == "gripper" else 0.0)
+    return machine_shape_reason(pg, bx)
+
+
+def _pose_residuals_and_jacobian(x, pts, geometry, tool, eps: float = 1e-4):
+    """Point-to-model distances (N,) at pose ``x`` and their forward differences (N, P) (the covariance's J)."""
+    xs = np.vstack([x, x + eps * np.eye(len(x))])
+    rr = _residuals_batch(xs, pts, geometry, tool)
+    return rr[0], (rr[1:] - rr[0]).T / eps
 
 
 def _chain_seed(pg, x, gv, base, tool):

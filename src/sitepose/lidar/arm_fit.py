@@ -1,0 +1,202 @@
+"""The arm refitted on its own points: boom, stick and tool boxes with free lengths, apart from the body.
+
+The joint fit of :mod:`sitepose.lidar.any_machine` scales one box model (body, boom foot, links) to the points; its
+body's proportions rarely match a machine of unknown make, and the body's many points then pull the arm. Here the
+points off the fitted body are fitted with the arm's boxes alone (the same sections as the box model: boom, stick,
+bucket or two gripper fingers), the arm plane's heading and lateral offset, the boom foot's height, the three link
+angles and lengths (and the gripper's opening) within the caller's bounds; the boom foot's distance ahead of the
+swing axis stays the joint fit's (along the boom line it trades against the boom's length).
+:mod:`sitepose.lidar.any_machine` holds the lateral offset and the foot's height at the joint fit's too: distances
+to the boxes are unsigned, so from a side view the arm slides a link's width towards the scanner (its points then
+on the boxes' back faces) at little cost, and the foot hidden in the house lets the boom tilt about its visible part.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from sitepose.lidar.kernels import box_distances
+
+__all__ = ["ArmFit", "arm_boxes", "fit_arm"]
+
+_SCALE_M = 0.05                  # soft-L1 scale, as the pose fit's
+
+
+@dataclass(frozen=True)
+class ArmFit:
+    """The refitted arm: ``v`` = (lateral offset m, heading rad, foot z m, boom angle, boom m, stick angle (rel.),
+    stick m, tool angle (rel.), tool m[, opening rad]); its robust cost (mean distance capped at 0.3 m)."""
+
+    v: np.ndarray
+    tool: str
+    cost_m: float
+    n_points: int
+
+
+def arm_boxes(v, base_xy, foot_x_m: float, link_width_m: float, bucket_width_m: float, tool: str):
+    """Centres (B, 3), rotations (B, 3, 3) and half sizes (B, 3) of the arm's boxes (boom, stick, tool or two
+    fingers) for the arm vector ``v`` (:class:`ArmFit`), with the sections of
+    :func:`sitepose.lidar.machine_model.machine_boxes_batch`."""
+    lat, theta, fz, a1, l1, a2, l2, a3, l3 = v[:9]
+    d = np.array([np.cos(theta), np.sin(theta), 0.0])
+    n = np.array([-d[1], d[0], 0.0])
+    ez = np.array([0.0, 0.0, 1.0])
+    origin = np.array([base_xy[0], base_xy[1], 0.0]) + lat * n
+    b1, b2, b3 = a1, a1 + a2, a1 + a2 + a3
+    p0 = np.array([foot_x_m, fz])
+    p1 = p0 + l1 * np.array([np.cos(b1), np.sin(b1)])
+    p2 = p1 + l2 * np.array([np.cos(b2), np.sin(b2)])
+    lw = link_width_m
+    links = [(p0, b1, l1, [l1 / 2, lw / 2, 0.65 * lw]), (p1, b2, l2, [l2 / 2, lw / 2, lw / 2])]
+    if tool == "gripper":
+        half = [l3 / 2, 0.3 * bucket_width_m, 0.06]
+        links += [(p2, b3 + v[9] / 2, l3, half), (p2, b3 - v[9] / 2, l3, half)]
+    else:
+        links.append((p2, b3, l3, [l3 / 2, bucket_width_m / 2, 0.225 * l3]))
+    centers, rots, halves = [], [], []
+    for start, ang, length, h in links:
+        ca, sa = np.cos(ang), np.sin(ang)
+        mid = start + 0.5 * length * np.array([ca, sa])
+        centers.append(origin + mid[0] * d + mid[1] * ez)
+        along = ca * d + sa * ez
+        rots.append(np.column_stack([along, n, np.cross(along, n)]))
+        halves.append(h)
+    return np.array(centers), np.array(rots), np.array(halves, float)
+
+
+def _residuals(v, pts, base_xy, foot_x_m, lw, bw, tool):
+    c, r, h = arm_boxes(v, base_xy, foot_x_m, lw, bw, tool)
+    return box_distances(pts, c[None], r[None], h[None], False)[0].min(0)
+
+
+def _axis_samples(v, base_xy, foot_x_m, link_width_m, bucket_width_m, tool, n_per_link=(0, 4, 4)):
+    """Points (M, 3) along the links' axes and each one's reach (M,): the nearest surface point of a link seen from
+    any side lies within its smaller half section of the axis (plus a voxel's half)."""
+    lat, theta, fz, a1, l1, a2, l2, a3, l3 = v[:9]
+    d = np.array([np.cos(theta), np.sin(theta)])
+    n = np.array([-d[1], d[0]])
+    b1, b2, b3 = a1, a1 + a2, a1 + a2 + a3
+    p0 = np.array([foot_x_m, fz])
+    p1 = p0 + l1 * np.array([np.cos(b1), np.sin(b1)])
+    p2 = p1 + l2 * np.array([np.cos(b2), np.sin(b2)])
+    lw = link_width_m
+    segs = [(p0, b1, l1, n_per_link[0], 0.5 * lw), (p1, b2, l2, n_per_link[1], 0.5 * lw)]
+    if tool == "gripper":
+        k = n_per_link[2] // 2
+        segs += [(p2, b3 + v[9] / 2, l3, k, 0.06), (p2, b3 - v[9] / 2, l3, k, 0.06)]
+    else:
+        segs.append((p2, b3, l3, n_per_link[2], min(0.225 * l3, bucket_width_m / 2)))
+    out, reach = [], []
+    for start, ang, length, k, r in segs:
+        t = (np.arange(k) + 0.5) / k if k else np.zeros(0)
+        sz = start + np.outer(t * length, [np.cos(ang), np.sin(ang)])
+        xy = np.asarray(base_xy, float) + lat * n + sz[:, :1] * d
+        out.append(np.column_stack([xy, sz[:, 1]]))
+        reach.append(np.full(k, r + 0.07))
+    return np.vstack(out), np.concatenate(reach)
+
+
+def arm_cost(points_g, v, base_xy, foot_x_m: float, link_width_m: float, bucket_width_m: float, tool: str,
+             coverage: float = 0.5, n_per_link=(0, 4, 4), tree=None) -> float:
+    """The fit's robust cost of arm vector ``v``: mean point distance to the arm's boxes (each capped at 0.3 m) plus
+    ``coverage`` x the mean distance of the links' axis samples beyond their reach from every point (capped 0.5 m)."""
+    from scipy.spatial import cKDTree
+
+    pts = np.ascontiguousarray(points_g, dtype=float)
+    r = _residuals(np.asarray(v, float), pts, base_xy, foot_x_m, link_width_m, bucket_width_m, tool)
+    cost = float(np.minimum(r, 0.3).mean())
+    if coverage:
+        samples, reach = _axis_samples(v, base_xy, foot_x_m, link_width_m, bucket_width_m, tool, n_per_link)
+        dist, _ = (tree or cKDTree(pts)).query(samples)
+        cost += coverage * float(np.minimum(np.maximum(dist - reach, 0.0), 0.5).mean())
+    return cost
+
+
+def fit_arm(points_g, v0, base_xy, foot_x_m: float, link_width_m: float, bucket_width_m: float, tool: str,
+            lower, upper, ratio_prior: bool = True, max_nfev: int = 30, coverage: float = 0.5,
+            n_per_link=(0, 4, 4)) -> ArmFit:
+    """Fit the arm vector (:class:`ArmFit`) to arm points (N, 3), ground frame, from ``v0`` within
+    ``lower``/``upper``. ``ratio_prior``: a weak prior on the stick and tool against the boom. ``coverage``: the
+    weight of the model-to-points term (samples along the links' axes farther from every point than the link's
+    half section: a link laid where no points are)."""
+    from scipy.spatial import cKDTree
+
+    pts = np.ascontiguousarray(points_g, dtype=float)
+    tree = cKDTree(pts)
+    lo, hi = np.asarray(lower, float), np.asarray(upper, float)
+    u0 = np.clip(np.asarray(v0, float), lo + 1e-6, hi - 1e-6)
+    lat0, theta0 = u0[0], u0[1]
+    k_cov = np.sqrt(coverage * len(pts) / max(sum(n_per_link), 1))
+
+    def cover(u):
+        samples, reach = _axis_samples(u, base_xy, foot_x_m, link_width_m, bucket_width_m, tool, n_per_link)
+        dist, _ = tree.query(samples)
+        return np.minimum(np.maximum(dist - reach, 0.0), 0.5)
+
+    def fun(u):
+        r = _residuals(u, pts, base_xy, foot_x_m, link_width_m, bucket_width_m, tool)
+        z = np.sqrt(1 + (r / _SCALE_M) ** 2)
+        rt = r * np.sqrt(2 / (1 + z))
+        pri = [(u[0] - lat0) / 0.15, (u[1] - theta0) / 0.1]
+        if ratio_prior:
+            pri += [(u[6] / u[4] - 0.48) / 0.08, (u[8] / u[4] - 0.19) / 0.04]
+        return np.r_[rt, k_cov * cover(u) if coverage else [], np.array(pri) * _SCALE_M]
+
+    res = least_squares(fun, u0, bounds=(lo, hi), method="trf", max_nfev=max_nfev,
+                        x_scale=np.r_[0.1, 0.05, 0.2, 0.05, 0.3, 0.1, 0.2, 0.2, 0.1, 0.2][: len(u0)])
+    r = _residuals(res.x, pts, base_xy, foot_x_m, link_width_m, bucket_width_m, tool)
+    cost = float(np.minimum(r, 0.3).mean())
+    if coverage:
+        cost += coverage * float(cover(res.x).mean())
+    return ArmFit(res.x, tool, cost, len(pts))
+
+
+def arm_tool_point(v, base_xy, foot_x_m: float, tool: str) -> np.ndarray:
+    """The tool point (3,), ground frame, of arm vector ``v``: the bucket's tip, or the midpoint of the finger tips."""
+    lat, theta, fz, a1, l1, a2, l2, a3, l3 = v[:9]
+    b1, b2, b3 = a1, a1 + a2, a1 + a2 + a3
+    p2 = np.array([foot_x_m, fz]) + l1 * np.array([np.cos(b1), np.sin(b1)]) + l2 * np.array([np.cos(b2), np.sin(b2)])
+    reach = l3 * (np.cos(v[9] / 2) if tool == "gripper" else 1.0)
+    t = p2 + reach * np.array([np.cos(b3), np.sin(b3)])
+    d = np.array([np.cos(theta), np.sin(theta)])
+    return np.r_[np.asarray(base_xy, float) + lat * np.array([-d[1], d[0]]) + t[0] * d, t[1]]
+
+
+def refit_arm(arm_points_g, v0, base_xy, foot_x_m: float, link_width_m: float, bucket_width_m: float, tool: str,
+              lower, upper, *, stick_factors=(0.7, 0.85, 1.0), tool_deg=tuple(range(-150, 31, 30)),
+              opening_rad: float = 0.7, top_k: int = 2, coverage: float = 0.3, max_nfev: int = 30) -> ArmFit | None:
+    """The arm refitted from ``v0`` (the joint fit's arm, tool ``tool``) and from a grid of starts: bucket and
+    gripper, the stick at ``stick_factors`` of its length, the tool at each of ``tool_deg`` (the joint fit often
+    lays the stick over the tool's points and folds the tool where no points are). The ``top_k`` starts of least
+    cost (:func:`arm_cost`) and ``v0`` are fitted (:func:`fit_arm`); the fit of least cost is returned.
+    ``lower``/``upper``: bounds of the 9 arm entries (the opening's are 0-120 deg). None with fewer than 15 points.
+    """
+    from scipy.spatial import cKDTree
+
+    pts = np.ascontiguousarray(arm_points_g, dtype=float)
+    if len(pts) < 15:
+        return None
+    tree = cKDTree(pts)
+    geo = (base_xy, foot_x_m, link_width_m, bucket_width_m)
+    v0 = np.asarray(v0, float)
+    starts = []
+    for tl in ("bucket", "gripper"):
+        tail = [v0[9] if (tl == tool and len(v0) > 9) else opening_rad] if tl == "gripper" else []
+        for f in stick_factors:
+            for a in np.radians(tool_deg):
+                v = np.r_[v0[:6], v0[6] * f, a, v0[8], tail]
+                starts.append((arm_cost(pts, v, *geo, tl, coverage, tree=tree), tl, v))
+    starts.sort(key=lambda s: s[0])
+    own = [(0.0, tool, v0)]
+    best = None
+    for _, tl, v in own + starts[:top_k]:
+        lo = np.r_[lower, [0.0] if tl == "gripper" else []]
+        hi = np.r_[upper, [np.radians(120)] if tl == "gripper" else []]
+        f = fit_arm(pts, v, base_xy, foot_x_m, link_width_m, bucket_width_m, tl, lo, hi, coverage=coverage,
+                    max_nfev=max_nfev)
+        if best is None or f.cost_m < best.cost_m:
+            best = f
+    return best
