@@ -46,3 +46,47 @@ def test_lifted_backend_replaces_3d_and_keeps_unseen_joints_unseen(tmp_path, mon
     np.testing.assert_allclose(p.joints_m[seen], expect[seen], atol=1e-6)
     assert p.track_id == 2
     b.close()
+
+
+def test_lifter_file_states_its_inputs_and_other_inputs_are_refused_in_one_line(tmp_path):
+    import torch
+
+    from sitepose.ergonomics.backends.torch import INPUTS, PoseLifter, load_lifter
+    from sitepose.errors import ModelWeightsError
+
+    model = PoseLifter(LifterConfig(hidden=16, blocks=1))
+    path = save_lifter(model, tmp_path / "new.pt")
+    assert torch.load(path, weights_only=True)["inputs"] == INPUTS == "joints18"
+    d = torch.load(path, weights_only=True)
+    del d["inputs"]                       # a file of the first format: no entry, the same inputs
+    torch.save(d, tmp_path / "old.pt")
+    x = np.random.default_rng(0).normal(size=(3, 36))
+    with torch.no_grad():
+        np.testing.assert_allclose(load_lifter(tmp_path / "old.pt")(torch.as_tensor(x, dtype=torch.float32)),
+                                   model.eval()(torch.as_tensor(x, dtype=torch.float32)), atol=1e-6)
+    d["inputs"] = "blazepose33+world"
+    torch.save(d, tmp_path / "other.pt")
+    with pytest.raises(ModelWeightsError) as exc:
+        load_lifter(tmp_path / "other.pt")
+    msg = str(exc.value)
+    assert "\n" not in msg and "'blazepose33+world'" in msg and "'joints18'" in msg
+
+
+def test_mediapipe_person_keeps_the_33_landmarks_as_given():
+    pytest.importorskip("mediapipe")
+    from sitepose.ergonomics.backends.mediapipe import BlazePosePerson, MediaPipeBackend
+
+    rng = np.random.default_rng(0)
+    world, img = rng.normal(0.0, 0.3, (33, 3)), rng.uniform(50.0, 400.0, (33, 2))
+    vis = rng.uniform(0.0, 1.0, 33)
+    b = MediaPipeBackend(max_people=1)
+    try:
+        p, _ = b._person(1, world, img, vis, shape=(480, 640, 3))
+    finally:
+        b.close()
+    assert isinstance(p, BlazePosePerson)
+    np.testing.assert_array_equal(p.landmarks_px, img)
+    np.testing.assert_array_equal(p.landmarks_world_m, world)
+    np.testing.assert_array_equal(p.landmarks_visibility, vis)
+    unseen = ~np.isfinite(p.joints_m).all(axis=1)       # the 18 joints as before: low visibility is not seen
+    assert unseen.any() and np.isfinite(p.keypoints_pred_px).all()

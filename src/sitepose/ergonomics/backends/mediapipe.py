@@ -31,7 +31,18 @@ from sitepose.ergonomics.backends.detect import HogPeopleDetector
 from sitepose.ergonomics.backends.detect import overlap as _overlap
 from sitepose.errors import ModelWeightsError
 
-__all__ = ["BlazePosePeopleDetector", "MediaPipeBackend", "clip_box", "mask_others", "padded_crop"]
+__all__ = ["BlazePosePeopleDetector", "BlazePosePerson", "MediaPipeBackend", "clip_box", "mask_others",
+           "padded_crop"]
+
+
+@dataclass(frozen=True)
+class BlazePosePerson(PersonPose3D):
+    """A :class:`PersonPose3D` that also keeps BlazePose's 33 landmarks as the model gave them, seen or not: image
+    (33, 2) px, world (33, 3) m in camera axes about the hips, visibility (33,) 0..1 (inputs of a 2D-to-3D lifter)."""
+
+    landmarks_px: np.ndarray | None = None
+    landmarks_world_m: np.ndarray | None = None
+    landmarks_visibility: np.ndarray | None = None
 
 
 def clip_box(box, width: int, height: int) -> tuple:
@@ -312,7 +323,7 @@ class MediaPipeBackend:
         img = np.array([[p.x * size + bx0, p.y * size + by0] for p in res.pose_landmarks.landmark])
         return world, img, vis
 
-    def _person(self, tid, world, img, vis, shape=None) -> tuple[PersonPose3D, tuple]:
+    def _person(self, tid, world, img, vis, shape=None) -> tuple[BlazePosePerson, tuple]:
         """The 18 joints of one BlazePose result; a joint whose visibility is below ``min_visibility``, or whose
         landmark lies outside the image, is not seen: NaN in ``joints_m`` and ``keypoints_px`` (its confidence
         kept), so no angle is measured from it."""
@@ -332,7 +343,8 @@ class MediaPipeBackend:
         box = (float(img[:, 0].min()), float(img[:, 1].min()), float(img[:, 0].max()), float(img[:, 1].max()))
         if shape is not None:
             box = clip_box(box, shape[1], shape[0])
-        return PersonPose3D(j, kp, conf[:, 0], box, tid, kp_all), box
+        return BlazePosePerson(j, kp, conf[:, 0], box, tid, kp_all, np.asarray(img, float).copy(),
+                               np.asarray(world, float).copy(), np.asarray(vis, float).copy()), box
 
     def _plausible(self, person: PersonPose3D) -> bool:
         """A result is a person when at least ``min_seen_joints`` joints are seen and the seen joints span at least

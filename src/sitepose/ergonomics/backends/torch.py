@@ -29,6 +29,7 @@ __all__ = ["LifterConfig", "PoseLifter", "evaluate_lifter", "lift", "load_lifter
            "train_lifter"]
 
 _ROOT = JOINTS.index("pelvis")
+INPUTS = "joints18"  # what the network reads: the 18 joints' 2D, normalised by normalise_2d (stored in the file)
 
 
 @dataclass(frozen=True)
@@ -125,17 +126,26 @@ def evaluate_lifter(model: PoseLifter, data: Coco3D) -> dict:
 def save_lifter(model: PoseLifter, path: str | Path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    torch.save({"kind": "sitepose-lifter", "config": asdict(model.config), "state": model.state_dict()}, path)
+    torch.save({"kind": "sitepose-lifter", "inputs": INPUTS, "config": asdict(model.config),
+                "state": model.state_dict()}, path)
     return path
 
 
 def load_lifter(path: str | Path) -> PoseLifter:
-    """Load a lifter saved by :func:`save_lifter`; ModelWeightsError for a missing, corrupt or foreign file."""
+    """Load a lifter saved by :func:`save_lifter`; ModelWeightsError for a missing, corrupt or foreign file, or one
+    whose network reads other inputs than :data:`INPUTS` (files without the entry are the first format: the same)."""
     path = Path(path)
     if not path.is_file():
         raise ModelWeightsError(f"{path}: no such model file")
     try:
         d = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises many types for a bad file
+        raise ModelWeightsError(f"{path}: not a sitepose lifter model ({' '.join(str(exc).split())[:160]})") from None
+    inputs = d.get("inputs", INPUTS) if isinstance(d, dict) else INPUTS
+    if inputs != INPUTS:
+        raise ModelWeightsError(f"{path}: a lifter reading {inputs!r}; this sitepose's lifter reads {INPUTS!r} "
+                                "(retrain it with `sitepose ergo train-lifter`)")
+    try:
         model = PoseLifter(LifterConfig(**d["config"]))
         model.load_state_dict(d["state"])
     except Exception as exc:  # torch raises many types for a bad file
