@@ -78,6 +78,10 @@ def test_euclidean_clusters_match_the_gaps():
     n = len(a)
     assert lab[-1] == -1 and len(set(lab[:n])) == 1 and len(set(lab[n:2 * n])) == 1 and lab[0] != lab[n]
     assert len(euclidean_clusters(np.zeros((0, 3)))) == 0
+    # a point with a non-finite coordinate is in no cluster, the others as without it
+    with_nan = np.vstack([a[:3], [[np.nan, 0, 0]], a[3:], [[0, np.inf, 0]]])
+    lab2 = euclidean_clusters(with_nan, 0.15, 5)
+    assert lab2[3] == -1 and lab2[-1] == -1 and len(set(lab2[np.r_[0:3, 4:len(a) + 1]])) == 1
 
 
 def _reference_clusters(p, tolerance_m, min_points):

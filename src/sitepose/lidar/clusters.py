@@ -19,7 +19,7 @@ from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
 
 from sitepose.errors import InputError
-from sitepose.lidar.ground import validate_points
+from sitepose.lidar.ground import finite_rows, validate_points
 
 __all__ = ["ClusterTracker", "IncrementalClusters", "euclidean_clusters"]
 
@@ -105,11 +105,17 @@ def _grid_components(p, tolerance_m):
 def euclidean_clusters(points_m, tolerance_m: float = 0.15, min_points: int = 5) -> np.ndarray:
     """Cluster label per point (N,), -1 for clusters smaller than ``min_points``; labels ordered by size.
 
-    Two points share a cluster when a chain of points links them with steps of at most ``tolerance_m``.
+    Two points share a cluster when a chain of points links them with steps of at most ``tolerance_m``; a point
+    with a non-finite coordinate is in none (-1).
     """
     p = validate_points(points_m)
     if not (tolerance_m > 0):
         raise InputError(f"tolerance_m: must be > 0, got {tolerance_m}")
+    finite = finite_rows(p)
+    if not finite.all():
+        labels = np.full(len(p), -1, np.int64)
+        labels[finite] = euclidean_clusters(p[finite], tolerance_m, min_points)
+        return labels
     n = len(p)
     if n == 0:
         return np.zeros(0, np.int64)
