@@ -83,18 +83,19 @@ def test_points_on_the_arm_cost_nothing_at_the_truth():
 def test_the_refit_recovers_the_arm_from_a_start_with_the_stick_over_the_tool(tool):
     """The joint fit's typical miss: the stick laid 30 % too long over the tool's points, the tool folded back where
     no points are. The refit's starts (both tools, the stick shortened, the tool's angle over its range) bring the
-    tool point back (measured 0.08 and 0.11 m)."""
+    tool point back (measured 0.08 and 0.12 m)."""
     m = _machine(tool)
     pts = _arm_scan(m)
     truth = _arm_vector(m)
     v0 = truth[:9].copy()
-    v0[1] = truth[1] + 0.03                                             # the arm plane's heading a little off
+    # The arm plane's heading a little off, its sideways offset the joint fit's (any_machine starts the refit there:
+    # from a start 0.15 m off sideways this side view slides the boxes a link's width towards the scanner, the
+    # points on their back faces, tool point 0.4-0.7 m off).
+    v0[1] = truth[1] + 0.03
     v0[6] *= 1.3
     v0[7] = np.radians(-150)
-    # The sideways offset held at the joint fit's (free, a side view's depth let the boxes slide a link's width
-    # towards the scanner, the points then on their back faces: a wrong fit of lower cost than the truth).
-    lower = [-1e-3, truth[1] - 0.5, 0.4, -0.5, 1.6, -2.6, 0.8, -2.6, 0.3]
-    upper = [1e-3, truth[1] + 0.5, 4.5, 1.0, 7.5, -0.5, 3.8, 0.5, 2.0]
+    lower = [-0.4, truth[1] - 0.5, 0.4, -0.5, 1.6, -2.6, 0.8, -2.6, 0.3]
+    upper = [0.4, truth[1] + 0.5, 4.5, 1.0, 7.5, -0.5, 3.8, 0.5, 2.0]
     fit = refit_arm(pts, v0, m.base_xy, m.foot_x_m, 0.42, 0.92, "bucket", lower, upper)
     assert fit is not None and fit.tool == tool
     tip = arm_tool_point(fit.v, m.base_xy, m.foot_x_m, fit.tool)

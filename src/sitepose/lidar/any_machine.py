@@ -249,13 +249,14 @@ def estimate_any_excavator(points_m, base: MachineGeometry, ground_normal=(0, 0,
 
 
 ARM_REFIT = True
+ARM_OFFSET_M = 0.4         # the arm plane's sideways offset the refit may take, from the joint fit's
 ARM_POINTS = 250            # arm points the refit uses at most (a random subset)
 
 
 def _arm_refit(pg, x, gv, base, tool, rng):
     """(pose x, geometry g, tool) with the arm refitted on the points off the fitted body
-    (:func:`sitepose.lidar.arm_fit.refit_arm`); the body, its base, the arm plane's sideways offset and the boom
-    foot stay the joint fit's. None where the arm has too few points."""
+    (:func:`sitepose.lidar.arm_fit.refit_arm`); the body, its base and the boom foot stay the joint fit's. None where
+    the arm has too few points."""
     geom = _geometry_of(base, gv)
     base_g, psi, q = fit_pose(x)
     body = machine_boxes(geom, base_g, psi, q, tool, x[7] if tool == "gripper" else 0.0).subset(BODY_PARTS)
@@ -264,14 +265,15 @@ def _arm_refit(pg, x, gv, base, tool, rng):
         arm = arm[rng.choice(len(arm), ARM_POINTS, replace=False)]
     lim = geom.limits
     v0 = np.r_[0.0, x[3], gv[4], x[4], gv[1], x[5], gv[2], x[6], gv[3], [x[7]] if tool == "gripper" else []]
-    # The sideways offset and the boom foot's height held at the joint fit's (within +-1 mm; the refit's bounds
-    # need lower < upper): the arm plane free sideways let a side view's boxes slide a link's width towards the
-    # scanner (the points then on their back faces), and the foot free in height, hidden in the house, let the
-    # boom tilt about its visible part (issue #17's machine seen from the front: boom 40.7 deg for 31).
+    # The boom foot's height held at the joint fit's (within +-1 mm; the refit's bounds need lower < upper): free,
+    # the foot hidden in the house let the boom tilt about its visible part (issue #17's machine seen from the
+    # front: boom 40.7 deg for 31, the foot 0.6 m for 1.6). The refit starts in the joint fit's arm plane: from a
+    # side view's start 0.15 m off sideways it slides the boxes a link's width towards the scanner (distances are
+    # unsigned: the points then on the boxes' back faces).
     held = 1e-3
-    lower = [-held, x[3] - 0.5, gv[4] - held, lim.lower_rad[1], _LO[1], lim.lower_rad[2], _LO[2],
+    lower = [-ARM_OFFSET_M, x[3] - 0.5, gv[4] - held, lim.lower_rad[1], _LO[1], lim.lower_rad[2], _LO[2],
              lim.lower_rad[3], _LO[3]]
-    upper = [held, x[3] + 0.5, gv[4] + held, lim.upper_rad[1], _HI[1], lim.upper_rad[2], _HI[2],
+    upper = [ARM_OFFSET_M, x[3] + 0.5, gv[4] + held, lim.upper_rad[1], _HI[1], lim.upper_rad[2], _HI[2],
              lim.upper_rad[3], _HI[3]]
     fit = refit_arm(arm, v0, x[:2], geom.boom_foot_x_m, geom.body.link_width_m, geom.body.bucket_width_m, tool,
                     lower, upper)

@@ -6,9 +6,10 @@ points off the fitted body are fitted with the arm's boxes alone (the same secti
 bucket or two gripper fingers), the arm plane's heading and lateral offset, the boom foot's height, the three link
 angles and lengths (and the gripper's opening) within the caller's bounds; the boom foot's distance ahead of the
 swing axis stays the joint fit's (along the boom line it trades against the boom's length).
-:mod:`sitepose.lidar.any_machine` holds the lateral offset and the foot's height at the joint fit's too: distances
-to the boxes are unsigned, so from a side view the arm slides a link's width towards the scanner (its points then
-on the boxes' back faces) at little cost, and the foot hidden in the house lets the boom tilt about its visible part.
+:mod:`sitepose.lidar.any_machine` holds the foot's height at the joint fit's too (hidden in the house, it let the
+boom tilt about its visible part) and starts in the joint fit's arm plane: distances to the boxes are unsigned, so
+from a side view's start a few tenths off sideways the arm slides a link's width towards the scanner (its points
+then on the boxes' back faces) at little cost.
 """
 
 from __future__ import annotations
