@@ -136,16 +136,16 @@ def test_the_issues_machine_without_a_machine_file():
     e = res.estimate
     assert e.rms_m < 0.15 and abs(e.boom_deg - 31.0) < 2 and abs(e.arm_deg + 77.0) < 3
     # The boom foot is hidden in the house: it is found on the boom's line but may slide along it (measured
-    # 6.23 m for the 5.6 m boom, the foot 0.12 m off the true boom line); the joints beyond it are pinned.
+    # 6.16 m for the 5.6 m boom, the foot 0.01 m off the true boom line); the joints beyond it are pinned.
     assert abs(res.geometry.boom_m - 5.6) < 0.8
     kp, pins = keypoints_scan(e, res.geometry), m.pins()
     along = (kp[1] - kp[0]) / np.linalg.norm(kp[1] - kp[0])
     off = pins[0] - kp[0]
     assert np.linalg.norm(off - (off @ along) * along) < 0.25      # the true foot lies on the fitted boom line
-    assert np.linalg.norm(kp[1] - pins[1]) < 0.15                  # elbow: measured 0.02 m
-    assert np.linalg.norm(kp[2] - pins[2]) < 0.2                   # wrist: measured 0.08 m
-    assert abs(res.geometry.stick_m - 2.7) < 0.2 and abs(res.geometry.bucket_m - 1.0) < 0.2   # 2.76, 1.02 m
-    assert np.linalg.norm(e.end_effector_m - m.pins()[3]) < 0.3    # measured 0.07 m (0.71 m before the chain seed)
+    assert np.linalg.norm(kp[1] - pins[1]) < 0.15                  # elbow: measured 0.01 m
+    assert np.linalg.norm(kp[2] - pins[2]) < 0.2                   # wrist: measured 0.01 m
+    assert abs(res.geometry.stick_m - 2.7) < 0.2 and abs(res.geometry.bucket_m - 1.0) < 0.2   # 2.70, 1.05 m
+    assert np.linalg.norm(e.end_effector_m - m.pins()[3]) < 0.3    # measured 0.05 m (0.71 m before the chain seed)
     assert np.all(res.std > 0)
 
 
@@ -220,5 +220,5 @@ def test_a_target_beside_the_bucket_stays_a_target():
     for m, t in zip(truth["machines"], truth["targets"]):
         near = [e for _, e in r.excavators if np.hypot(*(e.base_m[:2] - m["base_m"][:2])) < 2.0]
         assert len(near) == 1
-        assert np.linalg.norm(near[0].end_effector_m - m["tip_m"]) < 0.4       # measured 0.04 and 0.23 m
+        assert np.linalg.norm(near[0].end_effector_m - m["tip_m"]) < 0.4       # measured 0.13 and 0.05 m
         assert min(np.linalg.norm(x.centroid_m - t["centroid_m"]) for _, x in r.targets) < 0.15   # 0.04, 0.03 m

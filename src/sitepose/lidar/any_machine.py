@@ -205,7 +205,7 @@ def estimate_any_excavator(points_m, base: MachineGeometry, ground_normal=(0, 0,
         # Each size's pose fit is refined with the geometry freed; the refined fits compete on their robust
         # cost, doubled for a fit whose boxes do not have a machine's shape (:mod:`sitepose.lidar.shape`): not
         # ranked after every fit that has one (that lost the project's own small machine, whose boom is half hidden:
-        # its tight fit covers 33 % of the boom, the next had 3.5 x its cost and a tool point 1.6 m off).
+        # its tight fits cover 33-38 % of the boom, the best with a shape had 3.5 x their cost, tool point 1.6 m off).
         x, gv, r, jac, std = _refine(e.params, _vector(g, base), sub, base, e.tool, prior)
         geom = _geometry_of(base, gv)
         bx = machine_boxes(geom, *fit_pose(x), e.tool, x[7] if e.tool == "gripper" else 0.0)
