@@ -46,26 +46,26 @@ def _link_cells(p, order, st, a, b, t2, parent):
                     parent[max(ri, rj)] = min(ri, rj)
 
 
-@numba.njit(cache=True)
-def _grid_components(p, tolerance_m):
-    """Connected components (N,) of points linked within ``tolerance_m``, numbered in the order of their first
-    point (as SciPy's ``connected_components``): points sorted by tolerance-sized cell, each cell against itself and
-    the 13 neighbours after it (the next cell up, and three cells of each of 4 neighbour columns, found by pointers
-    that only move forward), union-find.
-
-    Written by hand: cKDTree's pairs plus a sparse graph took 9.3 ms on a 12,800-voxel update, this about 2 ms."""
-    n = p.shape[0]
-    lo = np.empty(3)
-    for j in range(3):
-        lo[j] = p[:, j].min()
-    c = np.empty((n, 3), np.int64)
-    for i in range(n):
-        for j in range(3):
-            c[i, j] = int(np.floor((p[i, j] - lo[j]) / tolerance_m)) + 1       # a free cell at either end
-    ny, nz = c[:, 1].max() + 2, c[:, 2].max() + 2
+def _cell_order(p, tolerance_m):
+    """Each point's cell key (N,) on a grid of ``tolerance_m`` cells, the order sorting them, the keys sorted, and
+    the key strides (one cell in y, one in z)."""
+    c = np.floor((p - p.min(0)) / tolerance_m).astype(np.int64) + 1         # a free cell at either end
+    ny, nz = int(c[:, 1].max()) + 2, int(c[:, 2].max()) + 2
     key = (c[:, 0] * ny + c[:, 1]) * nz + c[:, 2]
-    order = np.argsort(key, kind="mergesort")
-    ks = key[order]
+    order = np.argsort(key, kind="stable")
+    return order, key[order], ny, nz
+
+
+@numba.njit(cache=True)
+def _grid_components(p, tolerance_m, order, ks, ny, nz):
+    """Connected components (N,) of points linked within ``tolerance_m``, numbered in the order of their first
+    point (as SciPy's ``connected_components``): points sorted by tolerance-sized cell (``order``, sorted keys
+    ``ks`` and strides from :func:`_cell_order`), each cell against itself and the 13 neighbours after it (the next
+    cell up, and three cells of each of 4 neighbour columns, found by pointers that only move forward),
+    union-find.
+
+    Written by hand: cKDTree's pairs plus a sparse graph took 6.5 ms on a 12,800-voxel update, this 2 ms."""
+    n = p.shape[0]
     st = np.empty(n + 1, np.int64)
     m = 0
     for i in range(n):
@@ -119,7 +119,7 @@ def euclidean_clusters(points_m, tolerance_m: float = 0.15, min_points: int = 5)
     n = len(p)
     if n == 0:
         return np.zeros(0, np.int64)
-    comp = _grid_components(np.ascontiguousarray(p[:, :3], dtype=float), float(tolerance_m))
+    comp = _grid_components(p, float(tolerance_m), *_cell_order(p, float(tolerance_m)))
     sizes = np.bincount(comp)
     order = np.argsort(-sizes, kind="stable")
     rank = np.empty_like(order)

@@ -184,26 +184,97 @@ def _soft_l1(r, scale):
 
 
 @numba.njit(cache=True)
+def _sym_eig(a):
+    """Eigenvalues (P,) and eigenvectors (columns, P x P) of a small symmetric matrix: cyclic Jacobi rotations
+    (by hand: numba's LAPACK binding took seconds to compile for an 8 x 8 matrix)."""
+    n = a.shape[0]
+    a = a.copy()
+    v = np.eye(n)
+    scale = 0.0
+    for i in range(n):
+        for j in range(n):
+            scale += a[i, j] * a[i, j]
+    for _ in range(60):
+        off = 0.0
+        for i in range(n):
+            for j in range(i + 1, n):
+                off += a[i, j] * a[i, j]
+        if off <= 1e-32 * scale:
+            break
+        for p in range(n):
+            for q in range(p + 1, n):
+                if a[p, q] == 0.0:
+                    continue
+                theta = (a[q, q] - a[p, p]) / (2.0 * a[p, q])
+                t = (1.0 if theta >= 0 else -1.0) / (abs(theta) + np.sqrt(theta * theta + 1.0))
+                c = 1.0 / np.sqrt(t * t + 1.0)
+                s = t * c
+                for k in range(n):
+                    akp, akq = a[k, p], a[k, q]
+                    a[k, p], a[k, q] = c * akp - s * akq, s * akp + c * akq
+                for k in range(n):
+                    apk, aqk = a[p, k], a[q, k]
+                    a[p, k], a[q, k] = c * apk - s * aqk, s * apk + c * aqk
+                for k in range(n):
+                    vkp, vkq = v[k, p], v[k, q]
+                    v[k, p], v[k, q] = c * vkp - s * vkq, s * vkp + c * vkq
+    w = np.empty(n)
+    for i in range(n):
+        w[i] = a[i, i]
+    return w, v
+
+
+@numba.njit(cache=True)
 def _trust_region_step(w, v, b, delta):
     """The scaled step ``-(A + lam I)^-1 g`` (A = V diag(w) V^T, ``b = V^T g``) with the least ``lam >= 0`` that
     keeps its length within ``delta``; returns (step, lam)."""
-    seen = w > 1e-12 * max(w.max(), 1e-300)
-    c = np.where(seen, b / np.where(seen, w, 1.0), 0.0)      # Gauss-Newton, least squares where A is singular
-    if np.sqrt(np.sum(c * c)) <= delta:
-        return -(v @ c), 0.0
-    lo, hi = 0.0, np.sqrt(np.sum(b * b)) / delta          # |p(hi)| <= |g| / hi = delta
-    lam = hi
-    for _ in range(60):                                   # bisection on the monotone |p(lam)|: to 0.1 delta
-        lam = 0.5 * (lo + hi) if lo > 0 else np.sqrt(max(lo, 1e-12 * hi) * hi)
-        c = b / (w + lam)
-        n = np.sqrt(np.sum(c * c))
-        if abs(n - delta) <= 0.1 * delta:
-            break
-        if n > delta:
-            lo = lam
-        else:
-            hi = lam
-    return -(v @ (b / (w + lam))), lam
+    n = w.shape[0]
+    wmax = 1e-300
+    for i in range(n):
+        wmax = max(wmax, w[i])
+    c = np.zeros(n)
+    for i in range(n):
+        if w[i] > 1e-12 * wmax:                           # Gauss-Newton, least squares where A is singular
+            c[i] = b[i] / w[i]
+    lam = 0.0
+    if np.sqrt(np.sum(c * c)) > delta:
+        lo, hi = 0.0, np.sqrt(np.sum(b * b)) / delta      # |p(hi)| <= |g| / hi = delta
+        for _ in range(60):                               # bisection on the monotone |p(lam)|: to 0.1 delta
+            lam = 0.5 * (lo + hi) if lo > 0 else np.sqrt(max(lo, 1e-12 * hi) * hi)
+            for i in range(n):
+                c[i] = b[i] / (max(w[i], 0.0) + lam)
+            norm = np.sqrt(np.sum(c * c))
+            if abs(norm - delta) <= 0.1 * delta:
+                break
+            if norm > delta:
+                lo = lam
+            else:
+                hi = lam
+    step = np.zeros(n)
+    for i in range(n):
+        for j in range(n):
+            step[i] -= v[i, j] * c[j]
+    return step, lam
+
+
+@numba.njit(cache=True)
+def _to_x(u, lo, half):
+    x = u.copy()
+    for j in range(4, u.shape[0]):
+        x[j] = lo[j - 4] + half[j - 4] * (1.0 + np.sin(u[j]))
+    return x
+
+
+@numba.njit(cache=True)
+def _scaled_system(u, r, jx, half, dg, soft_scale_m):
+    """Robust residuals (N,) and their Jacobian in the scaled variables ``D u`` (N, P)."""
+    rt, d = _soft_l1(r, soft_scale_m)
+    jh = np.empty_like(jx)
+    for j in range(u.shape[0]):
+        s = (half[j - 4] * np.cos(u[j]) if j >= 4 else 1.0) / dg[j]
+        for i in range(r.shape[0]):
+            jh[i, j] = d[i] * jx[i, j] * s
+    return rt, jh
 
 
 @numba.njit(cache=True)
@@ -220,47 +291,52 @@ def fit_machine_lm(u0, points_m, dims, half_m, grip, lo, hi, x_scale, max_nfev, 
     p = u0.shape[0]
     half = (hi - lo) / 2.0
     eps = 1e-4
-
-    def to_x(u):
-        x = u.copy()
-        for j in range(4, p):
-            x[j] = lo[j - 4] + half[j - 4] * (1.0 + np.sin(u[j]))
-        return x
-
-    def system(u, r, jx):
-        rt, d = _soft_l1(r, soft_scale_m)
-        ju = np.empty_like(jx)
-        for j in range(p):
-            s = half[j - 4] * np.cos(u[j]) if j >= 4 else 1.0
-            ju[:, j] = d * jx[:, j] * s
-        return rt, ju
-
     dg = 1.0 / x_scale
     u = u0.copy()
-    x = to_x(u)
+    x = _to_x(u, lo, half)
     r, jx = machine_residuals_and_differences(x, points_m, dims, half_m, grip, eps)
     nfev = 1
-    rt, ju = system(u, r, jx)
-    fnorm = np.sqrt(np.dot(rt, rt))
+    rt, jh = _scaled_system(u, r, jx, half, dg, soft_scale_m)
+    fnorm = np.sqrt(np.sum(rt * rt))
     xnorm = np.sqrt(np.sum((dg * u) ** 2))
     delta = 100.0 * xnorm if xnorm > 0 else 100.0
     first = True
+    n = r.shape[0]
     while nfev < max_nfev and fnorm > 0:
-        jh = ju / dg                                       # the Jacobian in the scaled variables D u
-        w, v = np.linalg.eigh(jh.T @ jh)
-        ph, lam = _trust_region_step(np.maximum(w, 0.0), v, v.T @ (jh.T @ rt), delta)
+        a = np.zeros((p, p))
+        g = np.zeros(p)
+        for i in range(n):
+            for j in range(p):
+                g[j] += jh[i, j] * rt[i]
+                for k in range(j, p):
+                    a[j, k] += jh[i, j] * jh[i, k]
+        for j in range(p):
+            for k in range(j):
+                a[j, k] = a[k, j]
+        w, v = _sym_eig(a)
+        b = np.zeros(p)
+        for j in range(p):
+            for k in range(p):
+                b[j] += v[k, j] * g[k]
+        ph, lam = _trust_region_step(w, v, b, delta)
         pnorm = np.sqrt(np.sum(ph * ph))
         if first:
             delta = min(delta, pnorm)
             first = False
         u_new = u + ph / dg
-        x_new = to_x(u_new)
+        x_new = _to_x(u_new, lo, half)
         r_new, jx_new = machine_residuals_and_differences(x_new, points_m, dims, half_m, grip, eps)
         nfev += 1
-        rt_new, ju_new = system(u_new, r_new, jx_new)
-        fnorm1 = np.sqrt(np.dot(rt_new, rt_new))
+        rt_new, jh_new = _scaled_system(u_new, r_new, jx_new, half, dg, soft_scale_m)
+        fnorm1 = np.sqrt(np.sum(rt_new * rt_new))
         actred = 1.0 - (fnorm1 / fnorm) ** 2 if 0.1 * fnorm1 < fnorm else -1.0
-        t1 = np.sqrt(np.sum((jh @ ph) ** 2)) / fnorm
+        jp = 0.0
+        for i in range(n):
+            e = 0.0
+            for j in range(p):
+                e += jh[i, j] * ph[j]
+            jp += e * e
+        t1 = np.sqrt(jp) / fnorm
         t2 = np.sqrt(lam) * pnorm / fnorm
         prered = t1 * t1 + 2.0 * t2 * t2
         dirder = -(t1 * t1 + t2 * t2)
@@ -273,7 +349,7 @@ def fit_machine_lm(u0, points_m, dims, half_m, grip, lo, hi, x_scale, max_nfev, 
         elif lam == 0.0 or ratio >= 0.75:
             delta = pnorm / 0.5
         if ratio >= 1e-4:
-            u, x, r, jx, rt, ju, fnorm = u_new, x_new, r_new, jx_new, rt_new, ju_new, fnorm1
+            u, x, r, jx, rt, jh, fnorm = u_new, x_new, r_new, jx_new, rt_new, jh_new, fnorm1
             xnorm = np.sqrt(np.sum((dg * u) ** 2))
         if (abs(actred) <= ftol and prered <= ftol and 0.5 * ratio <= 1.0) or delta <= xtol * xnorm:
             break
