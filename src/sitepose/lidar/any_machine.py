@@ -208,9 +208,7 @@ def estimate_any_excavator(points_m, base: MachineGeometry, ground_normal=(0, 0,
         # its tight fits cover 33-38 % of the boom, the best with a shape had 3.5 x their cost, tool point 1.6 m off).
         x, gv, r, jac, std = _refine(e.params, _vector(g, base), sub, base, e.tool, prior)
         geom = _geometry_of(base, gv)
-        bx = machine_boxes(geom, *fit_pose(x), e.tool, x[7] if e.tool == "gripper" else 0.0)
-        shape_ok = not machine_shape_reason(pg, bx)
-        score = float(np.minimum(np.abs(r), 0.3).mean()) * (1 if shape_ok else 2)
+        score = float(np.minimum(np.abs(r), 0.3).mean()) * (2 if _shape_reason(pg, x, geom, e.tool) else 1)
         if best is None or score < best[0]:
             best = (score, e.tool, x, gv, r, jac, std, geom)
     if best is None:
@@ -232,23 +230,21 @@ def estimate_any_excavator(points_m, base: MachineGeometry, ground_normal=(0, 0,
         if _better(pg, base, (x2, gv2, r2, tool), (x, gv, r, tool)):
             x, gv, r, jac, std = x2, gv2, r2, jac2, std2
             geom = _geometry_of(base, gv)
-    if ARM_REFIT:
-        # The arm refitted apart from the body (:mod:`sitepose.lidar.arm_fit`): the scaled body's proportions no
-        # longer pull it, and its link lengths come from the arm's own points.
-        # Kept where it leaves the candidate a machine's shape: a refit that lays the stick away from its few
-        # points (a stick seen by a handful) would have the shape gate refuse a machine the joint fit found.
-        arm = _arm_refit(pg, x, gv, base, tool, rng_)
-        if arm is not None and (not _shape_reason(pg, arm[0], _geometry_of(base, arm[1]), arm[2])
-                                or _shape_reason(pg, x, geom, tool)):
-            x, gv, tool = arm
-            geom = _geometry_of(base, gv)
-            r, jac = _pose_residuals_and_jacobian(x, sub, geom, tool)
+    # The arm refitted apart from the body (:mod:`sitepose.lidar.arm_fit`): the scaled body's proportions no
+    # longer pull it, and its link lengths come from the arm's own points.
+    # Kept where it leaves the candidate a machine's shape: a refit that lays the stick away from its few
+    # points (a stick seen by a handful) would have the shape gate refuse a machine the joint fit found.
+    arm = _arm_refit(pg, x, gv, base, tool, rng_)
+    if arm is not None and (not _shape_reason(pg, arm[0], _geometry_of(base, arm[1]), arm[2])
+                            or _shape_reason(pg, x, geom, tool)):
+        x, gv, tool = arm
+        geom = _geometry_of(base, gv)
+        r, jac = _pose_residuals_and_jacobian(x, sub, geom, tool)
     est = _estimate(SimpleNamespace(x=x, fun=r, jac=jac), tool, geom, r_g, o_g, len(p))
     est = replace(est, method="kinematic fit, geometry estimated")
     return AnyMachineResult(est, geom, gv, std)
 
 
-ARM_REFIT = True
 ARM_OFFSET_M = 0.4         # the arm plane's sideways offset the refit may take, from the joint fit's
 ARM_POINTS = 250            # arm points the refit uses at most (a random subset)
 

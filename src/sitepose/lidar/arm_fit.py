@@ -18,12 +18,24 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import least_squares
+from scipy.spatial import cKDTree
 
-from sitepose.lidar.kernels import box_distances
+from sitepose.lidar.kernels import box_distances, soft_l1_residuals
 
-__all__ = ["ArmFit", "arm_boxes", "fit_arm"]
+__all__ = ["ArmFit", "arm_boxes", "arm_cost", "arm_tool_point", "fit_arm", "refit_arm"]
 
 _SCALE_M = 0.05                  # soft-L1 scale, as the pose fit's
+
+
+def _chain(v, foot_x_m: float):
+    """Absolute link angles (b1, b2, b3) and the arm-plane points (s, z) of the boom foot, boom-stick and
+    stick-tool pins of arm vector ``v``."""
+    fz, a1, l1, a2, l2, a3 = v[2], v[3], v[4], v[5], v[6], v[7]
+    b1, b2, b3 = a1, a1 + a2, a1 + a2 + a3
+    p0 = np.array([foot_x_m, fz])
+    p1 = p0 + l1 * np.array([np.cos(b1), np.sin(b1)])
+    p2 = p1 + l2 * np.array([np.cos(b2), np.sin(b2)])
+    return (b1, b2, b3), (p0, p1, p2)
 
 
 @dataclass(frozen=True)
@@ -41,15 +53,12 @@ def arm_boxes(v, base_xy, foot_x_m: float, link_width_m: float, bucket_width_m: 
     """Centres (B, 3), rotations (B, 3, 3) and half sizes (B, 3) of the arm's boxes (boom, stick, tool or two
     fingers) for the arm vector ``v`` (:class:`ArmFit`), with the sections of
     :func:`sitepose.lidar.machine_model.machine_boxes_batch`."""
-    lat, theta, fz, a1, l1, a2, l2, a3, l3 = v[:9]
+    lat, theta, l1, l2, l3 = v[0], v[1], v[4], v[6], v[8]
     d = np.array([np.cos(theta), np.sin(theta), 0.0])
     n = np.array([-d[1], d[0], 0.0])
     ez = np.array([0.0, 0.0, 1.0])
     origin = np.array([base_xy[0], base_xy[1], 0.0]) + lat * n
-    b1, b2, b3 = a1, a1 + a2, a1 + a2 + a3
-    p0 = np.array([foot_x_m, fz])
-    p1 = p0 + l1 * np.array([np.cos(b1), np.sin(b1)])
-    p2 = p1 + l2 * np.array([np.cos(b2), np.sin(b2)])
+    (b1, b2, b3), (p0, p1, p2) = _chain(v, foot_x_m)
     lw = link_width_m
     links = [(p0, b1, l1, [l1 / 2, lw / 2, 0.65 * lw]), (p1, b2, l2, [l2 / 2, lw / 2, lw / 2])]
     if tool == "gripper":
@@ -76,13 +85,10 @@ def _residuals(v, pts, base_xy, foot_x_m, lw, bw, tool):
 def _axis_samples(v, base_xy, foot_x_m, link_width_m, bucket_width_m, tool, n_per_link=(0, 4, 4)):
     """Points (M, 3) along the links' axes and each one's reach (M,): the nearest surface point of a link seen from
     any side lies within its smaller half section of the axis (plus a voxel's half)."""
-    lat, theta, fz, a1, l1, a2, l2, a3, l3 = v[:9]
+    lat, theta, l1, l2, l3 = v[0], v[1], v[4], v[6], v[8]
     d = np.array([np.cos(theta), np.sin(theta)])
     n = np.array([-d[1], d[0]])
-    b1, b2, b3 = a1, a1 + a2, a1 + a2 + a3
-    p0 = np.array([foot_x_m, fz])
-    p1 = p0 + l1 * np.array([np.cos(b1), np.sin(b1)])
-    p2 = p1 + l2 * np.array([np.cos(b2), np.sin(b2)])
+    (b1, b2, b3), (p0, p1, p2) = _chain(v, foot_x_m)
     lw = link_width_m
     segs = [(p0, b1, l1, n_per_link[0], 0.5 * lw), (p1, b2, l2, n_per_link[1], 0.5 * lw)]
     if tool == "gripper":
@@ -104,8 +110,6 @@ def arm_cost(points_g, v, base_xy, foot_x_m: float, link_width_m: float, bucket_
              coverage: float = 0.5, n_per_link=(0, 4, 4), tree=None) -> float:
     """The fit's robust cost of arm vector ``v``: mean point distance to the arm's boxes (each capped at 0.3 m) plus
     ``coverage`` x the mean distance of the links' axis samples beyond their reach from every point (capped 0.5 m)."""
-    from scipy.spatial import cKDTree
-
     pts = np.ascontiguousarray(points_g, dtype=float)
     r = _residuals(np.asarray(v, float), pts, base_xy, foot_x_m, link_width_m, bucket_width_m, tool)
     cost = float(np.minimum(r, 0.3).mean())
@@ -123,8 +127,6 @@ def fit_arm(points_g, v0, base_xy, foot_x_m: float, link_width_m: float, bucket_
     ``lower``/``upper``. ``ratio_prior``: a weak prior on the stick and tool against the boom. ``coverage``: the
     weight of the model-to-points term (samples along the links' axes farther from every point than the link's
     half section: a link laid where no points are)."""
-    from scipy.spatial import cKDTree
-
     pts = np.ascontiguousarray(points_g, dtype=float)
     tree = cKDTree(pts)
     lo, hi = np.asarray(lower, float), np.asarray(upper, float)
@@ -139,8 +141,7 @@ def fit_arm(points_g, v0, base_xy, foot_x_m: float, link_width_m: float, bucket_
 
     def fun(u):
         r = _residuals(u, pts, base_xy, foot_x_m, link_width_m, bucket_width_m, tool)
-        z = np.sqrt(1 + (r / _SCALE_M) ** 2)
-        rt = r * np.sqrt(2 / (1 + z))
+        rt, _ = soft_l1_residuals(r, _SCALE_M)
         pri = [(u[0] - lat0) / 0.15, (u[1] - theta0) / 0.1]
         if ratio_prior:
             pri += [(u[6] / u[4] - 0.48) / 0.08, (u[8] / u[4] - 0.19) / 0.04]
@@ -157,9 +158,8 @@ def fit_arm(points_g, v0, base_xy, foot_x_m: float, link_width_m: float, bucket_
 
 def arm_tool_point(v, base_xy, foot_x_m: float, tool: str) -> np.ndarray:
     """The tool point (3,), ground frame, of arm vector ``v``: the bucket's tip, or the midpoint of the finger tips."""
-    lat, theta, fz, a1, l1, a2, l2, a3, l3 = v[:9]
-    b1, b2, b3 = a1, a1 + a2, a1 + a2 + a3
-    p2 = np.array([foot_x_m, fz]) + l1 * np.array([np.cos(b1), np.sin(b1)]) + l2 * np.array([np.cos(b2), np.sin(b2)])
+    lat, theta, l3 = v[0], v[1], v[8]
+    (_, _, b3), (_, _, p2) = _chain(v, foot_x_m)
     reach = l3 * (np.cos(v[9] / 2) if tool == "gripper" else 1.0)
     t = p2 + reach * np.array([np.cos(b3), np.sin(b3)])
     d = np.array([np.cos(theta), np.sin(theta)])
@@ -175,8 +175,6 @@ def refit_arm(arm_points_g, v0, base_xy, foot_x_m: float, link_width_m: float, b
     cost (:func:`arm_cost`) and ``v0`` are fitted (:func:`fit_arm`); the fit of least cost is returned.
     ``lower``/``upper``: bounds of the 9 arm entries (the opening's are 0-120 deg). None with fewer than 15 points.
     """
-    from scipy.spatial import cKDTree
-
     pts = np.ascontiguousarray(arm_points_g, dtype=float)
     if len(pts) < 15:
         return None

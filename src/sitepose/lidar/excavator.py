@@ -32,6 +32,7 @@ from sitepose.lidar.kernels import (
     fit_machine_lm,
     machine_residuals,
     machine_residuals_and_differences,
+    soft_l1_residuals,
 )
 from sitepose.lidar.machine_model import (
     SUPERSTRUCTURE,
@@ -384,12 +385,16 @@ _SOFT_L1_SCALE_M = 0.05
 _X_SCALE = np.array([0.5, 0.5, 0.3, 0.3, 0.2, 0.2, 0.3, 0.3])      # parameter scales for the solver (m, rad)
 
 
-def soft_l1_residuals(r: np.ndarray, scale_m: float) -> tuple[np.ndarray, np.ndarray]:
-    """Residuals ``sqrt(rho(r))`` whose squares are the soft-L1 loss ``rho = 2 s^2 (sqrt(1 + r^2 / s^2) - 1)``
-    of distances ``r >= 0``, and their derivative ``d/dr`` (-> 1 as r -> 0): least squares on them minimises the
-    robust cost exactly."""
-    z = np.sqrt(1 + (r / scale_m) ** 2)
-    return r * np.sqrt(2 / (1 + z)), np.sqrt((1 + z) / 2) / z       # z - 1 = (r/s)^2 / (z + 1): no cancellation
+def _sine_start(x0, geometry, tool):
+    """The solver's start ``u0`` for pose ``x0`` and the joint limits (lo, hi) of its parameters 4..: the limits
+    enter as ``x = lo + (hi - lo) (1 + sin u) / 2``, the start pulled 2 % inside them (sin' vanishes there)."""
+    grip = tool == "gripper"
+    lo = np.array([*geometry.limits.lower_rad[1:], *([0.0] if grip else [])])
+    hi = np.array([*geometry.limits.upper_rad[1:], *([np.radians(120)] if grip else [])])
+    u0 = np.array(x0, float)
+    x = np.clip(u0[4:], lo + 0.02 * (hi - lo), hi - 0.02 * (hi - lo))
+    u0[4:] = np.arcsin(2 * (x - lo) / (hi - lo) - 1)
+    return u0, lo, hi
 
 
 def _fit(x0, pts, geometry, tool, max_nfev):
@@ -400,15 +405,9 @@ def _fit(x0, pts, geometry, tool, max_nfev):
     (the same cost) and the limits as ``x = lo + (hi - lo) (1 + sin u) / 2``.
     Returns ``x``, the raw residuals ``fun`` (N,) and Jacobian ``jac`` (N, P) at ``x``, and ``nfev``.
     """
-    grip = tool == "gripper"
-    lo = np.array([*geometry.limits.lower_rad[1:], *([0.0] if grip else [])])
-    hi = np.array([*geometry.limits.upper_rad[1:], *([np.radians(120)] if grip else [])])
-    x0 = np.array(x0, float)
-    x0[4:] = np.clip(x0[4:], lo + 0.02 * (hi - lo), hi - 0.02 * (hi - lo))   # sin' vanishes at the limits
-    u0 = x0.copy()
-    u0[4:] = np.arcsin(2 * (x0[4:] - lo) / (hi - lo) - 1)
+    u0, lo, hi = _sine_start(x0, geometry, tool)
     dims, halves, _ = box_dims(geometry, tool)
-    x, r, j, nfev = fit_machine_lm(u0, np.ascontiguousarray(pts, dtype=float), dims, halves, grip, lo, hi,
+    x, r, j, nfev = fit_machine_lm(u0, np.ascontiguousarray(pts, dtype=float), dims, halves, tool == "gripper", lo, hi,
                                    _X_SCALE[: len(u0)], max_nfev, 1e-3, 1e-3, _SOFT_L1_SCALE_M)
     return SimpleNamespace(x=x, fun=r, jac=j, nfev=nfev)
 
@@ -416,13 +415,7 @@ def _fit(x0, pts, geometry, tool, max_nfev):
 def _fit_minpack(x0, pts, geometry, tool, max_nfev):
     """:func:`_fit` by SciPy's MINPACK (``least_squares(method="lm")``) on the same transformed problem: the solver
     that machines of unknown size (:mod:`sitepose.lidar.any_machine`) were measured and tested with."""
-    grip = tool == "gripper"
-    lo = np.array([*geometry.limits.lower_rad[1:], *([0.0] if grip else [])])
-    hi = np.array([*geometry.limits.upper_rad[1:], *([np.radians(120)] if grip else [])])
-    x0 = np.array(x0, float)
-    x0[4:] = np.clip(x0[4:], lo + 0.02 * (hi - lo), hi - 0.02 * (hi - lo))
-    u0 = x0.copy()
-    u0[4:] = np.arcsin(2 * (x0[4:] - lo) / (hi - lo) - 1)
+    u0, lo, hi = _sine_start(x0, geometry, tool)
     half = (hi - lo) / 2
     last: dict = {}                 # the solver asks for the Jacobian where it has just evaluated: one evaluation
 

@@ -12,7 +12,7 @@ import numba
 import numpy as np
 
 __all__ = ["arm_grid_search", "box_distances", "fit_machine_lm", "machine_residuals",
-           "machine_residuals_and_differences", "pose_boxes"]
+           "machine_residuals_and_differences", "pose_boxes", "soft_l1_residuals"]
 
 
 @numba.njit(cache=True, inline="always")
@@ -177,10 +177,12 @@ def machine_residuals_and_differences(x, points_m, dims, half_m, grip, eps):
 
 
 @numba.njit(cache=True)
-def _soft_l1(r, scale):
-    """sqrt(rho(r)) of the soft-L1 loss and its derivative (as excavator.soft_l1_residuals)."""
-    z = np.sqrt(1.0 + (r / scale) ** 2)
-    return r * np.sqrt(2.0 / (1.0 + z)), np.sqrt((1.0 + z) / 2.0) / z
+def soft_l1_residuals(r, scale_m):
+    """Residuals ``sqrt(rho(r))`` whose squares are the soft-L1 loss ``rho = 2 s^2 (sqrt(1 + r^2 / s^2) - 1)``
+    of distances ``r >= 0`` (an array), and their derivative ``d/dr`` (-> 1 as r -> 0): least squares on them
+    minimises the robust cost exactly."""
+    z = np.sqrt(1.0 + (r / scale_m) ** 2)
+    return r * np.sqrt(2.0 / (1.0 + z)), np.sqrt((1.0 + z) / 2.0) / z   # z - 1 = (r/s)^2 / (z + 1): no cancellation
 
 
 @numba.njit(cache=True)
@@ -268,7 +270,7 @@ def _to_x(u, lo, half):
 @numba.njit(cache=True)
 def _scaled_system(u, r, jx, half, dg, soft_scale_m):
     """Robust residuals (N,) and their Jacobian in the scaled variables ``D u`` (N, P)."""
-    rt, d = _soft_l1(r, soft_scale_m)
+    rt, d = soft_l1_residuals(r, soft_scale_m)
     jh = np.empty_like(jx)
     for j in range(u.shape[0]):
         s = (half[j - 4] * np.cos(u[j]) if j >= 4 else 1.0) / dg[j]
