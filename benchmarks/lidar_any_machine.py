@@ -10,7 +10,9 @@ a machine or below the scanner's lowest beam) and found of those, and the update
 Streams (``build_stream``: the same builder's machines at work, joints moving up to 4-10 deg per update): with
 the geometry estimated and refined over the stream (:class:`sitepose.lidar.workspace.WorkspaceTracker`), the tool
 point on the first update and on the later ones.
-``python benchmarks/lidar_any_machine.py [scenes] [streams] [updates]`` (default 10, 10, 5).
+``python benchmarks/lidar_any_machine.py [scenes] [streams] [updates]`` (default 10, 10, 5); ``--first-seed N``
+takes the scenes' seeds from N (held-out scenes: 20 with ``20 0 0``), ``--out`` writes elsewhere than the committed
+JSON (``--help``).
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import os
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
+import argparse  # noqa: E402
 import json  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
@@ -68,11 +71,13 @@ def run_streams(n_streams: int, updates: int) -> dict:
             "later_updates": _summary(later, ms_later)}
 
 
-def run(n_scenes: int) -> dict:
+def run(n_scenes: int, first_seed: int = 0) -> dict:
     load_classifier()
     modes = {"fixed_geometry": WorkspaceConfig(), "estimated_geometry": WorkspaceConfig(estimate_geometry=True)}
-    out = {"scenes": n_scenes, "builder": "tests/lidar_boxes_scene.py (seeds 0..n-1, 1 machine on even, 2 on odd)"}
-    scenes = [build_scene(seed, 1 + seed % 2) for seed in range(n_scenes)]
+    seeds = range(first_seed, first_seed + n_scenes)
+    out = {"scenes": n_scenes,
+           "builder": f"tests/lidar_boxes_scene.py (seeds {seeds.start}..{seeds.stop - 1}, 1 machine on even, 2 odd)"}
+    scenes = [build_scene(seed, 1 + seed % 2) for seed in seeds]
     out["points_per_scene"] = [len(p) for p, _ in scenes]
     out["masses_t"] = [round(m["mass_t"], 1) for _, t in scenes for m in t["machines"]]
     for name, cfg in modes.items():
@@ -112,8 +117,16 @@ def run(n_scenes: int) -> dict:
 
 
 if __name__ == "__main__":
-    args = [int(a) for a in sys.argv[1:]] + [10, 10, 5][len(sys.argv) - 1:]
-    result = {**run(args[0]), "estimated_geometry_streams": run_streams(args[1], args[2])}
-    OUT.parent.mkdir(parents=True, exist_ok=True)
-    OUT.write_text(json.dumps(result, indent=1) + "\n")
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("scenes", type=int, nargs="?", default=10)
+    ap.add_argument("streams", type=int, nargs="?", default=10)
+    ap.add_argument("updates", type=int, nargs="?", default=5)
+    ap.add_argument("--first-seed", type=int, default=0, help="the scenes' first seed (streams: always 0..)")
+    ap.add_argument("--out", type=Path, default=OUT, help=f"the JSON written (default {OUT.relative_to(ROOT)})")
+    a = ap.parse_args()
+    result = run(a.scenes, a.first_seed)
+    if a.streams:
+        result["estimated_geometry_streams"] = run_streams(a.streams, a.updates)
+    a.out.parent.mkdir(parents=True, exist_ok=True)
+    a.out.write_text(json.dumps(result, indent=1) + "\n")
     print(json.dumps(result, indent=1))

@@ -222,3 +222,45 @@ def test_a_target_beside_the_bucket_stays_a_target():
         assert len(near) == 1
         assert np.linalg.norm(near[0].end_effector_m - m["tip_m"]) < 0.4       # measured 0.13 and 0.05 m
         assert min(np.linalg.norm(x.centroid_m - t["centroid_m"]) for _, x in r.targets) < 0.15   # 0.04, 0.03 m
+
+
+def test_the_rms_gate_of_unknown_machines_ignores_a_few_stray_points_and_refuses_a_bad_fit():
+    """The gate of machines of unknown size measures the fit by its soft-L1 rms over the cluster's points: a good
+    fit of issue #17's machine (tool point 0.05 m off) with 20 stray points 3-4.5 m from its boxes in the cluster
+    (0.8 % of its points, as on box scenes 3 and 10) stays a kinematic fit, where the plain rms (the old gate's
+    measure, 0.35 m) sent it to the model-free fallback; a fit half a radian off in heading or 1.5 m off in base is
+    still refused, and the default path (a machine file) keeps the plain rms."""
+    from dataclasses import replace
+
+    from sitepose.lidar.excavator import _residuals
+    from sitepose.lidar.workspace import WorkspaceConfig, _machine_gate, soft_l1_rms
+
+    m, pts = _issue_machine_points()
+    res = estimate_any_excavator(pts, small_excavator(), rng=0)
+    e, g = res.estimate, res.geometry
+    assert np.linalg.norm(e.end_effector_m - m.pins()[3]) < 0.3
+    rng = np.random.default_rng(1)
+    cand = pts.mean(0) + rng.uniform([-9, -9, 0], [9, 9, 6], (4000, 3))
+    d = _residuals(e.params, cand, g, e.tool)
+    stray = cand[(d > 3) & (d < 4.5)][:20]
+    assert len(stray) == 20
+    cluster = np.vstack([pts, stray])
+    plain = float(np.sqrt(np.mean(_residuals(e.params, cluster, g, e.tool) ** 2)))
+    est = replace(e, rms_m=plain)                          # what a fit of the whole cluster reports as its rms
+    cfg = WorkspaceConfig(estimate_geometry=True)
+    assert plain > cfg.max_fit_rms_estimated_m              # the old gate's measure: 0.35 m
+    assert soft_l1_rms(cluster, est, g, (0, 0, 1), 0.0) < 0.15     # 0.10 m
+    kept, why = _machine_gate(est, cluster, g, (0, 0, 1), 0.0, cfg)
+    assert why == "" and kept.method == "kinematic fit, geometry estimated"
+    np.testing.assert_array_equal(kept.end_effector_m, e.end_effector_m)
+    for i, delta in ((3, 0.5), (0, 1.5)):                   # heading 0.5 rad off (with the tracks); base 1.5 m off
+        x = e.params.copy()
+        x[i] += delta
+        x[2] += delta if i == 3 else 0.0
+        bad = replace(e, params=x, rms_m=float(np.sqrt(np.mean(_residuals(x, cluster, g, e.tool) ** 2))))
+        assert soft_l1_rms(cluster, bad, g, (0, 0, 1), 0.0) > cfg.max_fallback_rms_m
+        out, why = _machine_gate(bad, cluster, g, (0, 0, 1), 0.0, cfg)
+        assert "soft-L1 rms" in why and not out.method.startswith("model-free"), why
+    out, why = _machine_gate(est, cluster, g, (0, 0, 1), 0.0, WorkspaceConfig())
+    assert why == f"machine model fits at {plain:.2f} m rms > 0.2 m"
+

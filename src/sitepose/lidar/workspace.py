@@ -22,7 +22,9 @@ from sitepose.lidar.any_machine import SCALES, contradiction, estimate_any_excav
 from sitepose.lidar.classify import CLASSES, cluster_descriptors, load_classifier, predict_classes
 from sitepose.lidar.clusters import ClusterTracker, euclidean_clusters
 from sitepose.lidar.excavator import (
+    _SOFT_L1_SCALE_M,
     ExcavatorEstimate,
+    _residuals,
     body_boxes,
     estimate_excavator,
     failed_estimate,
@@ -31,6 +33,7 @@ from sitepose.lidar.excavator import (
 )
 from sitepose.lidar.gate import SmoothMotionGate
 from sitepose.lidar.ground import GroundModel, finite_rows, plane_fit, validate_points
+from sitepose.lidar.kernels import soft_l1_residuals
 from sitepose.lidar.machine_model import default_machine, machine_boxes, signed_distance_boxes
 from sitepose.lidar.objects import estimate_target, point_to_points
 from sitepose.lidar.segment import segment_cloud
@@ -55,8 +58,8 @@ class WorkspaceConfig:
     min_excavator_voxels: int = 60
     target_radius_m: float = 9.0           # a target is an object on the ground within this of a machine's base
     max_fit_rms_m: float = 0.2             # a cluster the machine model fits worse than this is not a machine
-    max_fit_rms_estimated_m: float = 0.3   # ... with estimate_geometry: boxes of a shape not made from it (the
-                                           # shape rules, not the rms, decide what is a machine)
+    max_fit_rms_estimated_m: float = 0.3   # ... with estimate_geometry, its soft-L1 rms (``soft_l1_rms``): boxes of
+                                           # a shape not made from it (the shape rules decide what is a machine)
     max_fallback_rms_m: float = 0.6        # ... up to this, a fit whose boxes still have a machine's shape gives
                                            # way to the study's model-free line fit for the tool point
     scanner_xy_m: tuple = (0.0, 0.0)
@@ -191,18 +194,8 @@ def process_update(points, config: WorkspaceConfig | None = None, *, update: int
         else:
             est = estimate_excavator(pts, cfg.geometry, normal, offset, scanner_xy_m=cfg.scanner_xy_m,
                                      rng=cfg.seed, previous=warm)
-        max_rms = cfg.max_fit_rms_estimated_m if cfg.estimate_geometry else cfg.max_fit_rms_m
-        if (est and cfg.estimate_geometry and max_rms < est.rms_m <= cfg.max_fallback_rms_m
-                and not _shape_reason(pts, est, geometry, normal, offset)):
-            est = _line_fit_fallback(est, pts, geometry, normal, offset, max_rms)
-        if est and est.rms_m > max_rms and not est.method.startswith("model-free"):
-            not_machines.append(c)
-            rejected.append({"centroid_m": pts.mean(0), "n_points": len(pts),
-                             "reason": f"machine model fits at {est.rms_m:.2f} m rms > {max_rms} m"})
-        elif not est:
-            not_machines.append(c)
-            rejected.append({"centroid_m": pts.mean(0), "n_points": len(pts), "reason": est.reason})
-        elif why := _shape_reason(pts, est, geometry, normal, offset):
+        est, why = _machine_gate(est, pts, geometry, normal, offset, cfg)
+        if why:
             not_machines.append(c)
             rejected.append({"centroid_m": pts.mean(0), "n_points": len(pts), "reason": why})
         else:
@@ -255,6 +248,41 @@ def process_update(points, config: WorkspaceConfig | None = None, *, update: int
                            rejected, clusters)
 
 
+def _machine_gate(est: ExcavatorEstimate, pts, geometry, normal, offset, cfg: WorkspaceConfig):
+    """A candidate's fit checked: (estimate, "") for a machine (with estimate_geometry, a fit between the rms
+    gate and ``max_fallback_rms_m`` whose boxes have a machine's shape becomes the model-free fallback), or
+    (estimate, why it is none): a failed fit, an rms above the gate, or no machine's shape."""
+    if not est:
+        return est, est.reason
+    max_rms = cfg.max_fit_rms_estimated_m if cfg.estimate_geometry else cfg.max_fit_rms_m
+    rms, what = est.rms_m, "rms"
+    if cfg.estimate_geometry:
+        rms, what = soft_l1_rms(pts, est, geometry, normal, offset), "soft-L1 rms"
+        if max_rms < rms <= cfg.max_fallback_rms_m and not _shape_reason(pts, est, geometry, normal, offset):
+            est = _line_fit_fallback(est, pts, geometry, normal, offset, max_rms, rms)
+    if rms > max_rms and not est.method.startswith("model-free"):
+        return est, f"machine model fits at {rms:.2f} m {what} > {max_rms} m"
+    return est, _shape_reason(pts, est, geometry, normal, offset)
+
+
+def soft_l1_rms(points_m, est: ExcavatorEstimate, geometry, normal, offset) -> float:
+    """The fit's soft-L1 rms over all of a cluster's points (N, 3), scan frame: the distance that, were every point
+    that far from the fitted boxes, would cost the mean soft-L1 loss of the points' distances (the fit's scale).
+
+    The rms gate of machines of unknown size. The fit minimises this loss
+    (:func:`sitepose.lidar.kernels.soft_l1_residuals`, 5 cm), which grows linearly beyond a few scales: a few stray
+    points metres off weigh here as they did in the fit, not squared (box scenes 3 and 10: 6 and 91 of 3,400-4,000
+    points 1-4.9 m off took the fit's plain rms, on its 200-point subsample, to 0.37 and 0.53 m, for 0.15 and
+    0.20 m here), while a wrong fit's many points 0.3 m or more off still exceed the gate; with every point equally
+    far off it equals the plain rms, so the gates keep their metres. Over all points, not the fit's subsample.
+    """
+    r_g, o_g = ground_frame(normal, offset)
+    r = _residuals(est.params, (np.asarray(points_m, float) - o_g) @ r_g.T, geometry, est.tool)
+    rt, _ = soft_l1_residuals(r, _SOFT_L1_SCALE_M)
+    z = 1.0 + float(np.mean(rt * rt)) / (2 * _SOFT_L1_SCALE_M**2)     # rho = 2 s^2 (z - 1), z = sqrt(1 + r^2 / s^2)
+    return _SOFT_L1_SCALE_M * float(np.sqrt(z * z - 1.0))
+
+
 def _shape_reason(points_m, est: ExcavatorEstimate, geometry, normal, offset) -> str:
     """Why the fitted candidate is not a machine by its shape (:mod:`sitepose.lidar.shape`), "" if it is one."""
     r_g, o_g = ground_frame(normal, offset)
@@ -263,19 +291,22 @@ def _shape_reason(points_m, est: ExcavatorEstimate, geometry, normal, offset) ->
     return machine_shape_reason((np.asarray(points_m, float) - o_g) @ r_g.T, boxes)
 
 
-def _line_fit_fallback(est: ExcavatorEstimate, pts, geometry, normal, offset, max_rms: float) -> ExcavatorEstimate:
+def _line_fit_fallback(est: ExcavatorEstimate, pts, geometry, normal, offset, max_rms: float,
+                       rms_m: float | None = None) -> ExcavatorEstimate:
     """The study's model-free estimate (least-squares arm line, outermost arm point) for a machine whose kinematic
-    fit did not converge (rms above ``max_rms``) but whose fitted boxes have a machine's shape: the tool point from
-    the line, the joint angles unknown (NaN); the base and body stay the fit's."""
+    fit did not converge (rms above ``max_rms``; ``rms_m``: the gate's measure, default the fit's rms) but whose fitted
+    boxes have a machine's shape: the tool point from the line, the joint angles unknown (NaN); the base and body
+    stay the fit's."""
     from sitepose.lidar.baselines import line_fit_end_effector
 
     bl = line_fit_end_effector(pts, geometry, normal, offset)
     if not bl:
         return est
     nan3 = np.full(3, np.nan)
+    rms, what = (est.rms_m, "rms") if rms_m is None else (rms_m, "soft-L1 rms")
     return replace(est, end_effector_m=bl.end_effector_m, boom_deg=np.nan, arm_deg=np.nan, bucket_deg=np.nan,
                    end_effector_std_m=nan3, method=f"model-free line fit (kinematic fit did not converge: "
-                                                   f"{est.rms_m:.2f} m rms > {max_rms} m)")
+                                                   f"{rms:.2f} m {what} > {max_rms} m)")
 
 
 def _prior_key(priors: dict, pts, gate_m: float = 3.0):
