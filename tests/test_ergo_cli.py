@@ -1,6 +1,7 @@
 """``sitepose ergo`` commands through typer's CliRunner."""
 
 import json
+from pathlib import Path
 
 from typer.testing import CliRunner
 
@@ -142,3 +143,17 @@ def test_synth_then_score_all_activities(tmp_path):
     res = runner.invoke(app, ["ergo", "synth", "juggling", "--out", str(poses)])
     assert res.exit_code == 2 and "unknown" in res.output
     assert {r["person"] for r in read_jsonl(tmp_path / "s.jsonl")} == set(range(14))
+
+
+def test_video_and_train_lifter_refuse_conflicting_choices_in_one_line(tmp_path):
+    res = runner.invoke(app, ["ergo", "video", str(tmp_path / "v.mp4"), "--out", str(tmp_path / "o"),
+                              "--lifter", str(tmp_path / "l.pt"), "--world-landmarks"])
+    assert res.exit_code == 2 and "at most one of --model, --lifter and --world-landmarks" in res.output
+    assert "Traceback" not in res.output and len(res.output.strip().splitlines()) == 1
+    for args in ([], [str(tmp_path / "a.json"), "--renders", "2"]):
+        res = runner.invoke(app, ["ergo", "train-lifter", *args, "--out", str(tmp_path / "l.pt")])
+        assert res.exit_code == 2 and "either annotations to train on or --renders VIEWS" in res.output
+    photo = Path(__file__).parent / "data" / "ergo" / "photos" / "bus.jpg"
+    res = runner.invoke(app, ["ergo", "video", str(photo), "--out", str(tmp_path / "o"),
+                              "--lifter", str(tmp_path / "missing.pt")])
+    assert res.exit_code != 0 and "missing.pt: no such model file" in res.output and "Traceback" not in res.output

@@ -90,3 +90,62 @@ def test_mediapipe_person_keeps_the_33_landmarks_as_given():
     np.testing.assert_array_equal(p.landmarks_visibility, vis)
     unseen = ~np.isfinite(p.joints_m).all(axis=1)       # the 18 joints as before: low visibility is not seen
     assert unseen.any() and np.isfinite(p.keypoints_pred_px).all()
+
+
+def test_an_ensemble_lifts_the_mean_of_its_members_and_round_trips(tmp_path):
+    import torch
+
+    from sitepose.ergonomics.backends.torch import LifterEnsemble, PoseLifter, load_lifter
+    from sitepose.errors import InputError
+
+    torch.manual_seed(0)
+    members = [PoseLifter(LifterConfig(hidden=16, blocks=1)).eval() for _ in range(3)]
+    path = save_lifter(members, tmp_path / "ens.pt", info={"recipe": "test", "seeds": [0, 1, 2]})
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ens.pt"]          # written through a temporary file
+    d = torch.load(path, weights_only=True)
+    assert len(d["members"]) == 3 and d["info"] == {"recipe": "test", "seeds": [0, 1, 2]}
+    again = load_lifter(path)
+    assert isinstance(again, LifterEnsemble) and len(again.members) == 3
+    kp = np.random.default_rng(1).uniform(200.0, 400.0, (4, 18, 2))
+    K = np.broadcast_to(np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]]), (4, 3, 3))
+    np.testing.assert_allclose(lift(again, kp, K), np.mean([lift(m, kp, K) for m in members], axis=0), atol=1e-6)
+    with pytest.raises(InputError, match="differ in configuration"):
+        save_lifter([members[0], PoseLifter(LifterConfig(hidden=8, blocks=1))], tmp_path / "bad.pt")
+
+
+def _held_out_poses(n: int, seed: int):
+    """Synthetic poses of the 14 activities seen from the held-out azimuths of the lifter's training recipe."""
+    from sitepose.studies.lifter_training import TEST_AZ_DEG, camera, project
+    from sitepose.synthetic.workers import ACTIVITIES, activity_motion, pose_skeleton
+
+    rng = np.random.default_rng(seed)
+    names = sorted(ACTIVITIES)
+    kps, cams = [], []
+    for i in range(n):
+        m = activity_motion(names[i % len(names)], 1, rng=rng, jitter_deg=3.0)
+        m.params["yaw_deg"][:] = 0.0
+        kp, c = project(pose_skeleton(m.params)[0], *camera(TEST_AZ_DEG[i % 4] + rng.uniform(-5, 5), 4.5, 1.3))
+        kps.append(kp)
+        cams.append(c)
+    return np.array(kps), np.array(cams)
+
+
+def test_the_shipped_lifter_is_the_recipe_ensemble_and_lifts_held_out_views():
+    """The shipped file says how it was made, and lifts exact 2D of poses from views left out of its training to
+    within 80 mm MPJPE (the benchmark measures 47 mm on the renders' exact 2D, 117 mm from MediaPipe's 2D)."""
+    import torch
+
+    from sitepose.ergonomics.backends.torch import BUILTIN_LIFTER, LifterEnsemble, load_lifter
+    from sitepose.ergonomics.metrics import mpjpe_mm
+    from sitepose.studies.lifter_training import K
+
+    info = torch.load(BUILTIN_LIFTER, weights_only=True)["info"]
+    assert info["recipe"] == "renders" and info["views"] == 16 and info["seeds"] == [0, 1, 2]
+    model = load_lifter(BUILTIN_LIFTER)
+    assert isinstance(model, LifterEnsemble)
+    kp, cam = _held_out_poses(140, 7)
+    pred = lift(model, kp, np.broadcast_to(K, (len(kp), 3, 3)))
+    truth = cam - cam[:, JOINTS.index("pelvis"):JOINTS.index("pelvis") + 1]
+    err = mpjpe_mm(pred, truth)
+    assert err.mean() < 80.0, err.mean()
+    assert mpjpe_mm(np.broadcast_to(truth.mean(0), truth.shape), truth).mean() > 2 * err.mean()  # beats the mean pose

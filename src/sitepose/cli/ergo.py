@@ -217,19 +217,26 @@ def video(source: str = typer.Argument(..., help="Video file, image folder, imag
           model: Path = typer.Option(None, "--model", help="Use this ONNX 3D pose model instead of MediaPipe "
                                                             "(contract in sitepose.ergonomics.backends.onnx)."),
           lifter: Path = typer.Option(None, "--lifter", help="Lift MediaPipe's 2D joints to 3D with this lifter "
-                                                              "(.pt from `ergo train-lifter`) instead of its world "
-                                                              "landmarks."),
-          focal_px: float = typer.Option(None, "--focal-px", help="Camera focal length (px) for --lifter "
+                                                              "(.pt from `ergo train-lifter`) instead of the "
+                                                              "shipped one."),
+          world_landmarks: bool = typer.Option(False, "--world-landmarks", help="Use MediaPipe's own 3D (its world "
+                                                                                "landmarks) instead of a lifter."),
+          focal_px: float = typer.Option(None, "--focal-px", help="Camera focal length (px) for the lifter "
                                                                    "(default 0.86 x image width)."),
           context_file: Path = _O["context_file"], load_kg: float = _O["load_kg"], coupling: int = _O["coupling"],
           static: bool = _O["static"], repeated: bool = _O["repeated"], rapid: bool = _O["rapid"],
           shock: bool = _O["shock"], sitting: bool = _O["sitting"], supported: bool = _O["supported"],
           wrist_twist: int = _O["wrist_twist"]) -> None:
-    """3D pose (MediaPipe, offline), REBA/RULA per frame and person, quality gate, overlay video and HTML report."""
+    """3D pose (MediaPipe's 2D lifted to 3D, offline), REBA/RULA per frame and person, quality gate, overlay video
+    and HTML report."""
     from sitepose.ergonomics.backends.mediapipe import MediaPipeBackend
     from sitepose.ergonomics.video import analyse_frames
     from sitepose.io.video import frame_total, open_source
 
+    if sum((model is not None, lifter is not None, world_landmarks)) > 1:
+        from sitepose.errors import InputError
+
+        raise InputError("ergo video: give at most one of --model, --lifter and --world-landmarks")
     ctx = _context(context_file, load_kg, coupling, static, repeated, rapid, shock, sitting, supported, wrist_twist)
     src = open_source(int(source) if source.isdigit() else source)
     total = frame_total(src, max_frames)
@@ -239,10 +246,14 @@ def video(source: str = typer.Argument(..., help="Video file, image folder, imag
         backend = OnnxPoseBackend(model, pitch_down_deg=pitch_down_deg)
     else:
         backend = MediaPipeBackend(max_people=max_people, pitch_down_deg=pitch_down_deg)
-        if lifter is not None:
+        if not world_landmarks:
             from sitepose.ergonomics.backends.lifted import LiftedBackend
 
-            backend = LiftedBackend(lifter, backend, focal_px=focal_px, pitch_down_deg=pitch_down_deg)
+            try:
+                backend = LiftedBackend(lifter, backend, focal_px=focal_px, pitch_down_deg=pitch_down_deg)
+            except Exception:
+                backend.close()
+                raise
     try:
         with progress() as bar:
             task = bar.add_task("frames", total=total)
@@ -270,18 +281,51 @@ def synth_coco(n: int = typer.Argument(..., help="Number of annotated poses."),
 
 
 @app.command("train-lifter")
-def train_lifter_cmd(train: Path = typer.Argument(..., help="COCO-style 3D annotations to train on."),
+def train_lifter_cmd(train: Path = typer.Argument(None, help="COCO-style 3D annotations to train on (or --renders)."),
                      out: Path = typer.Option(..., "--out", help="Model file (.pt)."),
                      test: Path = typer.Option(None, "--test", help="Annotations to evaluate on."),
-                     steps: int = typer.Option(1000, help="Optimiser steps."),
+                     renders: int = typer.Option(None, "--renders", help="Train the study's way instead: render "
+                                                 "the 14 activities from this many training views each, run "
+                                                 "MediaPipe on them and train on MediaPipe's own 2D error (16: the "
+                                                 "shipped lifter; renders cached in ~/.cache/sitepose-lifter)."),
+                     seeds: int = typer.Option(1, help="With --renders: lifters from this many training seeds, "
+                                                       "saved as one ensemble (their mean; the shipped one: 3)."),
+                     steps: int = typer.Option(None, help="Optimiser steps (default 1000; 6000 with --renders)."),
                      hidden: int = typer.Option(256, help="Network width."),
-                     seed: int = typer.Option(0, help="Random seed.")) -> None:
+                     seed: int = typer.Option(0, help="Random seed (the first training seed with --renders).")) -> None:
     """Train the root-relative 3D pose (2D-to-3D lifting) network; print MPJPE against the mean-pose baseline."""
     from sitepose.ergonomics.backends.torch import LifterConfig, evaluate_lifter, save_lifter, train_lifter
     from sitepose.ergonomics.mocap import load_coco3d
+    from sitepose.errors import InputError
 
+    if (train is None) == (renders is None):
+        raise InputError("train-lifter: give either annotations to train on or --renders VIEWS, not both")
+    if renders is not None:
+        from sitepose.studies.lifter_training import render_lifters
+
+        if renders < 1 or seeds < 1:
+            raise InputError(f"train-lifter: --renders {renders} and --seeds {seeds} must be at least 1")
+        with progress() as bar:
+            tasks: dict[str, object] = {}
+
+            def show(stage: str, done: int, total: int) -> None:
+                if stage not in tasks:
+                    tasks[stage] = bar.add_task(stage, total=total)
+                bar.update(tasks[stage], completed=done)
+
+            models, recipe = render_lifters(renders, tuple(range(seed, seed + seeds)), steps or 6000,
+                                            hidden=hidden, progress=show)
+        save_lifter(models, out, info=recipe)
+        typer.echo(f"{len(models)} lifter(s) from {recipe['real_2d_frames']} MediaPipe frames of "
+                   f"{renders} views x 14 activities and {recipe['synthetic_poses']} synthetic poses -> {out}")
+        if test is not None:
+            from sitepose.ergonomics.backends.torch import load_lifter
+
+            ev = evaluate_lifter(load_lifter(out), load_coco3d(test))
+            typer.echo(f"test MPJPE {ev['mpjpe_mm']:.1f} mm (mean-pose baseline {ev['mean_pose_mpjpe_mm']:.1f} mm)")
+        return
     data = load_coco3d(train)
-    model, hist = train_lifter(data, LifterConfig(hidden=hidden), steps=steps, rng=seed)
+    model, hist = train_lifter(data, LifterConfig(hidden=hidden), steps=steps or 1000, rng=seed)
     save_lifter(model, out)
     ev = evaluate_lifter(model, load_coco3d(test) if test else data)
     typer.echo(f"loss {hist[0] * 1000:.1f} -> {hist[-1] * 1000:.1f} mm; {'test' if test else 'train'} MPJPE "

@@ -24,13 +24,14 @@ __all__ = ["LiftedBackend"]
 
 class LiftedBackend:
     """Wraps a person backend (default :class:`~sitepose.ergonomics.backends.mediapipe.MediaPipeBackend`) and
-    replaces each person's 3D joints by the lifter's."""
+    replaces each person's 3D joints by the lifter's (default the one shipped with sitepose, trained on renders of
+    the 14 activities with MediaPipe's 2D error: ``docs/ergonomics.md``)."""
 
-    def __init__(self, model_path: str | Path, backend=None, focal_px: float | None = None,
+    def __init__(self, model_path: str | Path | None = None, backend=None, focal_px: float | None = None,
                  focal_frac: float = 0.86, pitch_down_deg: float = 0.0) -> None:
-        from sitepose.ergonomics.backends.torch import load_lifter
+        from sitepose.ergonomics.backends.torch import BUILTIN_LIFTER, load_lifter
 
-        self.model = load_lifter(model_path)
+        self.model = load_lifter(BUILTIN_LIFTER if model_path is None else model_path)
         if backend is None:
             from sitepose.ergonomics.backends.mediapipe import MediaPipeBackend
 

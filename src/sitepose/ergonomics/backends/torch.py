@@ -25,10 +25,11 @@ from sitepose.ergonomics.metrics import mpjpe_mm
 from sitepose.ergonomics.mocap import Coco3D
 from sitepose.errors import InputError, ModelWeightsError
 
-__all__ = ["LifterConfig", "PoseLifter", "evaluate_lifter", "lift", "load_lifter", "normalise_2d", "save_lifter",
-           "train_lifter"]
+__all__ = ["LifterConfig", "LifterEnsemble", "PoseLifter", "evaluate_lifter", "lift", "load_lifter", "normalise_2d",
+           "save_lifter", "train_lifter"]
 
 _ROOT = JOINTS.index("pelvis")
+BUILTIN_LIFTER = Path(__file__).resolve().parents[1] / "models" / "lifter.pt"  # made by `ergo train-lifter --renders`
 INPUTS = "joints18"  # what the network reads: the 18 joints' 2D, normalised by normalise_2d (stored in the file)
 
 
@@ -63,6 +64,19 @@ class PoseLifter(nn.Module):
 
     def forward(self, x):
         return self.out(self.blocks(torch.relu(self.inp(x.reshape(len(x), 36))))).reshape(-1, 18, 3)
+
+
+class LifterEnsemble(nn.Module):
+    """The mean of lifters of one configuration trained from different seeds (three: 4 mm less MPJPE than one on
+    the held-out renders, ``benchmarks/results/ergonomics_lifter3d.json``)."""
+
+    def __init__(self, members) -> None:
+        super().__init__()
+        self.members = nn.ModuleList(members)
+        self.config = self.members[0].config
+
+    def forward(self, x):
+        return torch.stack([m(x) for m in self.members]).mean(0)
 
 
 def normalise_2d(keypoints_px, K) -> np.ndarray:
@@ -108,14 +122,14 @@ def train_lifter(data: Coco3D, config: LifterConfig = LifterConfig(), steps: int
 
 
 @torch.no_grad()
-def lift(model: PoseLifter, keypoints_px, K) -> np.ndarray:
+def lift(model: PoseLifter | LifterEnsemble, keypoints_px, K) -> np.ndarray:
     """Root-relative camera-frame joints (N, 18, 3) m from 2D joints (N, 18, 2) px and intrinsics (N, 3, 3)."""
     model.eval()
     x = torch.as_tensor(normalise_2d(keypoints_px, K), dtype=torch.float32)
     return model(x).numpy().astype(float)
 
 
-def evaluate_lifter(model: PoseLifter, data: Coco3D) -> dict:
+def evaluate_lifter(model: PoseLifter | LifterEnsemble, data: Coco3D) -> dict:
     """MPJPE and, for scale, the MPJPE of the training-free baseline that predicts the mean pose."""
     pred = lift(model, data.keypoints_img_px, data.K)
     gt = _targets(data)
@@ -123,17 +137,33 @@ def evaluate_lifter(model: PoseLifter, data: Coco3D) -> dict:
             "mean_pose_mpjpe_mm": float(mpjpe_mm(np.broadcast_to(gt.mean(0), gt.shape), gt).mean())}
 
 
-def save_lifter(model: PoseLifter, path: str | Path) -> Path:
+def save_lifter(model: PoseLifter | LifterEnsemble | list[PoseLifter], path: str | Path,
+                info: dict | None = None) -> Path:
+    """Write a lifter, or several of one configuration as an ensemble, with ``info`` (how it was trained), through
+    a temporary file (atomic)."""
+    members = list(model.members) if isinstance(model, LifterEnsemble) else (
+        list(model) if isinstance(model, list) else [model])
+    if len({tuple(sorted(asdict(m.config).items())) for m in members}) != 1:
+        raise InputError("save_lifter: the ensemble's lifters differ in configuration")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    torch.save({"kind": "sitepose-lifter", "inputs": INPUTS, "config": asdict(model.config),
-                "state": model.state_dict()}, path)
+    doc: dict = {"kind": "sitepose-lifter", "inputs": INPUTS, "config": asdict(members[0].config),
+                 "info": dict(info or {})}
+    if len(members) == 1:
+        doc["state"] = members[0].state_dict()
+    else:
+        doc["members"] = [m.state_dict() for m in members]
+    tmp = path.with_name(f".{path.name}.tmp")
+    torch.save(doc, tmp)
+    tmp.chmod(0o644)
+    tmp.replace(path)
     return path
 
 
-def load_lifter(path: str | Path) -> PoseLifter:
-    """Load a lifter saved by :func:`save_lifter`; ModelWeightsError for a missing, corrupt or foreign file, or one
-    whose network reads other inputs than :data:`INPUTS` (files without the entry are the first format: the same)."""
+def load_lifter(path: str | Path) -> PoseLifter | LifterEnsemble:
+    """Load a lifter (or an ensemble) saved by :func:`save_lifter`; ModelWeightsError for a missing, corrupt or
+    foreign file, or one whose network reads other inputs than :data:`INPUTS` (files without the entry are the
+    first format: the same)."""
     path = Path(path)
     if not path.is_file():
         raise ModelWeightsError(f"{path}: no such model file")
@@ -146,8 +176,13 @@ def load_lifter(path: str | Path) -> PoseLifter:
         raise ModelWeightsError(f"{path}: a lifter reading {inputs!r}; this sitepose's lifter reads {INPUTS!r} "
                                 "(retrain it with `sitepose ergo train-lifter`)")
     try:
-        model = PoseLifter(LifterConfig(**d["config"]))
-        model.load_state_dict(d["state"])
+        states = d["members"] if "members" in d else [d["state"]]
+        lifters = []
+        for state in states:
+            m = PoseLifter(LifterConfig(**d["config"]))
+            m.load_state_dict(state)
+            lifters.append(m)
+        model: PoseLifter | LifterEnsemble = lifters[0] if len(lifters) == 1 else LifterEnsemble(lifters)
     except Exception as exc:  # torch raises many types for a bad file
         raise ModelWeightsError(f"{path}: not a sitepose lifter model ({' '.join(str(exc).split())[:160]})") from None
     model.eval()
