@@ -157,3 +157,20 @@ def test_video_and_train_lifter_refuse_conflicting_choices_in_one_line(tmp_path)
     res = runner.invoke(app, ["ergo", "video", str(photo), "--out", str(tmp_path / "o"),
                               "--lifter", str(tmp_path / "missing.pt")])
     assert res.exit_code != 0 and "missing.pt: no such model file" in res.output and "Traceback" not in res.output
+
+
+def test_video_without_torch_falls_back_to_world_landmarks_and_an_own_lifter_says_what_is_missing(tmp_path,
+                                                                                                  monkeypatch):
+    import sys
+
+    photo = Path(__file__).parent / "data" / "ergo" / "photos" / "zidane.jpg"
+    monkeypatch.setitem(sys.modules, "torch", None)            # as if torch were not installed
+    monkeypatch.delitem(sys.modules, "sitepose.ergonomics.backends.torch", raising=False)
+    res = runner.invoke(app, ["ergo", "video", str(photo), "--out", str(tmp_path / "o"), "--no-overlay"])
+    assert res.exit_code == 0, res.output
+    assert "torch is not installed, so the 3D is MediaPipe's world landmarks" in res.output
+    assert any(r.get("reba") for r in read_jsonl(tmp_path / "o" / "poses.jsonl"))
+    res = runner.invoke(app, ["ergo", "video", str(photo), "--out", str(tmp_path / "p"), "--lifter",
+                              str(tmp_path / "mine.pt")])
+    assert res.exit_code == 2 and "Traceback" not in res.output
+    assert "needs torch, which this install lacks: pip install 'sitepose[nn]'" in res.output

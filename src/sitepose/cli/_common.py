@@ -246,6 +246,12 @@ class SiteposeGroup(TyperGroup):
                        f"(see '{path} --help')", 2) from None
         except SiteposeError as exc:
             raise fail(str(exc), getattr(exc, "exit_code", 2)) from None
+        except ModuleNotFoundError as exc:
+            top = (exc.name or "").split(".")[0]
+            if top not in EXTRA_OF:
+                raise _internal(ctx, exc) from None
+            raise fail(f"{_name(ctx)}: needs {top}, which this install lacks: pip install 'sitepose[{EXTRA_OF[top]}]'",
+                       2) from None
         except (FileNotFoundError, IsADirectoryError, NotADirectoryError) as exc:
             raise fail(f"{exc.filename or ''}: {exc.strerror or exc}", 2) from None
         except OSError as exc:
@@ -257,11 +263,19 @@ class SiteposeGroup(TyperGroup):
         except _ce.ClickException:
             raise
         except Exception as exc:  # a bug: still one line, the traceback only with --verbose
-            if _STATE["verbosity"] > 0:
-                traceback.print_exc()
-            name = " ".join(["sitepose", *ctx.command_path.split()[1:], ctx.invoked_subcommand or ""]).strip()
-            raise fail(f"{name}: internal error (a bug, please report it with the command line): "
-                       f"{type(exc).__name__}: {exc}", 1) from None
+            raise _internal(ctx, exc) from None
+
+
+def _name(ctx: click.Context) -> str:
+    return " ".join(["sitepose", *ctx.command_path.split()[1:], ctx.invoked_subcommand or ""]).strip()
+
+
+def _internal(ctx: click.Context, exc: BaseException) -> typer.Exit:
+    """A bug: one line, the traceback only with --verbose."""
+    if _STATE["verbosity"] > 0:
+        traceback.print_exception(exc)
+    return fail(f"{_name(ctx)}: internal error (a bug, please report it with the command line): "
+                f"{type(exc).__name__}: {exc}", 1)
 
 
 def _silence_stdout() -> None:
@@ -270,6 +284,13 @@ def _silence_stdout() -> None:
         os.dup2(devnull, sys.stdout.fileno())
     except (OSError, ValueError, AttributeError):
         pass
+
+
+# The optional third-party packages a command may import when it runs, and the extra that installs each.
+EXTRA_OF = {"torch": "nn", "onnx": "nn", "onnxruntime": "nn", "mediapipe": "pose", "cv2": "vision",
+            "pupil_apriltags": "markers", "open3d": "lidar", "numba": "lidar", "sklearn": "lidar", "rosbags": "lidar",
+            "velodyne_decoder": "lidar", "matplotlib": "report", "av": "video", "aiohttp": "view",
+            "pyrender": "render", "trimesh": "render", "ray": "ray"}
 
 
 def new_app(help_text: str) -> typer.Typer:

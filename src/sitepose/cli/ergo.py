@@ -246,7 +246,10 @@ def video(source: str = typer.Argument(..., help="Video file, image folder, imag
         backend = OnnxPoseBackend(model, pitch_down_deg=pitch_down_deg)
     else:
         backend = MediaPipeBackend(max_people=max_people, pitch_down_deg=pitch_down_deg)
-        if not world_landmarks:
+        if not world_landmarks and lifter is None and not _has_torch():
+            typer.echo("note: torch is not installed, so the 3D is MediaPipe's world landmarks (pip install "
+                       "'sitepose[nn]' for the shipped lifter: 112 mm against 255 mm on held-out renders)", err=True)
+        elif not world_landmarks:
             from sitepose.ergonomics.backends.lifted import LiftedBackend
 
             try:
@@ -266,6 +269,14 @@ def video(source: str = typer.Argument(..., help="Video file, image folder, imag
                f"({summary['trusted_poses']} trusted), {summary['no_person_frames']} frames with no person, "
                f"{summary['skipped_frames']} skipped (too small for the pose backend), {summary['lost_summary']}, "
                f"{summary['loop_fps']:.1f} frames/s -> {summary['report']}")
+
+
+def _has_torch() -> bool:
+    try:
+        import torch  # noqa: F401
+    except ImportError:
+        return False
+    return True
 
 
 @app.command("synth-coco")
