@@ -174,3 +174,32 @@ def test_video_without_torch_falls_back_to_world_landmarks_and_an_own_lifter_say
                               str(tmp_path / "mine.pt")])
     assert res.exit_code == 2 and "Traceback" not in res.output
     assert "needs torch, which this install lacks: pip install 'sitepose[nn]'" in res.output
+
+
+def test_video_takes_a_calibrated_camera_file_with_its_ground_pose(tmp_path):
+    import numpy as np
+    import yaml
+
+    from sitepose.cli.ergo import _camera_lens
+
+    a = np.radians(20.0)
+    cam_in_world = np.array([[0.0, -np.sin(a), np.cos(a)], [-1.0, 0.0, 0.0], [0.0, -np.cos(a), -np.sin(a)]])
+    m = np.eye(4)
+    m[:3, :3], m[:3, 3] = cam_in_world, [0.0, 0.0, 2.5]
+    path = tmp_path / "camera.yaml"
+    path.write_text(yaml.safe_dump({"camera": {"fx_px": 1100.0, "fy_px": 1100.0, "cx_px": 640.0, "cy_px": 360.0,
+                                               "width_px": 1280, "height_px": 720, "dist": [-0.1, 0.02, 0, 0, 0]},
+                                    "world_from_camera": {"matrix": m.tolist(), "pitch_deg": 20.0}}))
+    lens = _camera_lens(path)
+    assert abs(lens["pitch_down_deg"] - 20.0) < 1e-9 and lens["camera_size_px"] == (1280, 720)
+    photo = Path(__file__).parent / "data" / "ergo" / "photos" / "zidane.jpg"
+    res = runner.invoke(app, ["ergo", "video", str(photo), "--out", str(tmp_path / "o"), "--no-overlay",
+                              "--camera", str(path)])
+    assert res.exit_code == 0, res.output
+    assert any(r.get("reba") for r in read_jsonl(tmp_path / "o" / "poses.jsonl"))
+    res = runner.invoke(app, ["ergo", "video", str(photo), "--out", str(tmp_path / "p"), "--camera", str(path),
+                              "--focal-px", "900"])
+    assert res.exit_code == 2 and "give --camera or --focal-px, not both" in res.output
+    path.write_text("camera: {fx_px: -3}\n")
+    res = runner.invoke(app, ["ergo", "video", str(photo), "--out", str(tmp_path / "q"), "--camera", str(path)])
+    assert res.exit_code == 2 and "camera.yaml" in res.output and "Traceback" not in res.output

@@ -149,3 +149,68 @@ def test_the_shipped_lifter_is_the_recipe_ensemble_and_lifts_held_out_views():
     err = mpjpe_mm(pred, truth)
     assert err.mean() < 80.0, err.mean()
     assert mpjpe_mm(np.broadcast_to(truth.mean(0), truth.shape), truth).mean() > 2 * err.mean()  # beats the mean pose
+
+
+def _rot(axis, a):
+    c, s = np.cos(a), np.sin(a)
+    i, j = [(1, 2), (2, 0), (0, 1)][axis]
+    R = np.eye(3)
+    R[i, i], R[i, j], R[j, i], R[j, j] = c, -s, s, c
+    return R
+
+
+def _world_from_camera(pitch_down_rad, roll_rad, heading_rad):
+    """Camera axes (x right, y down, z forward) in a z-up world: level camera looking along world x, then pitched
+    down, rolled about its optical axis and turned by ``heading_rad``."""
+    level = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])   # columns: cam x, y, z in world
+    return _rot(2, heading_rad) @ level @ _rot(0, -pitch_down_rad) @ _rot(2, roll_rad)
+
+
+from hypothesis import given  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@given(st.floats(-40, 60), st.floats(-180, 180), st.integers(0, 2**31 - 1))
+def test_a_measured_rotation_without_roll_gives_the_level_frame_of_the_pitch(pitch_deg, heading_deg, seed):
+    from sitepose.ergonomics.backends.base import camera_to_world_rotated
+
+    p = np.random.default_rng(seed).normal(0, 1, (18, 3))
+    R = _world_from_camera(np.radians(pitch_deg), 0.0, np.radians(heading_deg))
+    np.testing.assert_allclose(camera_to_world_rotated(p, R), camera_to_world_level(p, pitch_deg), atol=1e-9)
+
+
+@given(st.floats(-30, 50), st.floats(-25, 25), st.floats(-180, 180))
+def test_a_rolled_camera_sees_a_plumb_line_vertical_again(pitch_deg, roll_deg, heading_deg):
+    """A vertical pole in front of a pitched and rolled camera: camera_to_world_rotated makes it vertical, which
+    the pitch alone does not once the camera rolls."""
+    from sitepose.ergonomics.backends.base import camera_to_world_rotated
+
+    R = _world_from_camera(np.radians(pitch_deg), np.radians(roll_deg), np.radians(heading_deg))
+    fwd = R[:, 2] * [1, 1, 0]
+    base = fwd / np.linalg.norm(fwd) * 4.0 + [0, 0, -1.3]
+    pole_world = np.array([base, base + [0, 0, 1.8]])
+    pole_cam = pole_world @ R                       # world -> camera: R^T x
+    w = camera_to_world_rotated(pole_cam, R)
+    np.testing.assert_allclose(w[1] - w[0], [0.0, 0.0, 1.8], atol=1e-9)
+    assert w[0, 0] > 0                             # in front, x away from the camera
+
+
+def test_a_calibrated_camera_scales_to_the_frames_and_undistorts_the_2d(tmp_path):
+    import cv2
+
+    from sitepose.errors import InputError
+
+    model, _ = train_lifter(_data(tmp_path, 32, 0), LifterConfig(hidden=16, blocks=1), steps=5, rng=0)
+    path = save_lifter(model, tmp_path / "l.pt")
+    K = np.array([[1000.0, 0, 650], [0, 1010.0, 355], [0, 0, 1]])
+    dist = (-0.2, 0.05, 0.001, -0.001, 0.0)
+    b = LiftedBackend(path, backend=lambda image: [], camera_K=K, camera_size_px=(1280, 720), dist=dist)
+    np.testing.assert_allclose(b.intrinsics((360, 640)), [[500.0, 0, 325], [0, 505.0, 177.5], [0, 0, 1]])
+    with pytest.raises(InputError, match="calibrated at 1280x720 px, the frames are 640x480 px"):
+        b.intrinsics((480, 640))
+    kp = np.random.default_rng(0).uniform(100, 600, (2, 18, 2))
+    Ks = b.intrinsics((360, 640))
+    und = cv2.undistortPoints(kp.reshape(-1, 1, 2), Ks, np.array(dist), P=Ks).reshape(kp.shape)
+    assert np.abs(und - kp).max() > 1.0                                    # the distortion matters here
+    np.testing.assert_allclose(b.lift_camera(kp, (360, 640)), lift(b.model, und, np.broadcast_to(Ks, (2, 3, 3))),
+                               atol=1e-6)

@@ -65,8 +65,23 @@ def test_camera_to_world_level():
     np.testing.assert_allclose(camera_to_world_level(p), [[0, 0, 1], [2, 0, 0], [0, -1, 0]], atol=1e-12)
     # a camera pitched 30 deg down sees the vertical tilted; undoing the pitch restores it
     a = np.radians(30)
-    up_cam = np.array([0.0, -np.cos(a), np.sin(a)])  # world up seen by a camera looking 30 deg down
+    up_cam = np.array([0.0, -np.cos(a), -np.sin(a)])  # world up seen by a camera looking 30 deg down
     np.testing.assert_allclose(camera_to_world_level(up_cam, 30.0), [0, 0, 1], atol=1e-12)
+    np.testing.assert_allclose(camera_to_world_level([0.0, 0.0, 1.0], 30.0), [np.cos(a), 0, -np.sin(a)],
+                               atol=1e-12)                # its optical axis points below the horizon
+
+
+def test_camera_to_world_level_makes_a_pole_vertical_for_a_camera_placed_by_look_at():
+    """The pitch's sign against the project's own camera placement: a camera 3 m up looking at a point 0.9 m up
+    4 m away looks 27.7 deg down; a vertical pole comes out vertical with that pitch (and tilted without it)."""
+    from sitepose.core.transforms import look_at
+
+    eye, target = np.array([4.0, 0.0, 3.0]), np.array([0.0, 0.0, 0.9])
+    pitch_deg = np.degrees(np.arctan2(eye[2] - target[2], 4.0))
+    pole = look_at(eye, target).inverse().apply(np.array([[0.3, 0.2, 0.0], [0.3, 0.2, 1.8]]))
+    d = np.diff(camera_to_world_level(pole, pitch_deg), axis=0)[0]
+    np.testing.assert_allclose(d, [0.0, 0.0, 1.8], atol=1e-9)
+    assert abs(np.diff(camera_to_world_level(pole, 0.0), axis=0)[0][0]) > 0.5
 
 
 @pytest.fixture(scope="module")

@@ -211,7 +211,10 @@ def mocap(markers: Path = typer.Argument(..., help="Vicon-style CSV: frame, <MAR
 def video(source: str = typer.Argument(..., help="Video file, image folder, image, camera index or stream URL."),
           out: Path = typer.Option(..., "--out", help="Folder for poses.jsonl, poses.csv, overlay.mp4, report.html."),
           max_people: int = typer.Option(4, help="Most people tracked at once."),
-          pitch_down_deg: float = typer.Option(0.0, help="Camera pitch below the horizon (deg)."),
+          pitch_down_deg: float | None = typer.Option(None, help="Camera pitch below the horizon (deg; default 0, or "
+                                                          "from --camera)."),
+          camera: Path = typer.Option(None, "--camera", help="Camera file from `markers calibrate` (intrinsics, "
+                                                             "distortion) and `markers ground-pose` (pitch, roll)."),
           max_frames: int = typer.Option(None, help="Stop after this many frames."),
           no_overlay: bool = typer.Option(False, "--no-overlay", help="Skip the overlay video."),
           model: Path = typer.Option(None, "--model", help="Use this ONNX 3D pose model instead of MediaPipe "
@@ -231,12 +234,18 @@ def video(source: str = typer.Argument(..., help="Video file, image folder, imag
     and HTML report."""
     from sitepose.ergonomics.backends.mediapipe import MediaPipeBackend
     from sitepose.ergonomics.video import analyse_frames
+    from sitepose.errors import InputError
     from sitepose.io.video import frame_total, open_source
 
     if sum((model is not None, lifter is not None, world_landmarks)) > 1:
-        from sitepose.errors import InputError
-
         raise InputError("ergo video: give at most one of --model, --lifter and --world-landmarks")
+    if camera is not None and focal_px is not None:
+        raise InputError("ergo video: give --camera or --focal-px, not both")
+    lens = _camera_lens(camera) if camera is not None else {}
+    if pitch_down_deg is None:
+        pitch_down_deg = lens.get("pitch_down_deg", 0.0)
+    else:
+        lens.pop("world_from_camera_rot", None)        # an explicit pitch overrides the file's
     ctx = _context(context_file, load_kg, coupling, static, repeated, rapid, shock, sitting, supported, wrist_twist)
     src = open_source(int(source) if source.isdigit() else source)
     total = frame_total(src, max_frames)
@@ -253,7 +262,8 @@ def video(source: str = typer.Argument(..., help="Video file, image folder, imag
             from sitepose.ergonomics.backends.lifted import LiftedBackend
 
             try:
-                backend = LiftedBackend(lifter, backend, focal_px=focal_px, pitch_down_deg=pitch_down_deg)
+                backend = LiftedBackend(lifter, backend, focal_px=focal_px, pitch_down_deg=pitch_down_deg,
+                                        **{k: v for k, v in lens.items() if k != "pitch_down_deg"})
             except Exception:
                 backend.close()
                 raise
@@ -269,6 +279,23 @@ def video(source: str = typer.Argument(..., help="Video file, image folder, imag
                f"({summary['trusted_poses']} trusted), {summary['no_person_frames']} frames with no person, "
                f"{summary['skipped_frames']} skipped (too small for the pose backend), {summary['lost_summary']}, "
                f"{summary['loop_fps']:.1f} frames/s -> {summary['report']}")
+
+
+def _camera_lens(path: Path) -> dict:
+    """LiftedBackend's camera arguments from a camera file: intrinsics, size, distortion and, when its ground pose
+    was measured, the camera's rotation and pitch."""
+    import numpy as np
+
+    from sitepose.markers.rig import load_camera_file
+
+    cam, wfc = load_camera_file(path)
+    out: dict = {"camera_K": np.array([[cam.fx_px, 0.0, cam.cx_px], [0.0, cam.fy_px, cam.cy_px], [0.0, 0.0, 1.0]]),
+                 "camera_size_px": (cam.width_px, cam.height_px), "dist": tuple(cam.dist)}
+    if wfc is not None:
+        rot = np.asarray(wfc, float)[:3, :3]
+        out["world_from_camera_rot"] = rot
+        out["pitch_down_deg"] = float(np.degrees(np.arcsin(np.clip(-rot[2, 2], -1.0, 1.0))))
+    return out
 
 
 def _has_torch() -> bool:

@@ -33,8 +33,20 @@ def camera_to_world_level(points_cam, pitch_down_deg: float = 0.0) -> np.ndarray
     """
     p = np.asarray(points_cam, dtype=float)
     a = np.radians(pitch_down_deg)
-    # undo the pitch: rotate about the camera x axis so that y is the gravity direction
+    # undo the pitch: rotate about the camera x axis so that y is the gravity direction (a camera looking down sees
+    # world up as (0, -cos a, -sin a): up leans away from its optical axis)
     c, s = np.cos(a), np.sin(a)
-    y = c * p[..., 1] - s * p[..., 2]
-    z = s * p[..., 1] + c * p[..., 2]
+    y = c * p[..., 1] + s * p[..., 2]
+    z = -s * p[..., 1] + c * p[..., 2]
     return np.stack([z, -p[..., 0], -y], axis=-1)
+
+
+def camera_to_world_rotated(points_cam, world_from_camera_rot) -> np.ndarray:
+    """Camera-axis points to the same z-up frame as :func:`camera_to_world_level` (x away from the camera along
+    the ground, y left), through a measured camera rotation (3 x 3, world z up, e.g. ``sitepose markers
+    ground-pose``): pitch and roll both undone."""
+    R = np.asarray(world_from_camera_rot, float)
+    w = np.asarray(points_cam, float) @ R.T
+    heading = np.arctan2(R[1, 2], R[0, 2])          # the optical axis's direction along the ground
+    c, s = np.cos(heading), np.sin(heading)
+    return np.stack([c * w[..., 0] + s * w[..., 1], -s * w[..., 0] + c * w[..., 1], w[..., 2]], axis=-1)

@@ -2,8 +2,9 @@
 in place of MediaPipe's own world landmarks; joints MediaPipe did not see stay NaN.
 
 The lifter sees the 18 2D joints of every person (BlazePose predicts hidden ones too), normalised by the camera's
-intrinsics: the focal length is ``focal_frac`` x the image width unless given (0.86: a phone's main camera, about
-60 deg horizontal field of view) and the principal point the image centre.
+intrinsics: a calibrated camera's (``camera_K`` with its image size and distortion, scaled to the frames' size;
+the 2D is undistorted first), else the focal length ``focal_px`` or ``focal_frac`` x the image width (0.86: a
+phone's main camera, about 60 deg horizontal field of view) with the principal point at the image centre.
 
 References
 ----------
@@ -17,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sitepose.ergonomics.backends.base import PersonPose3D, camera_to_world_level
+from sitepose.ergonomics.backends.base import PersonPose3D, camera_to_world_level, camera_to_world_rotated
 
 __all__ = ["LiftedBackend"]
 
@@ -28,7 +29,8 @@ class LiftedBackend:
     the 14 activities with MediaPipe's 2D error: ``docs/ergonomics.md``)."""
 
     def __init__(self, model_path: str | Path | None = None, backend=None, focal_px: float | None = None,
-                 focal_frac: float = 0.86, pitch_down_deg: float = 0.0) -> None:
+                 focal_frac: float = 0.86, pitch_down_deg: float = 0.0, camera_K=None, camera_size_px=None,
+                 dist=(), world_from_camera_rot=None) -> None:
         from sitepose.ergonomics.backends.torch import BUILTIN_LIFTER, load_lifter
 
         self.model = load_lifter(BUILTIN_LIFTER if model_path is None else model_path)
@@ -38,9 +40,26 @@ class LiftedBackend:
             backend = MediaPipeBackend(pitch_down_deg=pitch_down_deg)
         self.backend, self.focal_px, self.focal_frac = backend, focal_px, focal_frac
         self.pitch_down_deg = pitch_down_deg
+        self.camera_K = None if camera_K is None else np.asarray(camera_K, float)
+        self.camera_size_px = camera_size_px          # (width, height) the calibration was made at
+        self.dist = np.asarray(dist, float)
+        self.world_from_camera_rot = world_from_camera_rot    # measured pitch and roll, in place of pitch_down_deg
 
     def intrinsics(self, image_shape) -> np.ndarray:
+        """The 3 x 3 intrinsics for frames of ``image_shape``; InputError when a calibrated camera's image size
+        has another aspect ratio than the frames'."""
         h, w = image_shape[:2]
+        if self.camera_K is not None:
+            K = self.camera_K.copy()
+            if self.camera_size_px and self.camera_size_px[0] and self.camera_size_px[1]:
+                cw, ch = self.camera_size_px
+                if abs(w / cw - h / ch) > 0.01 * w / cw:
+                    from sitepose.errors import InputError
+
+                    raise InputError(f"camera: calibrated at {cw}x{ch} px, the frames are {w}x{h} px (another "
+                                     "aspect ratio: a crop, not a scale)")
+                K[:2] *= w / cw
+            return K
         f = self.focal_px or self.focal_frac * w
         return np.array([[f, 0.0, w / 2.0], [0.0, f, h / 2.0], [0.0, 0.0, 1.0]])
 
@@ -49,7 +68,18 @@ class LiftedBackend:
         from sitepose.ergonomics.backends.torch import lift
 
         kp = np.asarray(keypoints_px, float)
-        return lift(self.model, kp, np.broadcast_to(self.intrinsics(image_shape), (len(kp), 3, 3)))
+        K = self.intrinsics(image_shape)
+        if self.dist.size and np.any(self.dist):
+            import cv2
+
+            kp = cv2.undistortPoints(kp.reshape(-1, 1, 2), K, self.dist, P=K).reshape(kp.shape)
+        return lift(self.model, kp, np.broadcast_to(K, (len(kp), 3, 3)))
+
+    def to_world(self, joints_cam) -> np.ndarray:
+        """Camera-frame joints to the level z-up frame of :class:`PersonPose3D`."""
+        if self.world_from_camera_rot is not None:
+            return camera_to_world_rotated(joints_cam, self.world_from_camera_rot)
+        return camera_to_world_level(joints_cam, self.pitch_down_deg)
 
     def __call__(self, image) -> list[PersonPose3D]:
         people = self.backend(image)
@@ -57,7 +87,7 @@ class LiftedBackend:
         if not todo:
             return people
         cam = self.lift_camera(np.stack([p.keypoints_pred_px for p in todo]), image.shape)
-        lifted = {id(p): camera_to_world_level(c, self.pitch_down_deg) for p, c in zip(todo, cam, strict=True)}
+        lifted = {id(p): self.to_world(c) for p, c in zip(todo, cam, strict=True)}
         out = []
         for p in people:
             if id(p) in lifted:
