@@ -264,3 +264,17 @@ def test_the_rms_gate_of_unknown_machines_ignores_a_few_stray_points_and_refuses
     out, why = _machine_gate(est, cluster, g, (0, 0, 1), 0.0, WorkspaceConfig())
     assert why == f"machine model fits at {plain:.2f} m rms > 0.2 m"
 
+
+
+def test_the_refit_starts_the_tool_from_the_stick_as_well():
+    """Seed 14 of the independent builder: a 15.1 t gripper machine whose load's top joined its cluster; the joint
+    fit's tool reached for it (2.0 m, its bound, for 1.09 m) and the arm refit, started at that length only, kept it
+    (tool point 1.35 m off). Started at 0.4 of the stick as well: measured 0.27 m."""
+    from sitepose.lidar.workspace import WorkspaceConfig, process_update
+
+    pts, truth = build_scene(14, 1)
+    r = process_update(pts, WorkspaceConfig(estimate_geometry=True))
+    m = truth["machines"][0]
+    near = [e for _, e in r.excavators if np.hypot(*(e.base_m[:2] - m["base_m"][:2])) < 2.0]
+    assert len(near) == 1
+    assert np.linalg.norm(near[0].end_effector_m - m["tip_m"]) < 0.4

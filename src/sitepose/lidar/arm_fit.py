@@ -168,11 +168,15 @@ def arm_tool_point(v, base_xy, foot_x_m: float, tool: str) -> np.ndarray:
 
 def refit_arm(arm_points_g, v0, base_xy, foot_x_m: float, link_width_m: float, bucket_width_m: float, tool: str,
               lower, upper, *, stick_factors=(0.7, 0.85, 1.0), tool_deg=tuple(range(-150, 31, 30)),
-              opening_rad: float = 0.7, top_k: int = 2, coverage: float = 0.3, max_nfev: int = 30) -> ArmFit | None:
+              tool_of_stick=(0.4,), opening_rad: float = 0.7, top_k: int = 3, coverage: float = 0.3,
+              max_nfev: int = 30) -> ArmFit | None:
     """The arm refitted from ``v0`` (the joint fit's arm, tool ``tool``) and from a grid of starts: bucket and
     gripper, the stick at ``stick_factors`` of its length, the tool at each of ``tool_deg`` (the joint fit often
-    lays the stick over the tool's points and folds the tool where no points are). The ``top_k`` starts of least
-    cost (:func:`arm_cost`) and ``v0`` are fitted (:func:`fit_arm`); the fit of least cost is returned.
+    lays the stick over the tool's points and folds the tool where no points are) and at the joint fit's length and
+    ``tool_of_stick`` of the start's stick (the joint fit's tool often reaches for points beyond it, a load's, at
+    its 2 m bound: the stick, both its pins seen, is the better measure; 0.4 = the data sheets' 0.19 / 0.48 of the
+    boom, as the ratio prior). The ``top_k`` starts of least cost (:func:`arm_cost`) and ``v0`` are fitted
+    (:func:`fit_arm`); the fit of least cost is returned.
     ``lower``/``upper``: bounds of the 9 arm entries (the opening's are 0-120 deg). None with fewer than 15 points.
     """
     pts = np.ascontiguousarray(arm_points_g, dtype=float)
@@ -185,9 +189,10 @@ def refit_arm(arm_points_g, v0, base_xy, foot_x_m: float, link_width_m: float, b
     for tl in ("bucket", "gripper"):
         tail = [v0[9] if (tl == tool and len(v0) > 9) else opening_rad] if tl == "gripper" else []
         for f in stick_factors:
-            for a in np.radians(tool_deg):
-                v = np.r_[v0[:6], v0[6] * f, a, v0[8], tail]
-                starts.append((arm_cost(pts, v, *geo, tl, coverage, tree=tree), tl, v))
+            for length in (v0[8], *(r * v0[6] * f for r in tool_of_stick)):
+                for a in np.radians(tool_deg):
+                    v = np.r_[v0[:6], v0[6] * f, a, length, tail]
+                    starts.append((arm_cost(pts, v, *geo, tl, coverage, tree=tree), tl, v))
     starts.sort(key=lambda s: s[0])
     own = [(0.0, tool, v0)]
     best = None
