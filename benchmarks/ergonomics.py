@@ -98,11 +98,10 @@ def bench_angles(rng):
 
 
 def run_clip(frames, context, folder: Path) -> tuple[dict, float]:
-    """Write ``frames`` as a 15 fps MP4 in ``folder`` and run ``ergo video``'s analysis on it into folder/out, with
-    its default backend (MediaPipe's 2D through the shipped lifter): (its summary, the seconds it took end to end)."""
+    """Write ``frames`` as a 15 fps MP4 in ``folder`` and run ``ergo video``'s analysis on it into folder/out:
+    (its summary, the seconds it took end to end)."""
     import cv2
 
-    from sitepose.ergonomics.backends.lifted import LiftedBackend
     from sitepose.ergonomics.backends.mediapipe import MediaPipeBackend
     from sitepose.ergonomics.video import analyse_frames
     from sitepose.io.video import open_source
@@ -112,21 +111,19 @@ def run_clip(frames, context, folder: Path) -> tuple[dict, float]:
     for f in frames:
         vw.write(f)
     vw.release()
-    t = time.perf_counter()
-    backend = LiftedBackend(None, MediaPipeBackend())   # as `ergo video` builds it
-    start_s = time.perf_counter() - t                   # model loads (and the first clip's torch import)
+    backend = MediaPipeBackend()
     t = time.perf_counter()
     s = analyse_frames(open_source(str(path)), 15.0, folder / "out", backend, context)
     seconds = time.perf_counter() - t
     backend.close()
-    return {**s, "backend_start_s": start_s}, seconds
+    return s, seconds
 
 
 def bench_video():
     from sitepose.synthetic.workers import render_worker_frames
 
     out = {"activities": {}}
-    fps_runs, loop_runs, mp_only, starts = [], [], [], []
+    fps_runs, loop_runs, mp_only = [], [], []
     for name in ("installing_windows", "lifting_both_hands", "pushing"):
         m = activity_motion(name, 40, rng=0)
         m.params["yaw_deg"][:] = 160.0
@@ -135,7 +132,6 @@ def bench_video():
         with tempfile.TemporaryDirectory() as d:
             s, seconds = run_clip(frames, ErgoContext(**m.context), Path(d))
             fps_runs.append(s["frames"] / seconds)
-            starts.append(s["backend_start_s"])
             loop_runs.append(s["loop_fps"])
             recs = [json.loads(x) for x in (Path(d) / "out" / "poses.jsonl").read_text().splitlines()]
         import mediapipe as mp
@@ -167,15 +163,13 @@ def bench_video():
     frames = render_worker_frames(pose_skeleton(m.params))
     with tempfile.TemporaryDirectory() as d:
         s, seconds = run_clip(frames, ErgoContext(**m.context), Path(d))
-        out["clip_20s"] = {"frames": s["frames"], "end_to_end_fps": s["frames"] / seconds, "loop_fps": s["loop_fps"],
-                           "backend_start_s": s["backend_start_s"]}
+        out["clip_20s"] = {"frames": s["frames"], "end_to_end_fps": s["frames"] / seconds, "loop_fps": s["loop_fps"]}
     out["pipeline_fps"] = float(np.mean(fps_runs))
     out["pipeline_loop_fps"] = float(np.mean(loop_runs))
     out["mediapipe_only_fps"] = float(np.mean(mp_only))
-    out["backend_start_s"] = starts     # not in the frames/s: the first includes importing torch
     out["note"] = ("640x480 rendered capsule humanoid (pyrender), one person; pipeline = decode + HOG every 15 "
-                   "frames + MediaPipe on the crop + the shipped lifter + angles + REBA/RULA + JSONL + overlay video + "
-                   "report (pipeline_fps); "
+                   "frames + MediaPipe on the crop + angles + REBA/RULA + JSONL + overlay video + report "
+                   "(pipeline_fps); "
                    "pipeline_loop_fps leaves out the one-off report (plots, CSV, HTML) at the end; clip_20s: one "
                    "300-frame clip end to end, report included")
     return out

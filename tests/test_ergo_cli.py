@@ -147,8 +147,8 @@ def test_synth_then_score_all_activities(tmp_path):
 
 def test_video_and_train_lifter_refuse_conflicting_choices_in_one_line(tmp_path):
     res = runner.invoke(app, ["ergo", "video", str(tmp_path / "v.mp4"), "--out", str(tmp_path / "o"),
-                              "--lifter", str(tmp_path / "l.pt"), "--world-landmarks"])
-    assert res.exit_code == 2 and "at most one of --model, --lifter and --world-landmarks" in res.output
+                              "--lifter", str(tmp_path / "l.pt"), "--model", str(tmp_path / "m.onnx")])
+    assert res.exit_code == 2 and "give --model or --lifter, not both" in res.output
     assert "Traceback" not in res.output and len(res.output.strip().splitlines()) == 1
     for args in ([], [str(tmp_path / "a.json"), "--renders", "2"]):
         res = runner.invoke(app, ["ergo", "train-lifter", *args, "--out", str(tmp_path / "l.pt")])
@@ -159,8 +159,7 @@ def test_video_and_train_lifter_refuse_conflicting_choices_in_one_line(tmp_path)
     assert res.exit_code != 0 and "missing.pt: no such model file" in res.output and "Traceback" not in res.output
 
 
-def test_video_without_torch_falls_back_to_world_landmarks_and_an_own_lifter_says_what_is_missing(tmp_path,
-                                                                                                  monkeypatch):
+def test_video_runs_without_torch_and_the_lifter_says_what_is_missing(tmp_path, monkeypatch):
     import sys
 
     photo = Path(__file__).parent / "data" / "ergo" / "photos" / "zidane.jpg"
@@ -168,10 +167,8 @@ def test_video_without_torch_falls_back_to_world_landmarks_and_an_own_lifter_say
     monkeypatch.delitem(sys.modules, "sitepose.ergonomics.backends.torch", raising=False)
     res = runner.invoke(app, ["ergo", "video", str(photo), "--out", str(tmp_path / "o"), "--no-overlay"])
     assert res.exit_code == 0, res.output
-    assert "torch is not installed, so the 3D is MediaPipe's world landmarks" in res.output
     assert any(r.get("reba") for r in read_jsonl(tmp_path / "o" / "poses.jsonl"))
-    res = runner.invoke(app, ["ergo", "video", str(photo), "--out", str(tmp_path / "p"), "--lifter",
-                              str(tmp_path / "mine.pt")])
+    res = runner.invoke(app, ["ergo", "video", str(photo), "--out", str(tmp_path / "p"), "--lifter", "shipped"])
     assert res.exit_code == 2 and "Traceback" not in res.output
     assert "needs torch, which this install lacks: pip install 'sitepose[nn]'" in res.output
 
@@ -193,10 +190,11 @@ def test_video_takes_a_calibrated_camera_file_with_its_ground_pose(tmp_path):
     lens = _camera_lens(path)
     assert abs(lens["pitch_down_deg"] - 20.0) < 1e-9 and lens["camera_size_px"] == (1280, 720)
     photo = Path(__file__).parent / "data" / "ergo" / "photos" / "zidane.jpg"
-    res = runner.invoke(app, ["ergo", "video", str(photo), "--out", str(tmp_path / "o"), "--no-overlay",
-                              "--camera", str(path)])
-    assert res.exit_code == 0, res.output
-    assert any(r.get("reba") for r in read_jsonl(tmp_path / "o" / "poses.jsonl"))
+    for lifter in ([], ["--lifter", "shipped"]):
+        res = runner.invoke(app, ["ergo", "video", str(photo), "--out", str(tmp_path / "o"), "--no-overlay",
+                                  "--camera", str(path), *lifter])
+        assert res.exit_code == 0, res.output
+        assert any(r.get("reba") for r in read_jsonl(tmp_path / "o" / "poses.jsonl"))
     res = runner.invoke(app, ["ergo", "video", str(photo), "--out", str(tmp_path / "p"), "--camera", str(path),
                               "--focal-px", "900"])
     assert res.exit_code == 2 and "give --camera or --focal-px, not both" in res.output

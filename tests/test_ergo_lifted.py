@@ -214,3 +214,16 @@ def test_a_calibrated_camera_scales_to_the_frames_and_undistorts_the_2d(tmp_path
     assert np.abs(und - kp).max() > 1.0                                    # the distortion matters here
     np.testing.assert_allclose(b.lift_camera(kp, (360, 640)), lift(b.model, und, np.broadcast_to(Ks, (2, 3, 3))),
                                atol=1e-6)
+
+
+def test_the_lifters_input_does_not_depend_on_the_focal_length_or_principal_point():
+    """normalise_2d makes the 2D root-relative at unit spread: the pinhole's focal length (fx = fy) and principal
+    point cancel (the docs say so: --focal-px does not change the shipped lifter's 3D)."""
+    from sitepose.ergonomics.backends.torch import normalise_2d
+
+    kp = np.random.default_rng(3).uniform(100, 500, (4, 18, 2))
+    K1 = np.broadcast_to(np.array([[550.0, 0, 320], [0, 550.0, 240], [0, 0, 1]]), (4, 3, 3))
+    K2 = np.broadcast_to(np.array([[1400.0, 0, 300], [0, 1400.0, 260], [0, 0, 1]]), (4, 3, 3))
+    np.testing.assert_allclose(normalise_2d(kp, K1), normalise_2d(kp, K2), atol=1e-12)
+    K3 = np.broadcast_to(np.array([[550.0, 0, 320], [0, 700.0, 240], [0, 0, 1]]), (4, 3, 3))
+    assert np.abs(normalise_2d(kp, K1) - normalise_2d(kp, K3)).max() > 1e-3   # the pixels' aspect does enter

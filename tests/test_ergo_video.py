@@ -1,5 +1,7 @@
 """Video pipeline: a fake backend (exact), the quality gate, MediaPipe on rendered workers, no-person video."""
 
+from pathlib import Path
+
 import cv2
 import numpy as np
 import pytest
@@ -152,3 +154,21 @@ def test_two_rendered_workers_get_two_stable_track_ids(two_workers, hog):
     finally:
         backend.close()
     assert sum(i == [0, 1] for i in ids) >= 5, ids
+
+
+def test_standing_people_in_a_real_photo_measure_an_upright_trunk_with_the_default_3d():
+    """Real data: everyone at the bus stands upright. ergo video's default 3D (MediaPipe's world landmarks) measures
+    their trunk within 15 deg of vertical (2-5 deg measured); the shipped lifter's activity prior leans them 20 deg
+    forward (docs/model-card.md), which is why it is not the default."""
+    from sitepose.ergonomics.backends.mediapipe import MediaPipeBackend
+    from sitepose.ergonomics.joint_angles import measure_angles
+
+    img = cv2.imread(str(Path(__file__).parent / "data" / "ergo" / "photos" / "bus.jpg"))
+    backend = MediaPipeBackend(max_people=6)
+    try:
+        people = backend(img)
+    finally:
+        backend.close()
+    trunk = [measure_angles(np.asarray(p.joints_m))["trunk_flexion_deg"] for p in people]
+    trunk = [t for t in trunk if np.isfinite(t)]
+    assert len(trunk) >= 2 and max(abs(t) for t in trunk) < 15.0, trunk

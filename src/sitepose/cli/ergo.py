@@ -219,26 +219,23 @@ def video(source: str = typer.Argument(..., help="Video file, image folder, imag
           no_overlay: bool = typer.Option(False, "--no-overlay", help="Skip the overlay video."),
           model: Path = typer.Option(None, "--model", help="Use this ONNX 3D pose model instead of MediaPipe "
                                                             "(contract in sitepose.ergonomics.backends.onnx)."),
-          lifter: Path = typer.Option(None, "--lifter", help="Lift MediaPipe's 2D joints to 3D with this lifter "
-                                                              "(.pt from `ergo train-lifter`) instead of the "
-                                                              "shipped one."),
-          world_landmarks: bool = typer.Option(False, "--world-landmarks", help="Use MediaPipe's own 3D (its world "
-                                                                                "landmarks) instead of a lifter."),
-          focal_px: float = typer.Option(None, "--focal-px", help="Camera focal length (px) for the lifter "
+          lifter: str = typer.Option(None, "--lifter", help="Lift MediaPipe's 2D joints to 3D with a lifter instead "
+                                                             "of using its world landmarks: 'shipped' (the one "
+                                                             "inside sitepose) or a .pt from `ergo train-lifter`."),
+          focal_px: float = typer.Option(None, "--focal-px", help="Camera focal length (px) given to the lifter "
                                                                    "(default 0.86 x image width)."),
           context_file: Path = _O["context_file"], load_kg: float = _O["load_kg"], coupling: int = _O["coupling"],
           static: bool = _O["static"], repeated: bool = _O["repeated"], rapid: bool = _O["rapid"],
           shock: bool = _O["shock"], sitting: bool = _O["sitting"], supported: bool = _O["supported"],
           wrist_twist: int = _O["wrist_twist"]) -> None:
-    """3D pose (MediaPipe's 2D lifted to 3D, offline), REBA/RULA per frame and person, quality gate, overlay video
-    and HTML report."""
+    """3D pose (MediaPipe, offline), REBA/RULA per frame and person, quality gate, overlay video and HTML report."""
     from sitepose.ergonomics.backends.mediapipe import MediaPipeBackend
     from sitepose.ergonomics.video import analyse_frames
     from sitepose.errors import InputError
     from sitepose.io.video import frame_total, open_source
 
-    if sum((model is not None, lifter is not None, world_landmarks)) > 1:
-        raise InputError("ergo video: give at most one of --model, --lifter and --world-landmarks")
+    if model is not None and lifter is not None:
+        raise InputError("ergo video: give --model or --lifter, not both")
     if camera is not None and focal_px is not None:
         raise InputError("ergo video: give --camera or --focal-px, not both")
     lens = _camera_lens(camera) if camera is not None else {}
@@ -255,16 +252,17 @@ def video(source: str = typer.Argument(..., help="Video file, image folder, imag
         backend = OnnxPoseBackend(model, pitch_down_deg=pitch_down_deg)
     else:
         backend = MediaPipeBackend(max_people=max_people, pitch_down_deg=pitch_down_deg)
-        if not world_landmarks and lifter is None and not _has_torch():
-            typer.echo("note: torch is not installed, so the 3D is MediaPipe's world landmarks (pip install "
-                       "'sitepose[nn]' for the shipped lifter: 112 mm against 255 mm on held-out renders)", err=True)
-        elif not world_landmarks:
+        if lifter is None and lens.get("roll_deg", 0.0) and abs(lens["roll_deg"]) > 2.0:
+            typer.echo(f"note: {camera}: the camera's roll ({lens['roll_deg']:.1f} deg) is not undone from MediaPipe's "
+                       "world landmarks (it is with --lifter)", err=True)
+        if lifter is not None:
             from sitepose.ergonomics.backends.lifted import LiftedBackend
 
             try:
-                backend = LiftedBackend(lifter, backend, focal_px=focal_px, pitch_down_deg=pitch_down_deg,
-                                        **{k: v for k, v in lens.items() if k != "pitch_down_deg"})
-            except Exception:
+                backend = LiftedBackend(None if lifter == "shipped" else Path(lifter), backend, focal_px=focal_px,
+                                        pitch_down_deg=pitch_down_deg,
+                                        **{k: v for k, v in lens.items() if k not in ("pitch_down_deg", "roll_deg")})
+            except BaseException:
                 backend.close()
                 raise
     try:
@@ -295,15 +293,8 @@ def _camera_lens(path: Path) -> dict:
         rot = np.asarray(wfc, float)[:3, :3]
         out["world_from_camera_rot"] = rot
         out["pitch_down_deg"] = float(np.degrees(np.arcsin(np.clip(-rot[2, 2], -1.0, 1.0))))
+        out["roll_deg"] = float(np.degrees(np.arctan2(-rot[2, 0], -rot[2, 1])))   # image right side down
     return out
-
-
-def _has_torch() -> bool:
-    try:
-        import torch  # noqa: F401
-    except ImportError:
-        return False
-    return True
 
 
 @app.command("synth-coco")
