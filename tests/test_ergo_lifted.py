@@ -132,7 +132,7 @@ def _held_out_poses(n: int, seed: int):
 
 def test_the_shipped_lifter_is_the_recipe_ensemble_and_lifts_held_out_views():
     """The shipped file says how it was made, and lifts exact 2D of poses from views left out of its training to
-    within 80 mm MPJPE (the benchmark measures 47 mm on the renders' exact 2D, 117 mm from MediaPipe's 2D)."""
+    within 80 mm MPJPE (the benchmark measures 45 mm on the renders' exact 2D, 112 mm from MediaPipe's 2D)."""
     import torch
 
     from sitepose.ergonomics.backends.torch import BUILTIN_LIFTER, LifterEnsemble, load_lifter

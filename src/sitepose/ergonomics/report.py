@@ -44,10 +44,17 @@ def plot_timeseries(records: list[dict], path: Path, title: str = "") -> Path:
     return save_figure(_timeseries_fig(records, title), path)
 
 
-def _timeseries_fig(records: list[dict], title: str = ""):
-    import matplotlib.pyplot as plt
+def _figure(**kw):
+    """A matplotlib Figure outside pyplot: no global figure manager to close (and pyplot's import, 60-130 ms,
+    not paid)."""
+    from matplotlib.figure import Figure
 
-    fig, axes = plt.subplots(2, 1, figsize=(9, 4.6), sharex=True, layout="constrained")
+    return Figure(**kw)
+
+
+def _timeseries_fig(records: list[dict], title: str = ""):
+    fig = _figure(figsize=(9, 4.6), layout="constrained")
+    axes = fig.subplots(2, 1, sharex=True)
     t = np.array([r.get("t_s", r.get("frame", i)) for i, r in enumerate(records)], float)
     for ax, method, colors, top, first in ((axes[0], "reba", REBA_COLORS, 15, 0), (axes[1], "rula", RULA_COLORS, 7, 1)):
         ok = np.array([bool(r.get(method)) for r in records])
@@ -77,10 +84,9 @@ def plot_sides(records: list[dict], path: Path) -> Path:
 
 
 def _sides_fig(records: list[dict]):
-    import matplotlib.pyplot as plt
-
     scored = [r for r in records if r.get("reba")]
-    fig, ax = plt.subplots(figsize=(7, 3.2), layout="constrained")
+    fig = _figure(figsize=(7, 3.2), layout="constrained")
+    ax = fig.subplots()
     labels, left, right = [], [], []
     for method, parts in PARTS.items():
         for p in parts:
@@ -109,7 +115,6 @@ def write_pdf(records: list[dict], dt_s: float, path: Path, title: str = "Worker
     """A printable PDF: summary and time in each band, the time series, the left/right breakdown.
 
     ``figures``: the time-series and sides figures already drawn for the HTML report (reused, not rebuilt)."""
-    import matplotlib.pyplot as plt
     from matplotlib.backends.backend_pdf import PdfPages
 
     from sitepose.io.results import write_bytes_atomic
@@ -118,7 +123,7 @@ def write_pdf(records: list[dict], dt_s: float, path: Path, title: str = "Worker
     pool, which = _pool(records)
     buf = io.BytesIO()
     with PdfPages(buf) as pdf:
-        fig = plt.figure(figsize=(8.27, 11.69))
+        fig = _figure(figsize=(8.27, 11.69))
         lines = [title, "", f"frames: {len({r.get('frame') for r in records})}, scored poses: {len(scored)} "
                  f"({len(pool)} {which}), frames with no person: "
                  f"{sum(1 for r in records if r.get('status') == 'no person')}", ""]
@@ -132,12 +137,8 @@ def write_pdf(records: list[dict], dt_s: float, path: Path, title: str = "Worker
                   for r in band_times(pool, dt_s)]
         fig.text(0.08, 0.95, "\n".join(lines), va="top", family="monospace", fontsize=9)
         pdf.savefig(fig)
-        plt.close(fig)
-        own = figures is None
         for f in (figures or (_timeseries_fig(records, ""), _sides_fig(pool))):
             pdf.savefig(f)
-            if own:
-                plt.close(f)
     return write_bytes_atomic(path, buf.getvalue())
 
 
@@ -188,8 +189,6 @@ def write_report(out_dir: Path, records: list[dict], dt_s: float, title: str = "
     ``report.html`` (embedding the overlay video ``video_name`` beside it, where there is one)."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    import matplotlib.pyplot as plt
-
     scored = [r for r in records if r.get("reba")]
     pool, which = _pool(records)   # the poses the summary, the bands, the sides and the worst posture speak of
     trusted = pool if which == "trusted poses" else []
@@ -200,8 +199,6 @@ def write_report(out_dir: Path, records: list[dict], dt_s: float, title: str = "
         fig.set_layout_engine("none")   # the layout the PNG drew is kept: the PDF's draw needs no second solve
     write_csv(records, out_dir / csv_name)
     write_pdf(records, dt_s, out_dir / "report.pdf", title, figures=figs)
-    for f in figs:
-        plt.close(f)
     sections = []
     summary = [{"frames": len({r.get("frame") for r in records}), "scored poses": len(scored),
                 "trusted poses": len(trusted), "frames with no person": sum(1 for r in records

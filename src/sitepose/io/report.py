@@ -32,11 +32,11 @@ def save_figure(fig, path: str | Path, dpi: int = 110, *, close: bool = True, ti
     """
     import io
 
-    import matplotlib.pyplot as plt  # here, not at import: a bare install reads reports' other parts
-
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight" if tight else None)
-    if close:
+    if close and getattr(fig.canvas, "manager", None) is not None:   # a pyplot figure: pyplot holds it
+        import matplotlib.pyplot as plt  # here, not at import: a bare install reads reports' other parts
+
         plt.close(fig)
     return write_bytes_atomic(path, buf.getvalue())
 
