@@ -23,21 +23,54 @@ PEOPLE = {
     "COCO_val2014_000000000241.jpg": [(15, 280, 215, 600),    # man sitting on the left
                                       (150, 5, 310, 640),     # man standing in the middle (legs cut at the bottom)
                                       (280, 280, 420, 540)],  # woman sitting on the right
+    # a square in New York: a man with a backpack in front, and small people by a food truck (15 % of the height)
+    "COCO_val2014_000000000257.jpg": [(135, 340, 230, 480),   # man with a backpack and a pram
+                                      (284, 332, 312, 415),   # woman in a red top
+                                      (313, 328, 340, 412)],  # man in a black shirt beside her
+    "COCO_val2014_000000000294.jpg": [(20, 100, 360, 427)],   # man in a kitchen, a hand raised (no person on it)
     "COCO_val2014_000000000328.jpg": [(45, 65, 265, 420),     # three men seated side by side, bent forward
                                       (200, 90, 400, 470),
                                       (340, 60, 590, 490)],
     "COCO_val2014_000000000338.jpg": [(330, 140, 420, 327),   # man in a cap (cut at the bottom)
                                       (440, 170, 500, 325)],  # woman at the door
+    # a baseball field from the stands (640 x 218): the pitcher and the batter, 45 px tall
+    "COCO_val2014_000000000357.jpg": [(65, 70, 100, 132), (525, 112, 562, 192)],
+    # a close-up cut at the bottom: his head fills a third of the image, his body lies below it
+    "COCO_val2014_000000000395.jpg": [(120, 140, 550, 580),   # man in red on the phone
+                                      (0, 205, 85, 490)],     # man walking behind him at the left, blurred
+    "COCO_val2014_000000000459.jpg": [(20, 80, 516, 640)],    # man in a suit, a camera in his hand at the border
     "COCO_val2014_000000000474.jpg": [(40, 110, 280, 460)],   # boy bent forward, catching
     "COCO_val2014_000000000536.jpg": [(85, 65, 185, 336),     # three women seated, cut at the bottom
                                       (170, 80, 280, 336),
                                       (300, 130, 430, 336)],
+    "COCO_val2014_000000000564.jpg": [(230, 330, 380, 620),   # tennis player
+                                      (440, 195, 520, 300)],  # spectator seated in the stands, cut at the right
     # two men in front of a bus (downscaled to 640 px); not listed: a person cut at the right border, face out of
     # the image (BlazePose's detector needs a face: not found), and a sliver of one at the left border
     "bus.jpg": [(45, 315, 195, 710), (178, 320, 272, 680)],
     "grace_hopper.jpg": [(40, 20, 480, 600)],                 # head-and-shoulders portrait, cut at the bottom
     "zidane.jpg": [(50, 150, 320, 360), (360, 20, 575, 360)],  # two men cut at the bottom (downscaled to 640 px)
 }
+# People in the photos that are real but not required (too small, blurred, behind others, mostly outside the image):
+# a person found there is no false person.
+ALSO_REAL = {
+    "COCO_val2014_000000000257.jpg": [(0, 300, 60, 480), (60, 315, 284, 412), (500, 310, 620, 380)],
+    "COCO_val2014_000000000357.jpg": [(200, 0, 400, 60), (555, 140, 630, 205)],
+    "COCO_val2014_000000000395.jpg": [(78, 200, 162, 485), (440, 180, 640, 580)],
+    "bus.jpg": [(0, 400, 45, 720), (525, 300, 640, 720)],
+}
+
+
+def _match(found, refs) -> list:
+    """For each reference box, the found person whose box centre lies inside it (each found person used once, the
+    smallest reference box first); None where nobody was found."""
+    free, out = list(range(len(found))), [None] * len(refs)
+    for i in sorted(range(len(refs)), key=lambda i: (refs[i][2] - refs[i][0]) * (refs[i][3] - refs[i][1])):
+        hit = next((k for k in free if _centre_inside(found[k].box_px, refs[i])), None)
+        if hit is not None:
+            free.remove(hit)
+            out[i] = found[hit]
+    return out
 
 
 @cache
@@ -75,10 +108,21 @@ def _no_unseen_joint_scored(person, backend_threshold: float = 0.5) -> dict:
 @pytest.mark.parametrize("name", sorted(PEOPLE))
 def test_every_person_in_a_real_photo_is_found(name):
     found = _photo(name)
-    for ref in PEOPLE[name]:
-        assert any(_centre_inside(p.box_px, ref) for p in found), f"{name}: nobody found in {ref}"
+    for ref, p in zip(PEOPLE[name], _match(found, PEOPLE[name]), strict=True):
+        assert p is not None, f"{name}: nobody found in {ref}"
     for p in found:
         _no_unseen_joint_scored(p)
+
+
+@pytest.mark.parametrize("name", sorted(PEOPLE))
+def test_no_false_person_in_a_real_photo(name):
+    """Every person found is one of the listed people, or a real person not required; hands (COCO 294, 459), a
+    glove and the background are not people."""
+    found = _photo(name)
+    listed = {id(p) for p in _match(found, PEOPLE[name]) if p is not None}
+    extra = [p.box_px for p in found if id(p) not in listed
+             and not any(_centre_inside(p.box_px, r) for r in ALSO_REAL.get(name, []))]
+    assert not extra, f"{name}: false people at {[[round(v) for v in b] for b in extra]}"
 
 
 def test_portrait_legs_are_not_scored():

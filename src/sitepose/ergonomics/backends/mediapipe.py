@@ -10,7 +10,9 @@ Tracking: each track keeps its own MediaPipe instance (so BlazePose's own frame-
 crop) and a box updated from its landmarks; HOG runs every ``detect_every`` frames on a down-scaled image and starts
 tracks for boxes that overlap no track; then BlazePose's own detector looks at the whole frame and at overlapping
 windows and keeps every detection (not only the best, as ``solutions.pose`` does), and BlazePose's landmark model
-checks each one on the detector's own rotated region: people HOG missed (bent, kneeling, seated, side by side).
+checks each one on the detector's own rotated region: people HOG missed (bent, kneeling, seated, side by side),
+small people (half-size windows), people cut by the left or right border (windows centred on it) and close-ups cut
+at the bottom (the frame on a larger canvas).
 
 References
 ----------
@@ -176,6 +178,15 @@ class _BlazePoseGraphs:
         self._landmarks.close()
 
 
+def _upright_body(landmarks_px: np.ndarray, max_torso: float) -> bool:
+    """BlazePose's 33 landmarks (seen or not) look like a standing, bent, seated or crouched body: the torso (mid-
+    shoulder to mid-hip) at most ``max_torso`` of the landmarks' height. Upright people measure 0.3-0.5, crouched
+    and seated ones up to 0.55; the detector's answers on a hand or a glove put the whole "body" within the torso's
+    length (0.9-1.5)."""
+    torso = float(np.hypot(*((landmarks_px[11] + landmarks_px[12]) / 2 - (landmarks_px[23] + landmarks_px[24]) / 2)))
+    return torso <= max_torso * float(np.ptp(landmarks_px[:, 1]))
+
+
 def _no_collapse(new, old, keep: float = 0.9):
     """The new box, grown about its centre to at least ``keep`` of the old box's size (a crop never collapses)."""
     cx, cy = (new[0] + new[2]) / 2, (new[1] + new[3]) / 2
@@ -190,7 +201,7 @@ class _Track:
     box: tuple
     model: object
     misses: int = 0
-    seed: tuple | None = None  # discovery's landmarks of this frame, used if the track's own model misses
+    seed: tuple | None = None  # discovery's landmarks of this frame, used if the track's own model misses or fails
 
 
 @dataclass
@@ -209,7 +220,18 @@ class MediaPipeBackend:
     min_seen_joints, min_seen_px : a result with fewer seen joints, or whose seen joints span less, is no person.
     discover_min_height : a new person's landmarks (seen or not) span at least this fraction of the image height
         (BlazePose's detector also fires on a hand or a head at a small scale).
-    small_windows_min_px : discovery also tries half-size windows on images at least this large (short side).
+    small_windows_min_px : discovery also tries half-size windows on images at least this large (short side; 0:
+        always), keeping their detections from ``small_windows_min_score`` (the hands and gloves the detector sees in
+        small windows score below 0.6; people 45 px tall score 0.85-0.98).
+    border_windows : discovery also tries squares of both sizes centred on the left and right borders (black beyond
+        the frame), from ``small_windows_min_score``, for people cut by a border; a person found there must reach
+        past the border.
+    discover_pad : (left, top, right, bottom) margins, as fractions of the image height, of a canvas of the frame's
+        replicated edges that the detector also sees whole (a close-up cut at the bottom: room for the body).
+    discover_max_torso : a new person's torso is at most this fraction of its landmarks' height (a hand or a glove
+        taken for a body spans about its own torso).
+    discover_spread : in a video, discoveries after the first frame take turns over the half-size and border
+        windows, a 1/``discover_spread`` share each.
     crop_margins : half-sides of the square crop about a track's box, as fractions of the box's longer side, tried
         in turn until BlazePose finds the person.
     pitch_down_deg : camera pitch below the horizon (deg), for the vertical of the world frame.
@@ -227,12 +249,18 @@ class MediaPipeBackend:
     discover_min_height: float = 0.1
     crop_margins: tuple = (0.65, 0.8, 1.0, 0.5)
     min_seen_joints: int = 5
-    small_windows_min_px: int = 600
+    small_windows_min_px: int = 0
+    small_windows_min_score: float = 0.6
+    border_windows: bool = True
+    discover_pad: tuple = (0.25, 0.1, 0.25, 0.3)
+    discover_max_torso: float = 0.75
+    discover_spread: int = 4
     min_seen_px: float = 40.0
     _finder: object = field(default=None, repr=False)
     _tracks: list = field(default_factory=list, repr=False)
     _next_id: int = 0
     _frame: int = 0
+    _discoveries: int = 0
 
     def __post_init__(self) -> None:
         try:
@@ -253,52 +281,110 @@ class MediaPipeBackend:
         """Boxes of people not among ``known`` boxes (:meth:`_find`)."""
         return [box for box, _ in self._find(image, known, limit)]
 
-    def _find(self, image, known=(), limit: int | None = None) -> list[tuple]:
+    def _windows(self, h: int, w: int) -> tuple[list, list, list]:
+        """Square windows (x0, y0, x1, y1) px of discovery: the whole frame and squares of the short side at half-side
+        steps; half-size squares (``small_windows_min_px``); and squares of both sizes centred on the left and right
+        borders (half outside the frame, ``border_windows``)."""
+        side = float(min(h, w))
+        sides = (side, side / 2.0) if min(h, w) >= self.small_windows_min_px else (side,)
+        grid: list[list] = [[(0.0, 0.0, float(w), float(h))], [], []]
+        for k, sd in enumerate(sides):
+            # overlapping squares at half-side steps, the last one flush with the far edge (every pixel covered)
+            ys = np.linspace(0.0, h - sd, int(np.ceil((h - sd) / (sd / 2))) + 1)
+            xs = np.linspace(0.0, w - sd, int(np.ceil((w - sd) / (sd / 2))) + 1)
+            grid[k] += [(x, y, x + sd, y + sd) for y in ys for x in xs]
+            if self.border_windows:
+                grid[2] += [(x - sd / 2, y, x + sd / 2, y + sd) for y in ys for x in (0.0, float(w))]
+        return grid[0], grid[1], grid[2]
+
+    def _find(self, image, known=(), limit: int | None = None, part: tuple | None = None) -> list[tuple]:
         """(box, landmarks) of people not among ``known`` boxes: BlazePose's own detector (it ships in the mediapipe
         wheel) on the whole frame and on overlapping square windows at two scales keeps every detection, best score
         first; the landmark model checks each in the detector's region, and a plausible person whose box overlaps
         no known or found box is new. Finds bent, crouched, kneeling and seated people that HOG (trained on upright
-        pedestrians) misses, several per window; ``limit`` caps how many new people."""
+        pedestrians) misses, several per window; ``limit`` caps how many new people; ``part`` (i, n): only every
+        n-th half-size and border window from the i-th.
+
+        The whole frame's windows are checked first, then the half-size ones (from ``small_windows_min_score``),
+        then two padded views for the people still missed: windows centred on the left and right borders over a
+        black margin (the detector needs a person well inside its window, and one cut by a border sits at the edge
+        of every window flush with it), and the frame on a larger canvas of its replicated edges (``discover_pad``:
+        room for the body of a close-up cut at the bottom, whose face alone fills the frame). Landmarks outside the
+        frame are not seen (:meth:`_person`)."""
         h, w = image.shape[:2]
-        windows = [(0.0, 0.0, float(w), float(h))]
-        # half-size windows only where a person could be too small for BlazePose in a full-height window (they cost
-        # about 15 more detector runs on every discovery frame)
-        sides = (float(min(h, w)), min(h, w) / 2.0) if min(h, w) >= self.small_windows_min_px else (float(min(h, w)),)
-        for side in sides:
-            # overlapping squares at half-side steps, the last one flush with the far edge (every pixel covered)
-            ys = np.linspace(0.0, h - side, int(np.ceil((h - side) / (side / 2))) + 1)
-            xs = np.linspace(0.0, w - side, int(np.ceil((w - side) / (side / 2))) + 1)
-            windows += [(x, y, x + side, y + side) for y in ys for x in xs]
         if self._finder is None:
             self._finder = _BlazePoseGraphs(self.discover_min_score)
         rgb = np.ascontiguousarray(image[:, :, ::-1])
-        found = sorted((d for win in windows for d in self._finder.detect(rgb, win)), key=lambda d: -d[0])
-        boxes, new, tried = list(known), [], []
+        full, small, border = self._windows(h, w)
+        if part is not None:
+            small, border = small[part[0]::part[1]], border[part[0]::part[1]]
+        # views of the frame: (image, offset of the frame's origin in it)
+        views = [(rgb, np.zeros(2))]
+        found = [(0, s, kp, 0) for win in full for s, kp in self._finder.detect(rgb, win)]
+        found += [(1, s, kp, 0) for win in small for s, kp in self._finder.detect(rgb, win)
+                  if s >= self.small_windows_min_score]
+        border_view = -1
+        if border:
+            m = round(min(h, w) / 2)
+            border_view = len(views)
+            views.append((np.ascontiguousarray(np.pad(rgb, ((0, 0), (m, m), (0, 0)))), np.array([m, 0.0])))
+            found += [(2, s, kp - views[-1][1], len(views) - 1) for win in border
+                      for s, kp in self._finder.detect(views[-1][0], (win[0] + m, win[1], win[2] + m, win[3]))
+                      if s >= self.small_windows_min_score]
+        if any(self.discover_pad):
+            left, top, right, bottom = (round(f * h) for f in self.discover_pad)
+            canvas = np.pad(rgb, ((top, bottom), (left, right), (0, 0)), mode="edge")
+            views.append((np.ascontiguousarray(canvas), np.array([left, top], float)))
+            found += [(2, s, kp - views[-1][1], len(views) - 1)
+                      for s, kp in self._finder.detect(canvas, (0, 0, canvas.shape[1], canvas.shape[0]))]
+        found.sort(key=lambda d: (d[0], -d[1]))
+        boxes, new, tried, shadowed = list(known), [], [], set()
         limit = self.max_people if limit is None else limit
-        for _, kp in found:
+        for _, _, kp, src in found:
             if len(new) >= limit:
                 break
             size = math.hypot(*(kp[1] - kp[0]))
-            # the same person seen again in another window (hips and shoulders within a fifth of its size), or a
-            # known one (both inside its box): no landmark run
+            # the same person seen again in another window (hips and shoulders within a fifth of its size): no
+            # landmark run (the whole frame's windows come first: a half-size window's poorer answer on a person
+            # must not hide theirs)
             if any(np.hypot(*(kp[0] - t[0])) < 0.2 * size and np.hypot(*(kp[2] - t[2])) < 0.2 * size for t in tried):
                 continue
             tried.append(kp)
-            if any(all(b[0] <= x <= b[2] and b[1] <= y <= b[3] for x, y in (kp[0], kp[2])) for b in known):
+            inside = [i for i, b in enumerate(known) if all(b[0] <= x <= b[2] and b[1] <= y <= b[3]
+                                                            for x, y in (kp[0], kp[2]))]
+            if inside and (len(inside) > 1 or inside[0] in shadowed):
                 continue
-            res = self._finder.landmarks(rgb, kp)
+            view, off = views[src]
+            res = self._finder.landmarks(view, kp + off)
             if res is None:
                 continue
+            res = (res[0], res[1] - off, res[2])
             cand, box = self._person(-1, *res, shape=image.shape)
-            if (self._plausible(cand) and float(np.ptp(res[1], axis=0).max()) >= self.discover_min_height * h
-                    and all(_overlap(box, b) < 0.5 for b in boxes)):
+            if not (self._plausible(cand) and float(np.ptp(res[1], axis=0).max()) >= self.discover_min_height * h
+                    and _upright_body(res[1], self.discover_max_torso)):
+                continue
+            if src == border_view and not (res[1][:, 0].min() < 0 or res[1][:, 0].max() > w - 1):
+                continue  # the border windows look for people cut by the left or right border
+            same = inside or [i for i, b in enumerate(known) if i not in shadowed and _overlap(box, b) >= 0.5]
+            if same:
+                # a known person (a HOG box is often narrower or shifted): its landmarks' box keeps the detector's
+                # other answers about it (a hand, the head alone) from counting as new people
+                shadowed.add(same[0])
+                boxes.append(box)
+            elif all(_overlap(box, b) < 0.5 for b in boxes):
                 boxes.append(box)
                 new.append((box, res))
         return new
 
     def _discover(self, image) -> None:
-        """Start tracks for the people HOG missed (:meth:`_find`); each keeps discovery's landmarks for this frame."""
-        for box, res in self._find(image, [t.box for t in self._tracks], self.max_people - len(self._tracks)):
+        """Start tracks for the people HOG missed (:meth:`_find`); each keeps discovery's landmarks for this frame.
+        The first frame gets every window; later discoveries of a video take turns over the half-size and border
+        windows (``discover_spread``), so a discovery frame costs little more than with the frame's windows alone."""
+        n = max(int(self.discover_spread), 1)
+        part = None if self._frame <= 1 or n == 1 else (self._discoveries % n, n)
+        self._discoveries += 1
+        for box, res in self._find(image, [t.box for t in self._tracks], self.max_people - len(self._tracks),
+                                   part):
             self._tracks.append(_Track(self._next_id, box, self._new_model(), seed=res))
             self._next_id += 1
 
@@ -382,8 +468,12 @@ class MediaPipeBackend:
                 res = self._run(t.model, view, t.box, margin)
                 if res is not None:
                     break
-            res, t.seed = res if res is not None else t.seed, None
             person, box = self._person(t.tid, *res, shape=image.shape) if res is not None else (None, None)
+            if (person is None or not self._plausible(person)) and t.seed is not None:
+                # the track's own model missed on its first crop, or answered on something else: discovery's
+                # landmarks of this frame stand in
+                person, box = self._person(t.tid, *t.seed, shape=image.shape)
+            t.seed = None
             if person is None or not self._plausible(person):
                 t.misses += 1
                 if t.misses > self.max_misses:
