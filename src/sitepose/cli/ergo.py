@@ -327,6 +327,7 @@ def train_lifter_cmd(train: Path = typer.Argument(None, help="COCO-style 3D anno
     from sitepose.ergonomics.mocap import load_coco3d
     from sitepose.errors import InputError
 
+    test_data = load_coco3d(test) if test is not None else None   # a bad file is named before any training
     if (train is None) == (renders is None):
         raise InputError("train-lifter: give either annotations to train on or --renders VIEWS, not both")
     if renders is not None:
@@ -347,15 +348,15 @@ def train_lifter_cmd(train: Path = typer.Argument(None, help="COCO-style 3D anno
         save_lifter(models, out, info=recipe)
         typer.echo(f"{len(models)} lifter(s) from {recipe['real_2d_frames']} MediaPipe frames of "
                    f"{renders} views x 14 activities and {recipe['synthetic_poses']} synthetic poses -> {out}")
-        if test is not None:
+        if test_data is not None:
             from sitepose.ergonomics.backends.torch import load_lifter
 
-            ev = evaluate_lifter(load_lifter(out), load_coco3d(test))
+            ev = evaluate_lifter(load_lifter(out), test_data)
             typer.echo(f"test MPJPE {ev['mpjpe_mm']:.1f} mm (mean-pose baseline {ev['mean_pose_mpjpe_mm']:.1f} mm)")
         return
     data = load_coco3d(train)
     model, hist = train_lifter(data, LifterConfig(hidden=hidden), steps=steps or 1000, rng=seed)
     save_lifter(model, out)
-    ev = evaluate_lifter(model, load_coco3d(test) if test else data)
+    ev = evaluate_lifter(model, test_data if test_data is not None else data)
     typer.echo(f"loss {hist[0] * 1000:.1f} -> {hist[-1] * 1000:.1f} mm; {'test' if test else 'train'} MPJPE "
                f"{ev['mpjpe_mm']:.1f} mm (mean-pose baseline {ev['mean_pose_mpjpe_mm']:.1f} mm) -> {out}")
