@@ -227,3 +227,12 @@ def test_the_lifters_input_does_not_depend_on_the_focal_length_or_principal_poin
     np.testing.assert_allclose(normalise_2d(kp, K1), normalise_2d(kp, K2), atol=1e-12)
     K3 = np.broadcast_to(np.array([[550.0, 0, 320], [0, 700.0, 240], [0, 0, 1]]), (4, 3, 3))
     assert np.abs(normalise_2d(kp, K1) - normalise_2d(kp, K3)).max() > 1e-3   # the pixels' aspect does enter
+
+
+def test_to_level_world_takes_the_measured_rotation_over_the_pitch():
+    from sitepose.ergonomics.backends.base import camera_to_world_rotated, to_level_world
+
+    p = np.random.default_rng(5).normal(0, 1, (18, 3))
+    R = _world_from_camera(np.radians(12.0), np.radians(9.0), 0.4)
+    np.testing.assert_allclose(to_level_world(p, 30.0, R), camera_to_world_rotated(p, R))
+    np.testing.assert_allclose(to_level_world(p, 30.0), camera_to_world_level(p, 30.0))

@@ -251,17 +251,15 @@ def video(source: str = typer.Argument(..., help="Video file, image folder, imag
 
         backend = OnnxPoseBackend(model, pitch_down_deg=pitch_down_deg)
     else:
-        backend = MediaPipeBackend(max_people=max_people, pitch_down_deg=pitch_down_deg)
-        if lifter is None and lens.get("roll_deg", 0.0) and abs(lens["roll_deg"]) > 2.0:
-            typer.echo(f"note: {camera}: the camera's roll ({lens['roll_deg']:.1f} deg) is not undone from MediaPipe's "
-                       "world landmarks (it is with --lifter)", err=True)
+        backend = MediaPipeBackend(max_people=max_people, pitch_down_deg=pitch_down_deg,
+                                   world_from_camera_rot=lens.get("world_from_camera_rot"))
         if lifter is not None:
             from sitepose.ergonomics.backends.lifted import LiftedBackend
 
             try:
                 backend = LiftedBackend(None if lifter == "shipped" else Path(lifter), backend, focal_px=focal_px,
                                         pitch_down_deg=pitch_down_deg,
-                                        **{k: v for k, v in lens.items() if k not in ("pitch_down_deg", "roll_deg")})
+                                        **{k: v for k, v in lens.items() if k != "pitch_down_deg"})
             except BaseException:
                 backend.close()
                 raise
@@ -293,7 +291,6 @@ def _camera_lens(path: Path) -> dict:
         rot = np.asarray(wfc, float)[:3, :3]
         out["world_from_camera_rot"] = rot
         out["pitch_down_deg"] = float(np.degrees(np.arcsin(np.clip(-rot[2, 2], -1.0, 1.0))))
-        out["roll_deg"] = float(np.degrees(np.arctan2(-rot[2, 0], -rot[2, 1])))   # image right side down
     return out
 
 

@@ -50,3 +50,11 @@ def camera_to_world_rotated(points_cam, world_from_camera_rot) -> np.ndarray:
     heading = np.arctan2(R[1, 2], R[0, 2])          # the optical axis's direction along the ground
     c, s = np.cos(heading), np.sin(heading)
     return np.stack([c * w[..., 0] + s * w[..., 1], -s * w[..., 0] + c * w[..., 1], w[..., 2]], axis=-1)
+
+
+def to_level_world(points_cam, pitch_down_deg: float = 0.0, world_from_camera_rot=None) -> np.ndarray:
+    """Camera-axis points to the level z-up frame of :class:`PersonPose3D`: through a measured camera rotation
+    (:func:`camera_to_world_rotated`, pitch and roll) where there is one, else through the pitch alone."""
+    if world_from_camera_rot is not None:
+        return camera_to_world_rotated(points_cam, world_from_camera_rot)
+    return camera_to_world_level(points_cam, pitch_down_deg)

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sitepose.ergonomics.backends.base import PersonPose3D, camera_to_world_level, camera_to_world_rotated
+from sitepose.ergonomics.backends.base import PersonPose3D, to_level_world
 
 __all__ = ["LiftedBackend"]
 
@@ -77,9 +77,7 @@ class LiftedBackend:
 
     def to_world(self, joints_cam) -> np.ndarray:
         """Camera-frame joints to the level z-up frame of :class:`PersonPose3D`."""
-        if self.world_from_camera_rot is not None:
-            return camera_to_world_rotated(joints_cam, self.world_from_camera_rot)
-        return camera_to_world_level(joints_cam, self.pitch_down_deg)
+        return to_level_world(joints_cam, self.pitch_down_deg, self.world_from_camera_rot)
 
     def __call__(self, image) -> list[PersonPose3D]:
         people = self.backend(image)

@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from sitepose.core.skeleton import from_mediapipe33
-from sitepose.ergonomics.backends.base import PersonPose3D, camera_to_world_level
+from sitepose.ergonomics.backends.base import PersonPose3D, to_level_world
 from sitepose.ergonomics.backends.detect import HogPeopleDetector
 from sitepose.ergonomics.backends.detect import overlap as _overlap
 from sitepose.errors import ModelWeightsError
@@ -235,12 +235,15 @@ class MediaPipeBackend:
     crop_margins : half-sides of the square crop about a track's box, as fractions of the box's longer side, tried
         in turn until BlazePose finds the person.
     pitch_down_deg : camera pitch below the horizon (deg), for the vertical of the world frame.
+    world_from_camera_rot : the camera's measured rotation (3 x 3, world z up; ``markers ground-pose``), in place of
+        ``pitch_down_deg``: pitch and roll.
     """
 
     max_people: int = 4
     detect_every: int = 15
     min_visibility: float = 0.5
     pitch_down_deg: float = 0.0
+    world_from_camera_rot: object = None
     max_misses: int = 5
     detect_widths_px: tuple = (400, 560)
     discover: bool = True
@@ -417,7 +420,7 @@ class MediaPipeBackend:
         if shape is not None:
             h, w = shape[:2]
             seen &= (img[:, 0] >= 0) & (img[:, 0] <= w - 1) & (img[:, 1] >= 0) & (img[:, 1] <= h - 1)
-        j, _ = from_mediapipe33(camera_to_world_level(world, self.pitch_down_deg))
+        j, _ = from_mediapipe33(to_level_world(world, self.pitch_down_deg, self.world_from_camera_rot))
         kp, _ = from_mediapipe33(img)
         kp_all = kp.copy()
         conf, _ = from_mediapipe33(np.repeat(vis[:, None], 2, axis=1))
