@@ -278,3 +278,43 @@ def test_the_refit_starts_the_tool_from_the_stick_as_well():
     near = [e for _, e in r.excavators if np.hypot(*(e.base_m[:2] - m["base_m"][:2])) < 2.0]
     assert len(near) == 1
     assert np.linalg.norm(near[0].end_effector_m - m["tip_m"]) < 0.4
+
+
+def test_the_fallback_band_ends_at_035_m():
+    """A fit whose boxes have a machine's shape but whose soft-L1 rms lies above 0.35 m is refused, not given the
+    model-free fallback: issue #17's machine with 300 stray points 3-4.5 m from its boxes (0.48 m) went to the
+    fallback under the old 0.6 m band, as the real bag's second message did once its flat piece was kept apart
+    (0.37 m); no machine of the 40 box scenes falls back (one stream candidate did, at 0.31 m)."""
+    from sitepose.lidar.excavator import _residuals
+    from sitepose.lidar.workspace import WorkspaceConfig, _machine_gate, _shape_reason, soft_l1_rms
+
+    _, pts = _issue_machine_points()
+    res = estimate_any_excavator(pts, small_excavator(), rng=0)
+    e, g = res.estimate, res.geometry
+    rng = np.random.default_rng(1)
+    cand = pts.mean(0) + rng.uniform([-9, -9, 0], [9, 9, 6], (40000, 3))
+    d = _residuals(e.params, cand, g, e.tool)
+    cluster = np.vstack([pts, cand[(d > 3) & (d < 4.5)][:300]])
+    rms = soft_l1_rms(cluster, e, g, (0, 0, 1), 0.0)
+    assert 0.4 < rms < 0.55                                 # 0.48 m
+    assert _shape_reason(cluster, e, g, (0, 0, 1), 0.0) == ""
+    cfg = WorkspaceConfig(estimate_geometry=True)
+    out, why = _machine_gate(e, cluster, g, (0, 0, 1), 0.0, cfg)
+    assert why == f"machine model fits at {rms:.2f} m soft-L1 rms > 0.3 m" and not out.method.startswith("model-free")
+    cut = np.vstack([pts, cand[(d > 3) & (d < 4.5)][:200]])  # 0.357 m: just above the band, refused
+    assert _machine_gate(e, cut, g, (0, 0, 1), 0.0, cfg)[1].startswith("machine model fits at 0.36 m")
+
+
+def test_a_loads_flat_top_metres_from_the_machine_stays_apart():
+    """Seed 10 of the independent builder: a 22.8 t machine whose load's top face (its sides in the tool's shadow)
+    lay 3.2 m from the rest of the machine and was joined to it by the reach rule; the fit's tool reached for it
+    (tool point 0.70 m off). A flat piece (height spread under 0.1 m, top under 1.3 m) more than 2 m from the
+    machine's points is kept apart: measured 0.02 m (seed 3's machine 0: 0.28 -> 0.02 m as well)."""
+    from sitepose.lidar.workspace import WorkspaceConfig, process_update
+
+    pts, truth = build_scene(10, 1)
+    r = process_update(pts, WorkspaceConfig(estimate_geometry=True))
+    m = truth["machines"][0]
+    near = [e for _, e in r.excavators if np.hypot(*(e.base_m[:2] - m["base_m"][:2])) < 2.0]
+    assert len(near) == 1 and near[0].method == "kinematic fit, geometry estimated"
+    assert np.linalg.norm(near[0].end_effector_m - m["tip_m"]) < 0.2

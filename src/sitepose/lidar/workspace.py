@@ -46,6 +46,9 @@ __all__ = ["SEGMENT_CLASSES", "WorkspaceConfig", "WorkspaceTracker", "WorkspaceU
 # Per-point segment classes written to the coloured PLY: ground, then the classifier's classes, then unclustered.
 SEGMENT_CLASSES = ("ground", *CLASSES, "unclustered")
 _SEG = {n: i for i, n in enumerate(SEGMENT_CLASSES)}
+PLATE_M = 0.1           # estimate_geometry: a piece this flat (height spread), lower than OBJECT_TOP_M and
+OBJECT_TOP_M = 1.3      # farther than PIECE_NEAR_M from a machine is no piece of it (see _merge_fragments)
+PIECE_NEAR_M = 2.0
 
 
 @dataclass(frozen=True)
@@ -60,8 +63,10 @@ class WorkspaceConfig:
     max_fit_rms_m: float = 0.2             # a cluster the machine model fits worse than this is not a machine
     max_fit_rms_estimated_m: float = 0.3   # ... with estimate_geometry, its soft-L1 rms (``soft_l1_rms``): boxes of
                                            # a shape not made from it (the shape rules decide what is a machine)
-    max_fallback_rms_m: float = 0.6        # ... up to this, a fit whose boxes still have a machine's shape gives
-                                           # way to the study's model-free line fit for the tool point
+    max_fallback_rms_m: float = 0.35       # ... up to this, a fit whose boxes still have a machine's shape gives
+                                           # way to the study's model-free line fit for the tool point (0.6 before:
+                                           # the real bag's second message, its flat piece kept apart, fits at
+                                           # 0.37 m with a machine's shape; no box scene's machine falls back)
     scanner_xy_m: tuple = (0.0, 0.0)
     geometry: MachineGeometry = field(default_factory=default_machine)
     seed: int = 0
@@ -160,7 +165,7 @@ def process_update(points, config: WorkspaceConfig | None = None, *, update: int
         g = cfg.geometry
         reach = g.boom_foot_x_m + g.boom_m + g.stick_m + g.bucket_m
         labels, cls = _merge_fragments(v, labels, cls, bottom, reach * (max(SCALES) if cfg.estimate_geometry else 1),
-                                       ground_pieces_apart=cfg.estimate_geometry)
+                                       ground_pieces_apart=cfg.estimate_geometry, top=feats[:, 9])
         if cfg.estimate_geometry:
             labels, cls = _cut_ground_objects(v, heights, labels, cls)
         seg_of = np.array([_SEG[CLASSES[c]] if c >= 0 else _SEG["unclustered"] for c in cls] + [_SEG["unclustered"]],
@@ -338,7 +343,8 @@ def _nearest(estimates: list, xy, gate_m: float):
     return estimates.pop(i) if d[i] <= gate_m else None
 
 
-def _merge_fragments(points, labels, cls, bottom, reach_m: float = 5.5, ground_pieces_apart: bool = False):
+def _merge_fragments(points, labels, cls, bottom, reach_m: float = 5.5, ground_pieces_apart: bool = False,
+                     top=None):
     """Clusters above the ground within 1 m of an excavator cluster are parts of it (a tool cut off by occlusion).
 
     Returns new (labels, classes): each fragment takes the label of the nearest excavator cluster; excavator pieces
@@ -348,7 +354,10 @@ def _merge_fragments(points, labels, cls, bottom, reach_m: float = 5.5, ground_p
 
     ``ground_pieces_apart``: a piece standing on the ground (bottom under 0.25 m) is not taken for an arm or tool
     by the reach rule (for machines of unknown size, whose reach is only bounded by the largest class: a target
-    box beside the bucket would otherwise join the machine and pull its stick onto it).
+    box beside the bucket would otherwise join the machine and pull its stick onto it), nor is a flat piece (height
+    spread under ``PLATE_M``, top under ``OBJECT_TOP_M``: ``top``, the clusters' top heights) farther than
+    ``PIECE_NEAR_M`` from the larger piece: the top face of an object on the ground, its sides in the tool's shadow
+    (box scene 10: a load's top 3.2 m beyond the bucket joined the machine and drew its tool 1 m out, 0.70 m off).
     """
     exc_cls, scanner_cls = CLASSES.index("excavator"), CLASSES.index("scanner")
     exc = np.flatnonzero(cls == exc_cls)
@@ -414,6 +423,11 @@ def _merge_fragments(points, labels, cls, bottom, reach_m: float = 5.5, ground_p
         bigger = [b for b in exc if size[b] > size[c] and cls[b] >= 0 and np.hypot(*(cent[b] - cent[c])) <= reach_m]
         if bigger:
             b = min(bigger, key=lambda b: np.hypot(*(cent[b] - cent[c])))
+            if ground_pieces_apart and top is not None and top[c] - bottom[c] < PLATE_M and top[c] < OBJECT_TOP_M:
+                own = points[clustered[owner[labels[clustered]] == b]]
+                d, _ = cKDTree(own).query(points[members(c)], distance_upper_bound=PIECE_NEAR_M)
+                if not np.isfinite(d).any():
+                    continue                               # an object's top face, metres from the machine
             owner[owner == c] = b
             cls[c] = -1
     out = labels.copy()
