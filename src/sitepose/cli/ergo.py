@@ -249,7 +249,8 @@ def video(source: str = typer.Argument(..., help="Video file, image folder, imag
     if model is not None:
         from sitepose.ergonomics.backends.onnx import OnnxPoseBackend
 
-        backend = OnnxPoseBackend(model, pitch_down_deg=pitch_down_deg)
+        backend = OnnxPoseBackend(model, pitch_down_deg=pitch_down_deg,
+                                  world_from_camera_rot=lens.get("world_from_camera_rot"))
     else:
         backend = MediaPipeBackend(max_people=max_people, pitch_down_deg=pitch_down_deg,
                                    world_from_camera_rot=lens.get("world_from_camera_rot"))

@@ -13,7 +13,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from sitepose.ergonomics.backends.base import PersonPose3D, camera_to_world_level
+from sitepose.ergonomics.backends.base import PersonPose3D, to_level_world
 from sitepose.ergonomics.backends.detect import HogPeopleDetector, IouTracker
 from sitepose.errors import ModelWeightsError
 
@@ -23,7 +23,8 @@ __all__ = ["OnnxPoseBackend"]
 class OnnxPoseBackend:
     """Person boxes from HOG (the whole frame when none), the user's ONNX model on each crop, IoU track ids."""
 
-    def __init__(self, model_path: str | Path, pitch_down_deg: float = 0.0, detector=None) -> None:
+    def __init__(self, model_path: str | Path, pitch_down_deg: float = 0.0, detector=None,
+                 world_from_camera_rot=None) -> None:
         import onnxruntime as ort
 
         path = Path(model_path)
@@ -42,7 +43,7 @@ class OnnxPoseBackend:
         out0 = self._sess.get_outputs()[0].shape
         if len(out0) != 3 or out0[1:] != [18, 3]:
             raise ModelWeightsError(f"{path}: first output must be (1, 18, 3) joints, got {out0}")
-        self.pitch_down_deg = pitch_down_deg
+        self.pitch_down_deg, self.world_from_camera_rot = pitch_down_deg, world_from_camera_rot
         self._detector = detector or HogPeopleDetector()
         self._tracker = IouTracker()
 
@@ -64,7 +65,8 @@ class OnnxPoseBackend:
             if x1 - x0 < 8 or y1 - y0 < 8:
                 continue
             res = self.predict_crop(image[y0:y1, x0:x1])
-            joints = camera_to_world_level(np.asarray(res[self._outs[0]], float)[0], self.pitch_down_deg)
+            joints = to_level_world(np.asarray(res[self._outs[0]], float)[0], self.pitch_down_deg,
+                                    self.world_from_camera_rot)
             if "keypoints" in res:
                 kp = np.asarray(res["keypoints"], float)[0] * [x1 - x0, y1 - y0] + [x0, y0]
             else:
