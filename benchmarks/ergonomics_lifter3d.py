@@ -18,6 +18,7 @@ from scratch the renders take about 620 s on one core, a rerun a few seconds.
 
 from __future__ import annotations
 
+import copy
 import json
 import os
 import time
@@ -38,6 +39,7 @@ from sitepose.studies.lifter_training import (
     TEST_AZ_DEG,
     WIDTH_PX,
     K,
+    draw_poses,
     frames_of,
     render_lifters,
     spread_px,
@@ -70,11 +72,12 @@ def main() -> None:
     print("2D error per joint (spread units)", np.round(np.linalg.norm(res2d.std(0), axis=1), 3))
     # (2) the recipe's lifters (one per seed, their mean the shipped ensemble), and the earlier error models
     t = time.perf_counter()
-    members, recipe = render_lifters(VIEWS, SEEDS, STEPS, N_SYNTH)
+    poses, rng = draw_poses(N_SYNTH)               # one draw of the poses serves every recipe
+    members, recipe = render_lifters(VIEWS, SEEDS, STEPS, N_SYNTH, real=real, poses=(poses, rng))
     train_s = (time.perf_counter() - t) / len(SEEDS)
     models = {"lifter": LifterEnsemble(members), **{f"lifter_seed_{s}": m for s, m in zip(SEEDS, members, strict=True)}}
-    gauss = training_set(real, N_SYNTH, np.random.default_rng(0), "gauss")
-    synth_only = training_set(real, N_SYNTH, np.random.default_rng(0), "gauss", real_weight=0)
+    gauss = training_set(real, poses, copy.deepcopy(rng), "gauss")
+    synth_only = training_set(real, poses, copy.deepcopy(rng), "gauss", real_weight=0)
     for key, data in (("lifter_gaussian_error", gauss), ("lifter_synthetic_only", synth_only)):
         models[key], hist = train_lifter(data, LifterConfig(hidden=256), steps=STEPS, rng=0)
         print(f"{key}: loss {hist[0] * 1000:.0f} -> {hist[-1] * 1000:.0f} mm")

@@ -13,6 +13,7 @@ from sitepose.studies.lifter_training import (
     error_bank,
     frames_of,
     render_lifters,
+    synthetic_poses,
     train_azimuth,
     train_clips,
     training_set,
@@ -50,7 +51,8 @@ def test_a_tiny_recipe_run_renders_finds_the_worker_and_trains(tmp_path):
     assert ("renders", 1, 1) in seen and ("lifters", 2, 2) in seen
     assert len(list(tmp_path.glob("lifting_both_hands-*.npz"))) == 1         # the clip is cached
     again = frames_of(train_clips(1, 2, activities=["lifting_both_hands"], cache=tmp_path))
-    data = training_set(again, 10, np.random.default_rng(0), activities=["lifting_both_hands"], real_weight=2)
+    poses = synthetic_poses(10, np.random.default_rng(0), ["lifting_both_hands"])
+    data = training_set(again, poses, np.random.default_rng(0), real_weight=2)
     assert len(data.keypoints_cam_m) == 10 + 2 * recipe["real_2d_frames"]
     with pytest.raises(ValueError, match="not 'bank' or 'gauss'"):
-        training_set(again, 10, np.random.default_rng(0), "uniform")
+        training_set(again, poses, np.random.default_rng(0), "uniform")

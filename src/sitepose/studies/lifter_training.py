@@ -14,6 +14,7 @@ MediaPipe's version: a clip of 8 frames costs about 2 s, a cached one a few ms.
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import json
 from collections.abc import Callable
@@ -25,7 +26,7 @@ from sitepose.core.skeleton import JOINTS
 from sitepose.core.transforms import look_at
 from sitepose.synthetic.workers import ACTIVITIES, activity_motion, pose_skeleton
 
-__all__ = ["TEST_AZ_DEG", "frames_of", "render_clip", "render_lifters", "spread_px", "synthetic_poses",
+__all__ = ["TEST_AZ_DEG", "draw_poses", "frames_of", "render_clip", "render_lifters", "spread_px", "synthetic_poses",
            "test_clips", "train_clips", "training_set"]
 
 WIDTH_PX, HEIGHT_PX, FOCAL_PX = 640, 480, 550.0
@@ -198,19 +199,25 @@ def error_bank(kp_px, names, az_deg, real: dict, rng, window_deg: float = 40.0,
     return out
 
 
-def training_set(real: dict, n_synth: int, rng, error: str = "bank", real_weight: int = 10,
-                 activities=None):
-    """The lifter's training annotations (:class:`~sitepose.ergonomics.mocap.Coco3D`): ``n_synth`` synthetic
-    poses with MediaPipe's errors (``error`` "bank": drawn per activity and view, :func:`error_bank`; "gauss":
-    MediaPipe's per-joint bias and scatter) and MediaPipe's own 2D of the renders ``real`` (:func:`frames_of`),
-    each frame ``real_weight`` times."""
+def draw_poses(n_synth: int, activities=None) -> tuple[tuple, np.random.Generator]:
+    """The recipe's synthetic poses (:func:`synthetic_poses`, seed 0) and the generator after drawing them, from
+    which :func:`training_set` draws the poses' 2D errors (copy it to build several sets from the same poses)."""
+    rng = np.random.default_rng(0)
+    return synthetic_poses(n_synth, rng, activities), rng
+
+
+def training_set(real: dict, poses: tuple, rng, error: str = "bank", real_weight: int = 10):
+    """The lifter's training annotations (:class:`~sitepose.ergonomics.mocap.Coco3D`): the synthetic ``poses``
+    (:func:`synthetic_poses`) with MediaPipe's errors (``error`` "bank": drawn per activity and view,
+    :func:`error_bank`; "gauss": MediaPipe's per-joint bias and scatter) and MediaPipe's own 2D of the renders
+    ``real`` (:func:`frames_of`), each frame ``real_weight`` times."""
     from sitepose.ergonomics.mocap import Coco3D
 
     if error not in ("bank", "gauss"):
         raise ValueError(f"error: {error!r} is not 'bank' or 'gauss'")
     if not len(real["cam_m"]):
         raise ValueError("training_set: MediaPipe found no worker in any render")
-    skp, scam, saz, snames = synthetic_poses(n_synth, rng, activities)
+    skp, scam, saz, snames = poses
     sp = spread_px(skp)[:, None, None]
     if error == "bank":
         noisy = skp + error_bank(skp, snames, saz, real, rng) * sp
@@ -224,10 +231,13 @@ def training_set(real: dict, n_synth: int, rng, error: str = "bank", real_weight
 
 def render_lifters(views: int = 16, seeds=(0, 1, 2), steps: int = 6000, n_synth: int = 30000, frames: int = 8,
                    activities=None, hidden: int = 256, cache: Path | None = None,
-                   progress: Callable[[str, int, int], None] | None = None):
+                   progress: Callable[[str, int, int], None] | None = None, real: dict | None = None,
+                   poses: tuple | None = None):
     """The study's recipe end to end: renders from ``views`` training views per activity, MediaPipe on them, then
     one lifter per training seed on :func:`training_set` ("bank" error). Returns (the lifters, a record of the
-    recipe for the model file). ``progress(stage, done, total)`` is called per clip and per lifter."""
+    recipe for the model file). ``progress(stage, done, total)`` is called per clip and per lifter. ``real``
+    (:func:`frames_of` of :func:`train_clips`) and ``poses`` (:func:`draw_poses`) already drawn for the same
+    arguments are used as given (they are not copied; ``poses``' generator is copied)."""
     from sitepose.ergonomics.backends.torch import LifterConfig, train_lifter
 
     n_act = len(activities) if activities else len(ACTIVITIES)
@@ -238,8 +248,10 @@ def render_lifters(views: int = 16, seeds=(0, 1, 2), steps: int = 6000, n_synth:
         if progress:
             progress("renders", done[0], views * n_act)
 
-    real = frames_of(train_clips(views, frames, activities=activities, cache=cache, progress=tick))
-    data = training_set(real, n_synth, np.random.default_rng(0), "bank", activities=activities)
+    if real is None:
+        real = frames_of(train_clips(views, frames, activities=activities, cache=cache, progress=tick))
+    drawn, rng = poses or draw_poses(n_synth, activities)
+    data = training_set(real, drawn, copy.deepcopy(rng), "bank")
     models = []
     for i, seed in enumerate(seeds):
         model, _ = train_lifter(data, LifterConfig(hidden=hidden), steps=steps, rng=seed)
