@@ -13,6 +13,7 @@ Moon G. et al. (2019), Camera distance-aware top-down approach for 3D multi-pers
 
 from __future__ import annotations
 
+import io
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -24,6 +25,7 @@ from sitepose.core.skeleton import JOINTS
 from sitepose.ergonomics.metrics import mpjpe_mm
 from sitepose.ergonomics.mocap import Coco3D
 from sitepose.errors import InputError, ModelWeightsError
+from sitepose.io.results import write_bytes_atomic
 
 __all__ = ["LifterConfig", "LifterEnsemble", "PoseLifter", "evaluate_lifter", "lift", "load_lifter", "normalise_2d",
            "save_lifter", "train_lifter"]
@@ -145,19 +147,15 @@ def save_lifter(model: PoseLifter | LifterEnsemble | list[PoseLifter], path: str
         list(model) if isinstance(model, list) else [model])
     if len({tuple(sorted(asdict(m.config).items())) for m in members}) != 1:
         raise InputError("save_lifter: the ensemble's lifters differ in configuration")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     doc: dict = {"kind": "sitepose-lifter", "inputs": INPUTS, "config": asdict(members[0].config),
                  "info": dict(info or {})}
     if len(members) == 1:
         doc["state"] = members[0].state_dict()
     else:
         doc["members"] = [m.state_dict() for m in members]
-    tmp = path.with_name(f".{path.name}.tmp")
-    torch.save(doc, tmp)
-    tmp.chmod(0o644)
-    tmp.replace(path)
-    return path
+    buf = io.BytesIO()
+    torch.save(doc, buf)
+    return write_bytes_atomic(path, buf.getvalue())
 
 
 def load_lifter(path: str | Path) -> PoseLifter | LifterEnsemble:
