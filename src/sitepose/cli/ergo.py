@@ -279,8 +279,8 @@ def video(source: str = typer.Argument(..., help="Video file, image folder, imag
 
 
 def _camera_lens(path: Path) -> dict:
-    """LiftedBackend's camera arguments from a camera file: intrinsics, size, distortion and, when its ground pose
-    was measured, the camera's rotation and pitch."""
+    """The camera arguments of the backends from a camera file: intrinsics, size and distortion (the lifter's) and,
+    when its ground pose was measured, the camera's rotation (every backend's) and pitch."""
     import numpy as np
 
     from sitepose.markers.rig import load_camera_file
