@@ -68,7 +68,7 @@ def make_site(root: Path, n_jobs: int) -> Path:
     while sum(counts.values()) < n_jobs:   # the rest to the kinds furthest below their share
         name = max(KINDS, key=lambda k: k[2] * n_jobs - counts[k[0]])[0]
         counts[name] += 1
-    scene = make_marker_scene(rng=0, width_px=480, height_px=270, distance_m=3.0,
+    scene = make_marker_scene(rng=0, width_px=480, height_px=270, distance_m=4.5,
                               layout=MarkerLayout(bucket_ids=(4, 5)), aim_inclinations_deg=(30.0, -60.0, -30.0))
     (root / "rig.yaml").write_text(yaml.safe_dump(scene_rig_dict(scene)))
     acts = ("squatting", "shoveling", "kneeling", "pushing", "lifting_both_hands", "tying_rebar")

@@ -24,7 +24,7 @@ def marker_clips(folder: Path, names=("a", "b"), frames: int = 4) -> Path:
     )
 
     folder.mkdir(parents=True, exist_ok=True)
-    scene = make_marker_scene(rng=0, width_px=480, height_px=270, distance_m=3.0,
+    scene = make_marker_scene(rng=0, width_px=480, height_px=270, distance_m=4.5,
                               layout=MarkerLayout(bucket_ids=(4, 5)), aim_inclinations_deg=(30.0, -60.0, -30.0))
     for k, name in enumerate(names):
         truth, _ = sweep_inclinations_deg(frames, 30.0, (30.0, -60.0 + 5 * k, -30.0), (3, 3, 3))
