@@ -16,7 +16,7 @@ import numpy as np
 from sitepose.core.poses import jsonable
 from sitepose.errors import InputError
 
-__all__ = ["TargetEstimate", "distance_to_plane", "estimate_target", "point_to_points"]
+__all__ = ["TargetEstimate", "distance_to_plane", "estimate_target", "point_to_points", "top_face_only"]
 
 
 @dataclass(frozen=True)
@@ -52,6 +52,20 @@ def estimate_target(points_m, heights_m) -> TargetEstimate:
     ground_z = float(np.median(p[:, 2] - h))
     return TargetEstimate(np.array([cx, cy, ground_z + height / 2]), float(yaw),
                           np.array([length, width, height]), len(p))
+
+
+def top_face_only(heights_m, points_m, ground_points_m, scanner_xy_m=(0.0, 0.0), *, flat_m: float = 0.1,
+                  max_top_m: float = 1.3) -> bool:
+    """Whether a cluster is an object's top face seen alone because its sides lie below the scanner's lowest beam:
+    flat (height spread under ``flat_m``), lower than ``max_top_m``, and nearer the scanner (median horizontal
+    range) than the nearest ground return (``ground_points_m`` (M, 3); the ground there is out of view too)."""
+    h = np.asarray(heights_m, float)
+    g = np.asarray(ground_points_m, float).reshape(-1, 3)
+    if len(h) == 0 or len(g) == 0 or np.ptp(h) >= flat_m or h.max() >= max_top_m:
+        return False
+    xy = np.asarray(scanner_xy_m, float)
+    r = np.hypot(*(np.asarray(points_m, float)[:, :2] - xy).T)
+    return bool(np.median(r) < np.hypot(*(g[:, :2] - xy).T).min())
 
 
 def point_to_points(point_m, points_m) -> float:

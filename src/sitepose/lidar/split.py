@@ -23,7 +23,7 @@ import numpy as np
 
 from sitepose.lidar.clusters import euclidean_clusters
 
-__all__ = ["ground_objects"]
+__all__ = ["ground_objects", "target_pieces"]
 
 
 def ground_objects(points_m, heights_m, *, low_m: float = 0.3, body_gap_m: float = 1.0, min_points: int = 8,
@@ -58,3 +58,54 @@ def ground_objects(points_m, heights_m, *, low_m: float = 0.3, body_gap_m: float
         if cut:
             out.append(obj)
     return out
+
+
+
+
+def target_pieces(points_m, heights_m, targets, pieces, *, gap_m: float = 0.6,
+                  top_tol_m: float = 0.1) -> list[np.ndarray]:
+    """Pieces of one target seen apart joined: its faces, its top's scan rings (at 15-20 m from a scanner 3 m up
+    they lie half a metre apart), the strip of a corner.
+
+    ``targets`` and ``pieces`` are index arrays into ``points_m`` (N, 3), ``heights_m`` (N,) the heights above the
+    ground. Targets within ``gap_m`` of each other are one target; a piece within ``gap_m`` of a target joins it
+    when it rises no higher than that target's top plus ``top_tol_m`` (nothing of a box stands above its top; a
+    tool or link over a load does); pieces within ``gap_m`` of each other and as high (within ``top_tol_m``: the
+    rings of one top face) join together, and a piece near two targets joins them. Returns the joined targets' index
+    arrays (each sorted, without repeats), largest first.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
+    p, h = np.asarray(points_m, float), np.asarray(heights_m, float)
+    targets = [np.asarray(t, int) for t in targets if len(t)]
+    pieces = [np.asarray(q, int) for q in pieces if len(q)]
+    if not targets:
+        return []
+    nt = len(targets)
+    at = np.concatenate(targets)
+    owner = np.repeat(np.arange(nt), [len(t) for t in targets])
+    top = np.array([h[t].max() for t in targets])
+    tree = cKDTree(p[at])
+    pairs = tree.query_pairs(gap_m, output_type="ndarray")
+    edges = [np.column_stack([owner[pairs[:, 0]], owner[pairs[:, 1]]])]
+    for i, q in enumerate(pieces):
+        near = tree.query_ball_point(p[q], gap_m)
+        hit = np.unique(owner[np.concatenate(near).astype(int)])
+        hit = hit[h[q].max() <= top[hit] + top_tol_m]
+        edges.append(np.column_stack([np.full(len(hit), nt + i), hit]))
+    if len(pieces) > 1:                       # pieces as high as each other (the rings of one top) link up
+        at_q = np.concatenate(pieces)
+        of_q = np.repeat(np.arange(len(pieces)), [len(q) for q in pieces])
+        top_q = np.array([h[q].max() for q in pieces])
+        pq = cKDTree(p[at_q]).query_pairs(gap_m, output_type="ndarray")
+        a, b = of_q[pq[:, 0]], of_q[pq[:, 1]]
+        keep = (a != b) & (np.abs(top_q[a] - top_q[b]) <= top_tol_m)
+        edges.append(np.column_stack([nt + a[keep], nt + b[keep]]))
+    e = np.concatenate(edges).astype(int)
+    n = nt + len(pieces)
+    _, comp = connected_components(coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n)), directed=False)
+    parts = targets + pieces
+    out = [np.unique(np.concatenate([parts[i] for i in np.flatnonzero(comp == g)])) for g in np.unique(comp[:nt])]
+    return sorted(out, key=len, reverse=True)

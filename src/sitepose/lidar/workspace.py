@@ -35,10 +35,10 @@ from sitepose.lidar.gate import SmoothMotionGate
 from sitepose.lidar.ground import GroundModel, finite_rows, plane_fit, validate_points
 from sitepose.lidar.kernels import soft_l1_residuals
 from sitepose.lidar.machine_model import default_machine, machine_boxes, signed_distance_boxes
-from sitepose.lidar.objects import estimate_target, point_to_points
+from sitepose.lidar.objects import estimate_target, point_to_points, top_face_only
 from sitepose.lidar.segment import segment_cloud
 from sitepose.lidar.shape import machine_shape_reason
-from sitepose.lidar.split import ground_objects
+from sitepose.lidar.split import ground_objects, target_pieces
 
 __all__ = ["SEGMENT_CLASSES", "WorkspaceConfig", "WorkspaceTracker", "WorkspaceUpdate", "local_plane",
            "process_update"]
@@ -60,6 +60,7 @@ class WorkspaceConfig:
     min_cluster_voxels: int = 5
     min_excavator_voxels: int = 60
     target_radius_m: float = 9.0           # a target is an object on the ground within this of a machine's base
+                                           # (with estimate_geometry, scaled by its reach over the default's)
     max_fit_rms_m: float = 0.2             # a cluster the machine model fits worse than this is not a machine
     max_fit_rms_estimated_m: float = 0.3   # ... with estimate_geometry, its soft-L1 rms (``soft_l1_rms``): boxes of
                                            # a shape not made from it (the shape rules decide what is a machine)
@@ -153,6 +154,7 @@ def process_update(points, config: WorkspaceConfig | None = None, *, update: int
     t = time.perf_counter()
     ground, v, heights = seg_.ground, seg_.points_m, seg_.heights_m
     vseg = np.full(len(v), _SEG["unclustered"], np.int8)
+    labels0 = cls0 = None
     labels = euclidean_clusters(v, cfg.cluster_tolerance_m, cfg.min_cluster_voxels)
     k = int(labels.max()) + 1 if len(labels) else 0
     timing["cluster"] = time.perf_counter() - t
@@ -162,6 +164,7 @@ def process_update(points, config: WorkspaceConfig | None = None, *, update: int
         feats = cluster_descriptors(v, heights, labels, k, cfg.scanner_xy_m)
         cls = predict_classes(classifier, feats)
         bottom = feats[:, 10]
+        labels0, cls0 = labels, cls
         g = cfg.geometry
         reach = g.boom_foot_x_m + g.boom_m + g.stick_m + g.bucket_m
         labels, cls = _merge_fragments(v, labels, cls, bottom, reach * (max(SCALES) if cfg.estimate_geometry else 1),
@@ -177,7 +180,7 @@ def process_update(points, config: WorkspaceConfig | None = None, *, update: int
     fallback = (ground.normal, ground.offset_m)
     excavators, bases, excavator_points, rejected = [], [], [], []
     unused = [e for e in previous if e] if cfg.warm_start else []
-    geometries, not_machines = [], []
+    geometries, not_machines, excavator_clusters = [], [], []
     for c in np.flatnonzero(cls == CLASSES.index("excavator")):
         pts = v[labels == c]
         if len(pts) < cfg.min_excavator_voxels:
@@ -207,6 +210,7 @@ def process_update(points, config: WorkspaceConfig | None = None, *, update: int
             excavators.append((est, normal, offset))
             bases.append(est.base_m)
             excavator_points.append(pts)
+            excavator_clusters.append(c)
             geometries.append((geometry, extra))
     timing["excavator"] = time.perf_counter() - t
     t = time.perf_counter()
@@ -216,12 +220,14 @@ def process_update(points, config: WorkspaceConfig | None = None, *, update: int
         # Machines of unknown size: the shape gate decides what is a machine, so an object on the ground that the
         # classifier took for one and the gate refused is a target like any other.
         target_clusters = np.union1d(target_clusters, np.asarray(not_machines, int))
-    for c in target_clusters:
-        idx = labels == c
+    radii = [cfg.target_radius_m * _reach(g) / _reach(cfg.geometry) for g, _ in geometries]   # scaled by size
+    standing = [idx for c in target_clusters if len(idx := np.flatnonzero(labels == c)) >= 3
+                and (heights[idx].min() <= 0.3 or (cfg.estimate_geometry
+                     and top_face_only(heights[idx], v[idx], ground_pts, cfg.scanner_xy_m, flat_m=PLATE_M,
+                                       max_top_m=OBJECT_TOP_M)))]
+    for idx in _target_pieces(v, heights, standing, labels0, cls0, labels, excavator_clusters):
         pts = v[idx]
-        if len(pts) < 3 or heights[idx].min() > 0.3:
-            continue
-        if bases and min(np.hypot(*(pts[:, :2].mean(0) - b[:2])) for b in bases) > cfg.target_radius_m:
+        if bases and all(np.hypot(*(pts[:, :2].mean(0) - b[:2])) > r for b, r in zip(bases, radii)):
             continue
         targets.append((estimate_target(pts, ground.height_of(pts)), pts))
     distances = []
@@ -332,6 +338,31 @@ def _cut_ground_objects(points, heights, labels, cls):
             labels[idx[obj]] = len(cls)
             cls.append(tgt)
     return labels, np.asarray(cls, int)
+
+
+def _reach(g: MachineGeometry) -> float:
+    """The arm's reach from the swing axis: boom foot, boom, stick and bucket."""
+    return g.boom_foot_x_m + g.boom_m + g.stick_m + g.bucket_m
+
+
+def _target_pieces(points, heights, targets, labels0, cls0, labels, machines, max_piece: int = 60):
+    """The targets (index arrays) with their pieces seen apart (:func:`sitepose.lidar.split.target_pieces`): the
+    first clusters (before fragments were merged) under ``max_piece`` points that are no machine's (other, target,
+    or a candidate refused or too small), and those classed other or target inside a machine's cluster (a load's
+    top ring that joined the machine as a fragment; an excavator-classed piece there may be its tool)."""
+    if not targets or labels0 is None:
+        return targets
+    ok = labels0 >= 0
+    size = np.bincount(labels0[ok], minlength=len(cls0))
+    in_machine = np.zeros(len(cls0), bool)
+    in_machine[labels0[ok & np.isin(labels, machines)]] = True
+    cand = (size < max_piece) & (size > 0) & (in_machine & np.isin(cls0, [CLASSES.index("other"),
+                                                                          CLASSES.index("target")])
+                                              | ~in_machine & (cls0 != CLASSES.index("scanner")))
+    by = np.argsort(labels0, kind="stable")
+    bounds = np.searchsorted(labels0[by], np.arange(len(cls0) + 1))
+    pieces = [by[bounds[c]:bounds[c + 1]] for c in np.flatnonzero(cand)]
+    return target_pieces(points, heights, targets, pieces)
 
 
 def _nearest(estimates: list, xy, gate_m: float):
