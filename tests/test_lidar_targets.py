@@ -82,3 +82,17 @@ def test_box_scene_targets_found_and_centred(seed, before_m):
     t = truth["targets"][0]
     d = min(np.linalg.norm(x.centroid_m - t["centroid_m"]) for _, x in r.targets)
     assert d < {6: 0.2, 14: 0.2, 4: 0.1, 10: 0.5}[seed]
+
+
+def test_a_load_lower_than_any_machine_is_a_target_not_a_phantom():
+    """Box scene 9: a 1.14 m high load the classifier took for a machine was fitted as one (the benchmark's only
+    phantom, 0.12 m rms with a machine's shape) and its target was lost; lower than any machine's cab (1.3 m), it
+    is now refused before the fit and is a target, 0.25 m off (its far part hidden)."""
+    pts, truth = build_scene(9, 2)
+    r = process_update(pts, WorkspaceConfig(estimate_geometry=True))
+    assert len(r.excavators) == 2
+    for _, e in r.excavators:
+        assert min(np.hypot(*(e.base_m[:2] - m["base_m"][:2])) for m in truth["machines"]) < 2.0
+    assert any("lower than a machine" in x["reason"] for x in r.rejected)
+    t = truth["targets"][0]
+    assert min(np.linalg.norm(x.centroid_m - t["centroid_m"]) for _, x in r.targets) < 0.3

@@ -185,6 +185,11 @@ def process_update(points, config: WorkspaceConfig | None = None, *, update: int
         pts = v[labels == c]
         if len(pts) < cfg.min_excavator_voxels:
             continue
+        if cfg.estimate_geometry and (top_c := float(heights[labels == c].max())) < OBJECT_TOP_M:
+            not_machines.append(c)       # lower than any machine's cab: a load (box scene 9's phantom, 1.14 m)
+            rejected.append({"centroid_m": pts.mean(0), "n_points": len(pts),
+                             "reason": f"shape: lower than a machine (top {top_c:.2f} m < {OBJECT_TOP_M} m)"})
+            continue
         normal, offset = local_plane(ground_pts, pts[:, :2].mean(0), 6.0, fallback)
         warm = _nearest(unused, np.median(pts[:, :2], 0), cfg.warm_start_gate_m)
         geometry, extra = cfg.geometry, {}
