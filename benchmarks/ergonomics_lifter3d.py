@@ -10,7 +10,11 @@ bias and scatter), plus MediaPipe's own 2D of the renders (each frame 10 x), one
 their mean (the shipped ensemble), ``lifter_gaussian_error`` the earlier Gaussian error only and
 ``lifter_synthetic_only`` that error without MediaPipe's 2D; (3) all evaluated on 8-frame clips (30 frames/s) from
 held-out views (camera azimuths 45, 135, 225, 315 deg about a worker facing +x; training views keep 25 deg away),
-MediaPipe tracking as in ``sitepose ergo video``; the shipped file is evaluated too.
+MediaPipe tracking as in ``sitepose ergo video``; the shipped file is evaluated too. (4) ``bent_passes``: the
+held-out clips rendered again and MediaPipe run afresh by today's backend, without and with its bent passes
+(``MediaPipeBackend(bent_passes=True)``: mirrored and turned crops of a deeply bent worker, the answer that best
+explains the segmentation mask kept), each lifted by the shipped lifter, with MediaPipe's world landmarks and the
+2D error of knees and ankles (``--bent-passes-only`` runs this part alone).
 
 Renders and MediaPipe's outputs are cached per clip under ``~/.cache/sitepose-lifter`` (``SITEPOSE_LIFTER_CACHE``):
 from scratch the renders take about 620 s on one core, a rerun a few seconds.
@@ -18,6 +22,7 @@ from scratch the renders take about 620 s on one core, a rerun a few seconds.
 
 from __future__ import annotations
 
+import argparse
 import copy
 import json
 import os
@@ -59,7 +64,83 @@ SMOOTH_FRAMES = 5
 HARD = ("drilling_bent_over", "tying_rebar")
 
 
+def bent_passes(test_c: list[dict], seed: int = 2) -> dict:
+    """The held-out clips (as :func:`test_clips` draws them: same seeds) rendered again, MediaPipe run afresh without
+    and with ``bent_passes``, each lifted by the shipped lifter: MPJPE of the lifter and of MediaPipe's world
+    landmarks, the knees' and ankles' 2D error, frames found, and the tracking loop's ms a frame after the first."""
+    from sitepose.ergonomics.backends.mediapipe import MediaPipeBackend
+    from sitepose.studies.lifter_training import camera, project
+    from sitepose.synthetic.workers import activity_motion, pose_skeleton, render_worker_frames
+
+    rng = np.random.default_rng(seed)
+    legs = [JOINTS.index(n) for n in ("r_knee", "r_ankle", "l_knee", "l_ankle")]
+    rows: dict[bool, dict[str, list]] = {on: {k: [] for k in ("kp", "world", "truth", "name", "leg")}
+                                         for on in (False, True)}
+    secs = {False: 0.0, True: 0.0}
+    for c in test_c:
+        clip_seed = int(rng.integers(2**31))
+        m = activity_motion(c["name"], 8, fps=30.0, rng=clip_seed, jitter_deg=3.0)
+        m.params["yaw_deg"][:] = 0.0
+        j = pose_skeleton(m.params)
+        eye, target = camera(c["az_deg"], 4.5, 1.3)
+        kp, cam = project(j, eye, target)
+        assert np.allclose(kp, c["kp_px"]), "the clip's draw differs from test_clips'"
+        imgs = render_worker_frames(j, eye_m=eye, target_m=target, width_px=WIDTH_PX, height_px=HEIGHT_PX,
+                                    focal_px=FOCAL_PX)
+        for on in (False, True):
+            backend, r = MediaPipeBackend(max_people=1, bent_passes=on), rows[on]
+            try:
+                for i, img in enumerate(imgs):
+                    t = time.perf_counter()
+                    people = backend(img)
+                    secs[on] += (time.perf_counter() - t) if i else 0.0
+                    if people and np.isfinite(people[0].keypoints_pred_px).all():
+                        p = people[0]
+                        w = np.asarray(p.joints_m, float)      # level world back to camera axes
+                        r["kp"].append(p.keypoints_pred_px)
+                        r["world"].append(np.stack([-w[:, 1], -w[:, 2], w[:, 0]], -1))
+                        r["truth"].append(cam[i] - cam[i, ROOT])
+                        r["name"].append(c["name"])
+                        r["leg"].append(float(np.linalg.norm(p.keypoints_pred_px[legs] - kp[i, legs], -1).mean()))
+            finally:
+                backend.close()
+    shipped = LiftedBackend(backend=None, focal_px=FOCAL_PX)
+    out = {}
+    for on, r in rows.items():
+        a = {k: np.array(v) for k, v in r.items()}
+        lifted = mpjpe_mm(shipped.lift_camera(a["kp"], (HEIGHT_PX, WIDTH_PX)), a["truth"])
+        world = mpjpe_mm(np.where(np.isfinite(a["world"]), a["world"], 0.0), a["truth"])
+        hard = np.isin(a["name"], HARD)
+        out["with_bent_passes" if on else "plain"] = {
+            "found": len(lifted), "lifter_shipped_mpjpe_mm": float(lifted.mean()),
+            "lifter_shipped_bent_over_two_mm": float(lifted[hard].mean()),
+            "lifter_shipped_other_twelve_mm": float(lifted[~hard].mean()),
+            "mediapipe_world_mpjpe_mm": float(world.mean()),
+            "mediapipe_world_bent_over_two_mm": float(world[hard].mean()),
+            "mediapipe_world_other_twelve_mm": float(world[~hard].mean()),
+            "knee_ankle_2d_err_px_bent_over_two": float(a["leg"][hard].mean()),
+            "knee_ankle_2d_err_px_other_twelve": float(a["leg"][~hard].mean()),
+            "ms_per_frame_after_first": 1000.0 * secs[on] / (7 * len(test_c)),
+            "per_activity_lifter_shipped_mpjpe_mm": {n: float(lifted[a["name"] == n].mean())
+                                                     for n in sorted(ACTIVITIES)}}
+    shipped.close()
+    out["note"] = ("today's backend on the held-out clips rendered again (the cached MediaPipe outputs above may be "
+                   "from an earlier backend); found: frames with all 18 joints; world landmarks' unseen joints "
+                   "count at the root")
+    return out
+
+
 def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--out", type=Path, default=OUT, help="the JSON written (default %(default)s)")
+    ap.add_argument("--bent-passes-only", action="store_true", help="only (4), the bent passes, into --out")
+    args = ap.parse_args()
+    if args.bent_passes_only:
+        res = bent_passes(test_clips())
+        args.out.write_text(json.dumps({"bent_passes": res}, indent=1) + "\n")
+        print(json.dumps({k: {m: v for m, v in d.items() if not isinstance(v, dict)} if isinstance(d, dict) else d
+                          for k, d in res.items()}, indent=1))
+        return
     t0 = time.perf_counter()
     # (1) renders from training views and MediaPipe on them; the held-out clips (cached after the first run)
     real = frames_of(train_clips(VIEWS))
@@ -132,8 +213,9 @@ def main() -> None:
                    "(550 px); lifter: the mean of the seeds' lifters (the shipped recipe); unseen joints (MediaPipe "
                    "visibility < 0.5) count at the root in MediaPipe's MPJPE and are NaN for angles; "
                    "lifter_exact_2d: the lifter fed the renders' exact 2D; bent_over_two: " + ", ".join(HARD))
+    out["bent_passes"] = bent_passes(test_c)
     out["seconds"] = time.perf_counter() - t0
-    OUT.write_text(json.dumps(out, indent=1) + "\n")
+    args.out.write_text(json.dumps(out, indent=1) + "\n")
     shown = ("mediapipe", "lifter", "lifter_seed_0", "lifter_seed_1", "lifter_seed_2", "lifter_gaussian_error",
              "lifter_synthetic_only", "lifter_exact_2d", "lifter_shipped", "shipped_equals_benchmark_lifter", "bars",
              "found")

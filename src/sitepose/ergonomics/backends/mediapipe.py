@@ -33,8 +33,19 @@ from sitepose.ergonomics.backends.detect import HogPeopleDetector
 from sitepose.ergonomics.backends.detect import overlap as _overlap
 from sitepose.errors import ModelWeightsError
 
-__all__ = ["BlazePosePeopleDetector", "BlazePosePerson", "MediaPipeBackend", "clip_box", "mask_others",
-           "padded_crop"]
+__all__ = [
+    "BENT_PASSES",
+    "BlazePosePeopleDetector",
+    "BlazePosePerson",
+    "MediaPipeBackend",
+    "clip_box",
+    "crop_pass",
+    "mask_others",
+    "mask_to_skeleton_px",
+    "padded_crop",
+    "pass_to_crop",
+    "trunk_from_vertical_deg",
+]
 
 
 @dataclass(frozen=True)
@@ -77,6 +88,66 @@ def padded_crop(image: np.ndarray, x0: int, y0: int, size: int) -> np.ndarray:
     if sx1 > sx0 and sy1 > sy0:
         out[sy0 - y0:sy1 - y0, sx0 - x0:sx1 - x0] = image[sy0:sy1, sx0:sx1]
     return out
+
+
+BENT_PASSES = ("mirror", "cw", "ccw")
+"""The extra passes of a deeply bent person's crop: mirrored left-right, turned 90 deg clockwise, counter-clockwise."""
+_SWAP33 = np.array([0, 4, 5, 6, 1, 2, 3, 8, 7, 10, 9] + [i + (1 if i % 2 else -1) for i in range(11, 33)])
+
+
+def crop_pass(crop: np.ndarray, kind: str) -> np.ndarray:
+    """A square crop as one of the passes sees it: "plain", "mirror" (left-right), "cw" or "ccw" (turned 90 deg)."""
+    if kind == "mirror":
+        return crop[:, ::-1]
+    if kind == "cw":
+        return np.rot90(crop, -1)
+    if kind == "ccw":
+        return np.rot90(crop, 1)
+    if kind != "plain":
+        raise ValueError(f"pass: {kind!r} is not plain, mirror, cw or ccw")
+    return crop
+
+
+def pass_to_crop(kind: str, norm_xy, world_m, visibility) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """BlazePose's 33 landmarks of a pass (:func:`crop_pass`) in the plain crop's terms: image (33, 2) normalised to
+    the crop, world (33, 3) m in its camera axes, visibility (33,); a mirrored pass's left and right swap back."""
+    xy, w, v = np.asarray(norm_xy, float), np.asarray(world_m, float), np.asarray(visibility, float)
+    if kind == "mirror":
+        xy, w = np.stack([1.0 - xy[:, 0], xy[:, 1]], -1), w * [-1.0, 1.0, 1.0]
+        return xy[_SWAP33], w[_SWAP33], v[_SWAP33]
+    if kind == "cw":
+        return np.stack([xy[:, 1], 1.0 - xy[:, 0]], -1), np.stack([w[:, 1], -w[:, 0], w[:, 2]], -1), v
+    if kind == "ccw":
+        return np.stack([1.0 - xy[:, 1], xy[:, 0]], -1), np.stack([-w[:, 1], w[:, 0], w[:, 2]], -1), v
+    return xy, w, v
+
+
+def trunk_from_vertical_deg(landmarks_px) -> float:
+    """The 2D trunk's angle (deg) from the image's up: mid-hip to mid-shoulder of BlazePose's 33 landmarks."""
+    lm = np.asarray(landmarks_px, float)
+    vx, vy = (lm[11] + lm[12]) / 2 - (lm[23] + lm[24]) / 2
+    return float(np.degrees(np.arctan2(abs(vx), -vy)))
+
+
+def mask_to_skeleton_px(keypoints_px, mask, res_px: int = 128) -> float:
+    """How much of a person's segmentation ``mask`` (a square crop, 0..1) a 2D skeleton leaves unexplained: the mean
+    distance (crop px) from the mask's pixels (> 0.5) to the nearest bone between the 18 ``keypoints_px`` (crop px;
+    :data:`sitepose.core.skeleton.BONES`), at ``res_px`` resolution; inf for an empty mask. Legs folded onto the
+    torso leave the legs' part of the mask far from every bone."""
+    import cv2
+
+    from sitepose.core.skeleton import BONES
+
+    size = mask.shape[0]
+    m = cv2.resize(np.asarray(mask, np.float32), (res_px, res_px), interpolation=cv2.INTER_AREA) > 0.5
+    if not m.any():
+        return math.inf
+    canvas = np.full((res_px, res_px), 255, np.uint8)
+    p = np.asarray(keypoints_px, float) * (res_px / size)
+    for a, b in BONES:
+        cv2.line(canvas, (round(p[a, 0]), round(p[a, 1])), (round(p[b, 0]), round(p[b, 1])), 0, 1)
+    dist = cv2.distanceTransform(canvas, cv2.DIST_L2, 3)
+    return float(dist[m].mean()) * size / res_px
 
 
 # BlazePose's detector as in mediapipe/modules/pose_detection/pose_detection_cpu.pbtxt (Apache-2.0), with its score
@@ -202,6 +273,15 @@ class _Track:
     model: object
     misses: int = 0
     seed: tuple | None = None  # discovery's landmarks of this frame, used if the track's own model misses or fails
+    passes: dict = field(default_factory=dict)  # the bent passes' own models (BlazePose tracks in each)
+    lead: str = "plain"  # the pass that won the last comparison of the bent passes
+    since: int | None = None  # bent frames since that comparison (None: the person is upright)
+
+    def close(self) -> None:
+        self.model.close()
+        for m in self.passes.values():
+            m.close()
+        self.passes.clear()
 
 
 @dataclass
@@ -234,6 +314,12 @@ class MediaPipeBackend:
         windows, a 1/``discover_spread`` share each.
     crop_margins : half-sides of the square crop about a track's box, as fractions of the box's longer side, tried
         in turn until BlazePose finds the person.
+    bent_passes : where a track's 2D trunk leans at least ``bent_trunk_deg`` from the image's up, BlazePose also
+        sees the crop mirrored and turned 90 deg both ways (:data:`BENT_PASSES`, each pass its own tracking model),
+        and the answer whose skeleton best explains the plain pass's segmentation mask is kept
+        (:func:`mask_to_skeleton_px`): BlazePose folds a deeply bent worker's legs onto the torso in some views, and
+        one of the other passes often has them right. ``bent_every``: the passes are compared every this many bent
+        frames, the winner alone running in between.
     pitch_down_deg : camera pitch below the horizon (deg), for the vertical of the world frame.
     world_from_camera_rot : the camera's measured rotation (3 x 3, world z up; ``markers ground-pose``), in place of
         ``pitch_down_deg``: pitch and roll.
@@ -259,6 +345,9 @@ class MediaPipeBackend:
     discover_max_torso: float = 0.75
     discover_spread: int = 4
     min_seen_px: float = 40.0
+    bent_passes: bool = True
+    bent_trunk_deg: float = 45.0
+    bent_every: int = 1
     _finder: object = field(default=None, repr=False)
     _tracks: list = field(default_factory=list, repr=False)
     _next_id: int = 0
@@ -273,8 +362,10 @@ class MediaPipeBackend:
         self._mp = mp
         self._detector = HogPeopleDetector(self.detect_widths_px)
 
-    def _new_model(self):
+    def _new_model(self, segmentation: bool | None = None):
+        seg = self.bent_passes if segmentation is None else segmentation
         return self._mp.solutions.pose.Pose(static_image_mode=False, model_complexity=1, smooth_landmarks=True,
+                                            enable_segmentation=seg, smooth_segmentation=False,
                                             min_detection_confidence=0.5, min_tracking_confidence=0.5)
 
     def _detect(self, image) -> list[tuple]:
@@ -391,11 +482,67 @@ class MediaPipeBackend:
             self._tracks.append(_Track(self._next_id, box, self._new_model(), seed=res))
             self._next_id += 1
 
-    def _run(self, model, image, box, margin: float = 0.65):
+    @staticmethod
+    def _pass(model, crop: np.ndarray, kind: str = "plain"):
+        """One pass of BlazePose on a square crop (:func:`crop_pass`): (image landmarks (33, 2) normalised to the
+        crop, world (33, 3) m, visibility (33,), segmentation mask or None), or None when it finds nobody."""
+        res = model.process(np.ascontiguousarray(crop_pass(crop, kind)[:, :, ::-1]))
+        if res.pose_world_landmarks is None or res.pose_landmarks is None:
+            return None
+        nrm, world, vis = pass_to_crop(kind, [[p.x, p.y] for p in res.pose_landmarks.landmark],
+                                       [[p.x, p.y, p.z] for p in res.pose_world_landmarks.landmark],
+                                       [p.visibility for p in res.pose_landmarks.landmark])
+        return nrm, world, vis, getattr(res, "segmentation_mask", None)
+
+    def _bent(self, track: _Track, crop: np.ndarray):
+        """A track's answer on its crop with ``bent_passes``: the pass that won the last comparison (``track.lead``)
+        runs; where its 2D trunk leans at least ``bent_trunk_deg``, every ``bent_every``-th such frame compares all
+        passes by how well each skeleton explains the plain pass's segmentation mask (:func:`mask_to_skeleton_px`,
+        the plain pass kept on a tie) and the best one leads until the next comparison; an upright answer hands the
+        lead back to the plain pass."""
+        size = crop.shape[0]
+        models = {"plain": track.model, **track.passes}
+
+        def model(kind):
+            if kind not in models:
+                models[kind] = track.passes[kind] = self._new_model(segmentation=False)
+            return models[kind]
+
+        got = {track.lead: self._pass(model(track.lead), crop, track.lead)}
+        if got[track.lead] is None and track.lead != "plain":
+            track.lead, track.since = "plain", None
+            got = {"plain": self._pass(model("plain"), crop)}
+        res = got[track.lead]
+        if res is None:
+            return None
+        if trunk_from_vertical_deg(res[0]) < self.bent_trunk_deg:
+            track.lead, track.since = "plain", None
+            return res
+        if track.since is not None and track.since + 1 < self.bent_every:
+            track.since += 1
+            return res
+        track.since = 0
+        if "plain" not in got:
+            got["plain"] = self._pass(model("plain"), crop)
+        if got["plain"] is None or got["plain"][3] is None:
+            return res
+        mask = got["plain"][3]
+        best, score = "plain", mask_to_skeleton_px(from_mediapipe33(got["plain"][0] * size)[0], mask)
+        for kind in BENT_PASSES:
+            if kind not in got:
+                got[kind] = self._pass(model(kind), crop, kind)
+            if got[kind] is not None:
+                s = mask_to_skeleton_px(from_mediapipe33(got[kind][0] * size)[0], mask)
+                if s < score:
+                    best, score = kind, s
+        track.lead = best
+        return got[best]
+
+    def _run(self, model, image, box, margin: float = 0.65, track: _Track | None = None):
         """BlazePose on a square crop about ``box``: the box is clipped to the image first (BlazePose predicts the
         hidden parts of a person cut by the frame, and a crop centred on predicted legs below the image would cut
         off the head), and the square is padded where it extends past the image, so the person keeps the scale and
-        centre the model expects."""
+        centre the model expects. With a ``track`` (``bent_passes``), its bent passes run as :meth:`_bent` says."""
         h, w = image.shape[:2]
         x0, y0, x1, y1 = clip_box(box, w, h)
         if x1 - x0 < 8 or y1 - y0 < 8:
@@ -404,13 +551,11 @@ class MediaPipeBackend:
         size = max(round(2 * half), 16)
         bx0, by0 = round(cx - half), round(cy - half)
         crop = padded_crop(image, bx0, by0, size)
-        res = model.process(np.ascontiguousarray(crop[:, :, ::-1]))
-        if res.pose_world_landmarks is None or res.pose_landmarks is None:
+        res = self._pass(model, crop) if track is None else self._bent(track, crop)
+        if res is None:
             return None
-        world = np.array([[p.x, p.y, p.z] for p in res.pose_world_landmarks.landmark])
-        vis = np.array([p.visibility for p in res.pose_landmarks.landmark])
-        img = np.array([[p.x * size + bx0, p.y * size + by0] for p in res.pose_landmarks.landmark])
-        return world, img, vis
+        nrm, world, vis, _ = res
+        return world, nrm * size + np.array([bx0, by0], float), vis
 
     def _person(self, tid, world, img, vis, shape=None) -> tuple[BlazePosePerson, tuple]:
         """The 18 joints of one BlazePose result; a joint whose visibility is below ``min_visibility``, or whose
@@ -468,7 +613,7 @@ class MediaPipeBackend:
             view = mask_others(image, t.box, [b for i, b in boxes.items() if i != t.tid], fill)
             res = None
             for margin in self.crop_margins:  # BlazePose's detector is sensitive to the crop's scale: retry
-                res = self._run(t.model, view, t.box, margin)
+                res = self._run(t.model, view, t.box, margin, t if self.bent_passes else None)
                 if res is not None:
                     break
             person, box = self._person(t.tid, *res, shape=image.shape) if res is not None else (None, None)
@@ -480,7 +625,7 @@ class MediaPipeBackend:
             if person is None or not self._plausible(person):
                 t.misses += 1
                 if t.misses > self.max_misses:
-                    t.model.close()
+                    t.close()
                     self._tracks.remove(t)
                 continue
             t.misses = 0
@@ -490,14 +635,14 @@ class MediaPipeBackend:
         for a in list(self._tracks):
             for b in list(self._tracks):
                 if a.tid < b.tid and a in self._tracks and b in self._tracks and _overlap(a.box, b.box) > 0.7:
-                    b.model.close()
+                    b.close()
                     self._tracks.remove(b)
                     out = [p for p in out if p.track_id != b.tid]
         return out
 
     def close(self) -> None:
         for t in self._tracks:
-            t.model.close()
+            t.close()
         self._tracks.clear()
         if self._finder is not None:
             self._finder.close()
