@@ -76,7 +76,7 @@ def test_top_face_only_inside_the_ring_the_scanner_cannot_see():
 def test_box_scene_targets_found_and_centred(seed, before_m):
     """The independent builder's targets that were off or missed (before: seed 6 0.28 m, seed 14 0.36 m, seed 4's
     target beside a 37 t machine outside the fixed 9 m radius, seed 10's seen by its top alone, 2.9 m from the
-    pole): measured after 0.17, 0.11 (seed 14), 0.02 and 0.44 m (only the top's far part is seen)."""
+    pole): measured after 0.17, 0.02, 0.02 and 0.44 m (only the top's far part is seen)."""
     pts, truth = build_scene(seed, 1 + seed % 2)
     r = process_update(pts, WorkspaceConfig(estimate_geometry=True))
     t = truth["targets"][0]

@@ -80,27 +80,38 @@ def target_pieces(points_m, heights_m, targets, pieces, *, gap_m: float = 0.6,
 
     p, h = np.asarray(points_m, float), np.asarray(heights_m, float)
     targets = [np.asarray(t, int) for t in targets if len(t)]
-    pieces = [np.asarray(q, int) for q in pieces if len(q)]
     if not targets:
         return []
     nt = len(targets)
     at = np.concatenate(targets)
     owner = np.repeat(np.arange(nt), [len(t) for t in targets])
     top = np.array([h[t].max() for t in targets])
+    lo = np.array([p[t].min(0) for t in targets])
+    hi = np.array([p[t].max(0) for t in targets])
+    edges = [np.empty((0, 2), int)]
+    for i in range(nt):                                             # targets within gap_m of each other
+        for j in range(i + 1, nt):
+            if (np.maximum(lo[i] - hi[j], lo[j] - hi[i]) <= gap_m).all():
+                d, _ = cKDTree(p[targets[j]]).query(p[targets[i]], distance_upper_bound=gap_m)
+                if np.isfinite(d).any():
+                    edges.append(np.array([[i, j]]))
     tree = cKDTree(p[at])
-    pairs = tree.query_pairs(gap_m, output_type="ndarray")
-    edges = [np.column_stack([owner[pairs[:, 0]], owner[pairs[:, 1]]])]
-    for i, q in enumerate(pieces):
-        near = tree.query_ball_point(p[q], gap_m)
-        hit = np.unique(owner[np.concatenate(near).astype(int)])
-        hit = hit[h[q].max() <= top[hit] + top_tol_m]
-        edges.append(np.column_stack([np.full(len(hit), nt + i), hit]))
-    if len(pieces) > 1:                       # pieces as high as each other (the rings of one top) link up
+    near = [np.asarray(q, int) for q in pieces if len(q)]           # only pieces within a few gaps of a target
+    if near:
+        d, _ = tree.query(p[[q[0] for q in near]], distance_upper_bound=3 * gap_m + 2.0)
+        near = [q for q, x in zip(near, d) if np.isfinite(x)]
+    pieces = near
+    if pieces:
         at_q = np.concatenate(pieces)
         of_q = np.repeat(np.arange(len(pieces)), [len(q) for q in pieces])
         top_q = np.array([h[q].max() for q in pieces])
-        pq = cKDTree(p[at_q]).query_pairs(gap_m, output_type="ndarray")
-        a, b = of_q[pq[:, 0]], of_q[pq[:, 1]]
+        d, j = tree.query(p[at_q], distance_upper_bound=gap_m)     # a piece by a target no higher than its top
+        ok = np.isfinite(d)
+        pair = np.unique(np.column_stack([of_q[ok], owner[j[ok]]]), axis=0)
+        pair = pair[top_q[pair[:, 0]] <= top[pair[:, 1]] + top_tol_m]
+        edges.append(np.column_stack([nt + pair[:, 0], pair[:, 1]]))
+        pq = cKDTree(p[at_q]).query_pairs(gap_m, output_type="ndarray")   # pieces as high as each other (the
+        a, b = of_q[pq[:, 0]], of_q[pq[:, 1]]                              # rings of one top face) link up
         keep = (a != b) & (np.abs(top_q[a] - top_q[b]) <= top_tol_m)
         edges.append(np.column_stack([nt + a[keep], nt + b[keep]]))
     e = np.concatenate(edges).astype(int)
