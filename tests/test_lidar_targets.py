@@ -72,16 +72,17 @@ def test_top_face_only_inside_the_ring_the_scanner_cannot_see():
     assert not top_face_only(top[:, 2], top, np.empty((0, 3)))
 
 
-@pytest.mark.parametrize(("seed", "before_m"), [(6, 0.28), (14, 0.36), (4, None), (10, None)])
+@pytest.mark.parametrize(("seed", "before_m"), [(6, 0.28), (14, 0.36), (4, None), (10, None), (3, None)])
 def test_box_scene_targets_found_and_centred(seed, before_m):
     """The independent builder's targets that were off or missed (before: seed 6 0.28 m, seed 14 0.36 m, seed 4's
     target beside a 37 t machine outside the fixed 9 m radius, seed 10's seen by its top alone, 2.9 m from the
-    pole): measured after 0.17, 0.02, 0.02 and 0.44 m (only the top's far part is seen)."""
+    pole, seed 3's top alone 2.1 m from it, 6 voxels): measured after 0.17, 0.02, 0.02, 0.44 and 0.62 m (only the
+    top's far part is seen)."""
     pts, truth = build_scene(seed, 1 + seed % 2)
     r = process_update(pts, WorkspaceConfig(estimate_geometry=True))
     t = truth["targets"][0]
     d = min(np.linalg.norm(x.centroid_m - t["centroid_m"]) for _, x in r.targets)
-    assert d < {6: 0.2, 14: 0.2, 4: 0.1, 10: 0.5}[seed]
+    assert d < {6: 0.2, 14: 0.2, 4: 0.1, 10: 0.5, 3: 0.7}[seed]
 
 
 def test_a_load_lower_than_any_machine_is_a_target_not_a_phantom():

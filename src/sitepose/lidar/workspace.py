@@ -180,10 +180,13 @@ def process_update(points, config: WorkspaceConfig | None = None, *, update: int
     fallback = (ground.normal, ground.offset_m)
     excavators, bases, excavator_points, rejected = [], [], [], []
     unused = [e for e in previous if e] if cfg.warm_start else []
-    geometries, not_machines, excavator_clusters = [], [], []
+    geometries, not_machines, excavator_clusters, small = [], [], [], []
     for c in np.flatnonzero(cls == CLASSES.index("excavator")):
         pts = v[labels == c]
         if len(pts) < cfg.min_excavator_voxels:
+            if cfg.estimate_geometry and top_face_only(heights[labels == c], pts, ground_pts, cfg.scanner_xy_m,
+                                                       flat_m=PLATE_M, max_top_m=OBJECT_TOP_M):
+                small.append(c)          # a load's top face alone, too small for a candidate
             continue
         if cfg.estimate_geometry and (top_c := float(heights[labels == c].max())) < OBJECT_TOP_M:
             not_machines.append(c)       # lower than any machine's cab: a load (box scene 9's phantom, 1.14 m)
@@ -224,7 +227,7 @@ def process_update(points, config: WorkspaceConfig | None = None, *, update: int
     if cfg.estimate_geometry:
         # Machines of unknown size: the shape gate decides what is a machine, so an object on the ground that the
         # classifier took for one and the gate refused is a target like any other.
-        target_clusters = np.union1d(target_clusters, np.asarray(not_machines, int))
+        target_clusters = np.union1d(target_clusters, np.asarray(not_machines + small, int))
     radii = [cfg.target_radius_m * _reach(g) / _reach(cfg.geometry) for g, _ in geometries]   # scaled by size
     standing = [idx for c in target_clusters if len(idx := np.flatnonzero(labels == c)) >= 3
                 and (heights[idx].min() <= 0.3 or (cfg.estimate_geometry
