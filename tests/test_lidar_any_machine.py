@@ -318,3 +318,44 @@ def test_a_loads_flat_top_metres_from_the_machine_stays_apart():
     near = [e for _, e in r.excavators if np.hypot(*(e.base_m[:2] - m["base_m"][:2])) < 2.0]
     assert len(near) == 1 and near[0].method == "kinematic fit, geometry estimated"
     assert np.linalg.norm(near[0].end_effector_m - m["tip_m"]) < 0.2
+
+
+def test_an_arm_cut_off_joins_its_body_not_a_load_nearer_it():
+    """With machines of unknown size, a piece within arm's reach joins the nearest larger piece that reaches 1.3 m
+    (a machine's body) before a lower one (a load classed as a machine): the arm below lies 1.9 m from the load's
+    centre and 3 m from the body's. Without a tall piece in reach, the nearest larger piece takes it, as before."""
+    from sitepose.lidar.classify import CLASSES
+    from sitepose.lidar.workspace import _merge_fragments
+
+    rng = np.random.default_rng(0)
+
+    def block(lo, hi, n):
+        return rng.uniform(lo, hi, (n, 3))
+
+    body = block([-1.5, -1.0, 0.1], [1.5, 1.0, 2.5], 600)
+    arm = block([2.5, -0.2, 1.5], [3.5, 0.2, 2.5], 80)
+    load = block([4.4, -0.5, 0.1], [5.4, 0.5, 1.0], 200)
+    pts = np.vstack([body, arm, load])
+    labels = np.repeat([0, 1, 2], [len(body), len(arm), len(load)])
+    cls = np.full(3, CLASSES.index("excavator"))
+    bottom, top = np.array([0.1, 1.5, 0.1]), np.array([2.5, 2.5, 1.0])
+    out, c2 = _merge_fragments(pts, labels, cls, bottom, 11.0, ground_pieces_apart=True, top=top)
+    assert set(out[labels == 1]) == {0} and set(out[labels == 2]) == {2} and c2[1] == -1
+    low_body = np.array([1.2, 2.5, 1.0])                    # no piece reaches 1.3 m: the nearest larger one
+    out, _ = _merge_fragments(pts, labels, cls, bottom, 11.0, ground_pieces_apart=True, top=low_body)
+    assert set(out[labels == 1]) == {2}
+
+
+def test_box_scene_15_its_arm_with_its_body_and_no_load_taken_for_a_machine():
+    """Seed 15 of the independent builder: machine 0's arm, cut off from its body by a shadow, lay nearer its load
+    (classed as a machine) than its body and joined the load: the body was fitted without an arm (tool point 2.88 m
+    off). Joined to its body: measured 0.02 m; the load, left alone (1.04 m high), is refused as lower than a
+    machine (alone, it fitted with a machine's shape: a phantom)."""
+    from sitepose.lidar.workspace import WorkspaceConfig, process_update
+
+    pts, truth = build_scene(15, 2)
+    r = process_update(pts, WorkspaceConfig(estimate_geometry=True))
+    for m in truth["machines"]:
+        near = [e for _, e in r.excavators if np.hypot(*(e.base_m[:2] - m["base_m"][:2])) < 2.0]
+        assert len(near) == 1 and np.linalg.norm(near[0].end_effector_m - m["tip_m"]) < 0.3
+    assert len(r.excavators) == 2

@@ -397,6 +397,10 @@ def _merge_fragments(points, labels, cls, bottom, reach_m: float = 5.5, ground_p
     spread under ``PLATE_M``, top under ``OBJECT_TOP_M``: ``top``, the clusters' top heights) farther than
     ``PIECE_NEAR_M`` from the larger piece: the top face of an object on the ground, its sides in the tool's shadow
     (box scene 10: a load's top 3.2 m beyond the bucket joined the machine and drew its tool 1 m out, 0.70 m off).
+    With ``ground_pieces_apart``, a piece joins the nearest larger piece reaching ``OBJECT_TOP_M`` or higher (a
+    machine's body), and a lower one only where there is none: an arm cut off by its shadow lay nearer a load
+    classed as a machine than its own body (box scenes 12 and 15: their bodies fitted without an arm, 3.0 and 2.9 m
+    off).
     """
     exc_cls, scanner_cls = CLASSES.index("excavator"), CLASSES.index("scanner")
     exc = np.flatnonzero(cls == exc_cls)
@@ -460,6 +464,8 @@ def _merge_fragments(points, labels, cls, bottom, reach_m: float = 5.5, ground_p
         if ground_pieces_apart and bottom[c] < 0.25:
             continue
         bigger = [b for b in exc if size[b] > size[c] and cls[b] >= 0 and np.hypot(*(cent[b] - cent[c])) <= reach_m]
+        if bigger and ground_pieces_apart and top is not None:
+            bigger = [b for b in bigger if top[b] >= OBJECT_TOP_M] or bigger     # a body, before a low object
         if bigger:
             b = min(bigger, key=lambda b: np.hypot(*(cent[b] - cent[c])))
             if ground_pieces_apart and top is not None and top[c] - bottom[c] < PLATE_M and top[c] < OBJECT_TOP_M:
