@@ -201,3 +201,21 @@ def test_video_takes_a_calibrated_camera_file_with_its_ground_pose(tmp_path):
     path.write_text("camera: {fx_px: -3}\n")
     res = runner.invoke(app, ["ergo", "video", str(photo), "--out", str(tmp_path / "q"), "--camera", str(path)])
     assert res.exit_code == 2 and "camera.yaml" in res.output and "Traceback" not in res.output
+
+
+def test_video_no_bent_passes_reaches_the_backend(tmp_path, monkeypatch):
+    from sitepose.ergonomics.backends import mediapipe as mpb
+
+    seen = []
+
+    class Recording(mpb.MediaPipeBackend):
+        def __post_init__(self) -> None:
+            seen.append(self.bent_passes)
+            super().__post_init__()
+
+    monkeypatch.setattr(mpb, "MediaPipeBackend", Recording)
+    photo = Path(__file__).parent / "data" / "ergo" / "photos" / "COCO_val2014_000000000474.jpg"
+    for flag in ([], ["--no-bent-passes"]):
+        res = runner.invoke(app, ["ergo", "video", str(photo), "--out", str(tmp_path / "o"), "--no-overlay", *flag])
+        assert res.exit_code == 0, res.output
+    assert seen == [True, False]

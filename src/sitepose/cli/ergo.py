@@ -224,6 +224,10 @@ def video(source: str = typer.Argument(..., help="Video file, image folder, imag
                                                              "inside sitepose) or a .pt from `ergo train-lifter`."),
           focal_px: float = typer.Option(None, "--focal-px", help="Camera focal length (px) given to the lifter "
                                                                    "(default 0.86 x image width)."),
+          bent_passes: bool = typer.Option(True, "--bent-passes/--no-bent-passes",
+                                           help="Where a worker is bent deeply, also run MediaPipe on the crop "
+                                                "mirrored and turned 90 deg and keep the skeleton that best explains "
+                                                "the silhouette (legs right more often; such frames cost 4 runs)."),
           context_file: Path = _O["context_file"], load_kg: float = _O["load_kg"], coupling: int = _O["coupling"],
           static: bool = _O["static"], repeated: bool = _O["repeated"], rapid: bool = _O["rapid"],
           shock: bool = _O["shock"], sitting: bool = _O["sitting"], supported: bool = _O["supported"],
@@ -253,7 +257,7 @@ def video(source: str = typer.Argument(..., help="Video file, image folder, imag
                                   world_from_camera_rot=lens.get("world_from_camera_rot"))
     else:
         backend = MediaPipeBackend(max_people=max_people, pitch_down_deg=pitch_down_deg,
-                                   world_from_camera_rot=lens.get("world_from_camera_rot"))
+                                   world_from_camera_rot=lens.get("world_from_camera_rot"), bent_passes=bent_passes)
         if lifter is not None:
             from sitepose.ergonomics.backends.lifted import LiftedBackend
 

@@ -8,8 +8,9 @@ units of the person's 2D spread; a share of them a Gaussian error of MediaPipe's
 recipe on views left out of training (``TEST_AZ_DEG``); ``sitepose ergo train-lifter --renders`` runs it, and the
 lifter shipped with sitepose was made by it (``docs/ergonomics.md``).
 
-Renders and MediaPipe's outputs are cached per clip (``cache`` folder), keyed by the clip's parameters and
-MediaPipe's version: a clip of 8 frames costs about 2 s, a cached one a few ms.
+Renders and MediaPipe's outputs are cached per clip (``cache`` folder), keyed by the clip's parameters,
+MediaPipe's version and the backend's ``ANSWERS_REVISION``: a clip of 8 frames costs about 2 s, a cached one a
+few ms.
 """
 
 from __future__ import annotations
@@ -77,11 +78,13 @@ def render_clip(name: str, az_deg: float, dist_m: float, height_m: float, frames
     person was found), world joints and 33 landmarks. Cached in ``cache`` (default :func:`default_cache`)."""
     import mediapipe
 
+    from sitepose.ergonomics.backends.mediapipe import ANSWERS_REVISION
+
     cache = default_cache() if cache is None else Path(cache)
     params = {"name": name, "az_deg": round(float(az_deg), 6), "dist_m": round(float(dist_m), 6),
               "height_m": round(float(height_m), 6), "frames": int(frames), "fps": round(float(fps), 6),
               "jitter_deg": float(jitter_deg), "seed": int(seed), "W": WIDTH_PX, "H": HEIGHT_PX, "F": FOCAL_PX,
-              "v": CACHE_VERSION, "mediapipe": mediapipe.__version__}
+              "v": CACHE_VERSION, "mediapipe": mediapipe.__version__, "backend": ANSWERS_REVISION}
     key = hashlib.sha1(json.dumps(params, sort_keys=True).encode()).hexdigest()[:20]
     path = cache / f"{name}-{key}.npz"
     if path.is_file():

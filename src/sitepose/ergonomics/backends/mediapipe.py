@@ -91,6 +91,9 @@ def padded_crop(image: np.ndarray, x0: int, y0: int, size: int) -> np.ndarray:
 
 
 BENT_PASSES = ("mirror", "cw", "ccw")
+# Raised whenever the backend's answers on the same frames change (2: the bent passes on by default); the lifter's
+# render cache (`sitepose.studies.lifter_training.render_clip`) keys on it, so its 2D is never an older backend's.
+ANSWERS_REVISION = 2
 """The extra passes of a deeply bent person's crop: mirrored left-right, turned 90 deg clockwise, counter-clockwise."""
 _SWAP33 = np.array([0, 4, 5, 6, 1, 2, 3, 8, 7, 10, 9] + [i + (1 if i % 2 else -1) for i in range(11, 33)])
 
