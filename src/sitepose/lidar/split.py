@@ -60,8 +60,6 @@ def ground_objects(points_m, heights_m, *, low_m: float = 0.3, body_gap_m: float
     return out
 
 
-
-
 def target_pieces(points_m, heights_m, targets, pieces, *, gap_m: float = 0.6,
                   top_tol_m: float = 0.1) -> list[np.ndarray]:
     """Pieces of one target seen apart joined: its faces, its top's scan rings (at 15-20 m from a scanner 3 m up
