@@ -359,3 +359,28 @@ def test_box_scene_15_its_arm_with_its_body_and_no_load_taken_for_a_machine():
         near = [e for _, e in r.excavators if np.hypot(*(e.base_m[:2] - m["base_m"][:2])) < 2.0]
         assert len(near) == 1 and np.linalg.norm(near[0].end_effector_m - m["tip_m"]) < 0.3
     assert len(r.excavators) == 2
+
+
+def test_the_arm_refit_keeps_the_streams_lengths_where_the_points_allow():
+    """In a stream the arm is refitted once more with its lengths within one std of the learnt ones, and that fit is
+    kept where it costs at most 10 % more: on issue #17's machine (free refit: tool 1.09 m for 1.0), a prior 0.3 m
+    longer (std 0.15 m) is kept (measured 1.24 m, its lower end), one 1.0 m longer is refused (the free refit
+    stays, to the digit)."""
+    from sitepose.lidar.any_machine import _arm_refit
+
+    _, pts = _issue_machine_points()
+    small = small_excavator()
+    res = estimate_any_excavator(pts, small, rng=0)
+    x, gv, tool = res.estimate.params, res.vector, res.estimate.tool
+    free = _arm_refit(pts, x, gv, small, tool, np.random.default_rng(0))
+
+    def prior(tool_m):
+        p = GeometryPrior()
+        p.update(np.r_[gv[:3], tool_m, gv[4:]], np.zeros(6))           # std floored: tool 0.15 m
+        return p
+
+    near = _arm_refit(pts, x, gv, small, tool, np.random.default_rng(0), prior(free[1][3] + 0.3))
+    assert free[1][3] + 0.15 - 1e-6 <= near[1][3] <= free[1][3] + 0.45 + 1e-6
+    far = _arm_refit(pts, x, gv, small, tool, np.random.default_rng(0), prior(free[1][3] + 1.0))
+    np.testing.assert_array_equal(far[1], free[1])
+    np.testing.assert_array_equal(far[0], free[0])

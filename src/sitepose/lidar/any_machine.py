@@ -12,7 +12,9 @@ estimate runs in two steps on the candidate's points:
    comes from the fit's covariance ``s^2 (J^T J)^-1``.
 
 A stream narrows the geometry: :class:`GeometryPrior` keeps an inverse-variance weighted mean of each update's
-estimate, and the next update's fit starts from it with it as a prior (a residual per parameter).
+estimate, and the next update's fit starts from it with it as a prior (a residual per parameter). The machine's
+last estimate is one more start (pose and geometry: the joints move a few degrees an update), and the arm refit
+keeps the learnt link lengths (within one std) where that costs at most :data:`HELD_TOLERANCE` more.
 When the fit fails, the model-free line fit of the study stays as the fallback (``method`` says which).
 """
 
@@ -26,7 +28,7 @@ from scipy.optimize import least_squares
 
 from sitepose.core.body import MachineBody
 from sitepose.core.kinematics import MachineGeometry
-from sitepose.lidar.arm_fit import refit_arm
+from sitepose.lidar.arm_fit import fit_arm, refit_arm
 from sitepose.lidar.arm_geometry import apex_start, arm_plane_points, fit_arm_chain
 from sitepose.lidar.excavator import (
     _SOFT_L1_SCALE_M,
@@ -50,6 +52,7 @@ GEOMETRY_KEYS = ("body_scale", "boom_m", "stick_m", "tool_m", "boom_foot_z_m", "
 # The least std of one update's estimate of each of GEOMETRY_KEYS (body scale; boom, stick, tool, foot z, foot x in m).
 STD_FLOOR = np.array([0.1, 0.3, 0.2, 0.15, 0.2, 0.2])
 SCALES = (0.8, 1.15, 1.6, 2.2)            # x the small excavator's 2.6 m boom: 2.1 to 5.7 m, refined after
+PREVIOUS_BASE_M = 1.0     # in a stream, a fit's base this far from the machine's last costs double
 
 
 def scaled_geometry(base: MachineGeometry, body_scale: float, boom_m: float | None = None,
@@ -179,11 +182,15 @@ class AnyMachineResult:
 
 def estimate_any_excavator(points_m, base: MachineGeometry, ground_normal=(0, 0, 1), ground_offset_m: float = 0.0,
                            *, scanner_xy_m=(0.0, 0.0), rng=None, prior: GeometryPrior | None = None,
-                           max_points: int = 200, base_is_the_machine: bool = False) -> AnyMachineResult | None:
+                           max_points: int = 200, base_is_the_machine: bool = False,
+                           previous: ExcavatorEstimate | None = None) -> AnyMachineResult | None:
     """Pose and geometry of a machine of unknown size from its points (N, 3), scan frame; None: no fit.
 
     ``base_is_the_machine``: ``base`` is the user's machine file (``--machine``), not a shape to scale: the fit
     starts from it at scale 1 and :func:`contradiction` then says where the points disagree with it.
+    ``previous``: this machine's estimate at the stream's last update (with its ``geometry``), one more start; a
+    size start whose base lies over :data:`PREVIOUS_BASE_M` from its base costs double. ``prior``: the geometry
+    learnt over the stream.
     """
     p = np.asarray(points_m, float)
     r_g, o_g = ground_frame(ground_normal, ground_offset_m)
@@ -193,6 +200,8 @@ def estimate_any_excavator(points_m, base: MachineGeometry, ground_normal=(0, 0,
     # Starts: the machine file, or the shipped machine at each of SCALES (in a stream too: the learnt geometry as
     # the only start held later estimates near an early wrong one; it enters as a prior in the refinement).
     starts = [scaled_geometry(base, 1.0)] if base_is_the_machine else [scaled_geometry(base, s) for s in SCALES]
+    if previous is not None and not (previous.geometry and len(previous.params) >= 7):
+        previous = None                  # no fitted pose and geometry to start from
     best = None
     for g in starts:
         # SciPy's solver: the figures and tests of machines of unknown size were measured with it; on the
@@ -209,8 +218,21 @@ def estimate_any_excavator(points_m, base: MachineGeometry, ground_normal=(0, 0,
         x, gv, r, jac, std = _refine(e.params, _vector(g, base), sub, base, e.tool, prior)
         geom = _geometry_of(base, gv)
         score = float(np.minimum(np.abs(r), 0.3).mean()) * (2 if _shape_reason(pg, x, geom, e.tool) else 1)
+        if previous is not None and np.hypot(*(x[:2] - previous.params[:2])) > PREVIOUS_BASE_M:
+            score *= 2                 # the base moved metres in an update: another local minimum (or machine)
         if best is None or score < best[0]:
             best = (score, e.tool, x, gv, r, jac, std, geom)
+    if previous is not None:
+        # The stream's last pose and geometry, refined on this update's points: the joints moved a few degrees,
+        # where the size starts may fold an arm seen less well than before into another local minimum.
+        tl = previous.tool
+        x0 = np.asarray(previous.params, float)[: 8 if tl == "gripper" else 7]
+        g0 = np.clip([previous.geometry[k] for k in GEOMETRY_KEYS], _LO, _HI)
+        x, gv, r, jac, std = _refine(x0, g0, sub, base, tl, prior)
+        geom = _geometry_of(base, gv)
+        score = float(np.minimum(np.abs(r), 0.3).mean()) * (2 if _shape_reason(pg, x, geom, tl) else 1)
+        if best is None or score < best[0]:
+            best = (score, tl, x, gv, r, jac, std, geom)
     if best is None:
         return None
     _, tool, x, gv, r, jac, std, geom = best
@@ -234,7 +256,7 @@ def estimate_any_excavator(points_m, base: MachineGeometry, ground_normal=(0, 0,
     # longer pull it, and its link lengths come from the arm's own points.
     # Kept where it leaves the candidate a machine's shape: a refit that lays the stick away from its few
     # points (a stick seen by a handful) would have the shape gate refuse a machine the joint fit found.
-    arm = _arm_refit(pg, x, gv, base, tool, rng_)
+    arm = _arm_refit(pg, x, gv, base, tool, rng_, prior)
     if arm is not None and (not _shape_reason(pg, arm[0], _geometry_of(base, arm[1]), arm[2])
                             or _shape_reason(pg, x, geom, tool)):
         x, gv, tool = arm
@@ -247,12 +269,16 @@ def estimate_any_excavator(points_m, base: MachineGeometry, ground_normal=(0, 0,
 
 ARM_OFFSET_M = 0.4         # the arm plane's sideways offset the refit may take, from the joint fit's
 ARM_POINTS = 250            # arm points the refit uses at most (a random subset)
+HELD_TOLERANCE = 0.1        # in a stream, the refit with the learnt link lengths is kept up to this much more cost
 
 
-def _arm_refit(pg, x, gv, base, tool, rng):
+def _arm_refit(pg, x, gv, base, tool, rng, prior: GeometryPrior | None = None):
     """(pose x, geometry g, tool) with the arm refitted on the points off the fitted body
     (:func:`sitepose.lidar.arm_fit.refit_arm`); the body, its base and the boom foot stay the joint fit's. None where
-    the arm has too few points."""
+    the arm has too few points. With a stream's ``prior``, the arm is fitted once more from there with its boom,
+    stick and tool within one std of the learnt lengths, kept where its cost (``arm_fit.arm_cost``) is at most
+    :data:`HELD_TOLERANCE` above the free one's: a link seen less well at this update (a stick or tool in shadow,
+    a load's points beyond the tool) keeps the length the stream measured."""
     geom = _geometry_of(base, gv)
     base_g, psi, q = fit_pose(x)
     body = machine_boxes(geom, base_g, psi, q, tool, x[7] if tool == "gripper" else 0.0).subset(BODY_PARTS)
@@ -275,6 +301,8 @@ def _arm_refit(pg, x, gv, base, tool, rng):
                     lower, upper)
     if fit is None:
         return None
+    if prior is not None and prior.mean is not None:
+        fit = _held_refit(fit, arm, x[:2], geom, lower, upper, prior)
     v = fit.v
     d = np.array([np.cos(v[1]), np.sin(v[1])])
     x_new = np.r_[x[:2] + v[0] * np.array([-d[1], d[0]]), x[2], v[1], v[3], v[5], v[7],
@@ -282,6 +310,22 @@ def _arm_refit(pg, x, gv, base, tool, rng):
     g_new = np.array(gv, float)
     g_new[1:5] = v[4], v[6], v[8], v[2]
     return x_new, np.clip(g_new, _LO, _HI), fit.tool
+
+
+def _held_refit(fit, arm_points, base_xy, geom: MachineGeometry, lower, upper, prior: GeometryPrior):
+    """The arm refit ``fit`` or, where it costs at most :data:`HELD_TOLERANCE` more, the arm fitted from it with the
+    boom, stick and tool lengths (arm entries 4, 6, 8) within one std of the prior's means."""
+    lo, hi = np.array(lower, float), np.array(upper, float)
+    sd = np.sqrt(prior.var)
+    for i, j in ((4, 1), (6, 2), (8, 3)):
+        lo[i], hi[i] = max(lo[i], prior.mean[j] - sd[j]), min(hi[i], prior.mean[j] + sd[j])
+    if not np.all(lo < hi):
+        return fit
+    if fit.tool == "gripper":
+        lo, hi = np.r_[lo, 0.0], np.r_[hi, np.radians(120)]
+    held = fit_arm(arm_points, np.clip(fit.v, lo + 1e-6, hi - 1e-6), base_xy, geom.boom_foot_x_m,
+                   geom.body.link_width_m, geom.body.bucket_width_m, fit.tool, lo, hi, coverage=0.3)
+    return held if held.cost_m <= fit.cost_m * (1 + HELD_TOLERANCE) else fit
 
 
 def _better(pg, base, new, old) -> bool:

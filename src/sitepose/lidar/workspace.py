@@ -199,7 +199,8 @@ def process_update(points, config: WorkspaceConfig | None = None, *, update: int
         if cfg.estimate_geometry:
             prior = priors.get(_prior_key(priors, pts)) if priors is not None else None
             found = estimate_any_excavator(pts, cfg.geometry, normal, offset, scanner_xy_m=cfg.scanner_xy_m,
-                                           rng=cfg.seed, prior=prior, base_is_the_machine=cfg.geometry_is_the_machine)
+                                           rng=cfg.seed, prior=prior, base_is_the_machine=cfg.geometry_is_the_machine,
+                                           previous=warm)
             est = found.estimate if found is not None else failed_estimate("excavator: no fit", len(pts))
             if found is not None:
                 geometry, extra = found.geometry, {"vector": found.vector, "std": found.std}
