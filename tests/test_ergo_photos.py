@@ -33,8 +33,10 @@ PEOPLE = {
                                       (340, 60, 590, 490)],
     "COCO_val2014_000000000338.jpg": [(330, 140, 420, 327),   # man in a cap (cut at the bottom)
                                       (440, 170, 500, 325)],  # woman at the door
-    # a baseball field from the stands (640 x 218): the pitcher and the batter, 45 px tall
-    "COCO_val2014_000000000357.jpg": [(65, 70, 100, 132), (525, 112, 562, 192)],
+    # a baseball field from the stands (640 x 218): the pitcher and the batter, 45 px tall, and two fielders in the
+    # outfield, 25 px tall
+    "COCO_val2014_000000000357.jpg": [(65, 70, 100, 132), (525, 112, 562, 192), (204, 14, 236, 58),
+                                      (365, 18, 396, 56)],
     # a close-up cut at the bottom: his head fills a third of the image, his body lies below it
     "COCO_val2014_000000000395.jpg": [(120, 140, 550, 580),   # man in red on the phone
                                       (0, 205, 85, 490)],     # man walking behind him at the left, blurred

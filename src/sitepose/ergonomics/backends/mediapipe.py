@@ -279,6 +279,7 @@ class _Track:
     passes: dict = field(default_factory=dict)  # the bent passes' own models (BlazePose tracks in each)
     lead: str = "plain"  # the pass that won the last comparison of the bent passes
     since: int | None = None  # bent frames since that comparison (None: the person is upright)
+    min_px: float | None = None  # the seen joints' least span of a plausible answer (None: ``min_seen_px``)
 
     def close(self) -> None:
         self.model.close()
@@ -315,6 +316,11 @@ class MediaPipeBackend:
         taken for a body spans about its own torso).
     discover_spread : in a video, discoveries after the first frame take turns over the half-size and border
         windows, a 1/``discover_spread`` share each.
+    fine_windows, fine_windows_min_score : the first discovery (a photo, a video's first frame) also tries
+        quarter-size windows, checked last, keeping their detections from ``fine_windows_min_score``.
+    small_people_min_score, small_people_min_px : a discovered person whose detection scores at least
+        ``small_people_min_score`` needs its seen joints to span only ``small_people_min_px`` (people 20-40 px tall,
+        seen from afar), and so does its track.
     crop_margins : half-sides of the square crop about a track's box, as fractions of the box's longer side, tried
         in turn until BlazePose finds the person.
     bent_passes : where a track's 2D trunk leans at least ``bent_trunk_deg`` from the image's up, BlazePose also
@@ -347,6 +353,10 @@ class MediaPipeBackend:
     discover_pad: tuple = (0.25, 0.1, 0.25, 0.3)
     discover_max_torso: float = 0.75
     discover_spread: int = 4
+    fine_windows: bool = False
+    fine_windows_min_score: float = 0.6
+    small_people_min_score: float = 0.8
+    small_people_min_px: float = 20.0
     min_seen_px: float = 40.0
     bent_passes: bool = True
     bent_trunk_deg: float = 45.0
@@ -376,23 +386,24 @@ class MediaPipeBackend:
 
     def find_people(self, image, known: list | tuple = (), limit: int | None = None) -> list[tuple]:
         """Boxes of people not among ``known`` boxes (:meth:`_find`)."""
-        return [box for box, _ in self._find(image, known, limit)]
+        return [found[0] for found in self._find(image, known, limit)]
 
-    def _windows(self, h: int, w: int) -> tuple[list, list, list]:
+    def _windows(self, h: int, w: int) -> tuple[list, list, list, list]:
         """Square windows (x0, y0, x1, y1) px of discovery: the whole frame and squares of the short side at half-side
-        steps; half-size squares (``small_windows_min_px``); and squares of both sizes centred on the left and right
-        borders (half outside the frame, ``border_windows``)."""
+        steps; half-size squares (``small_windows_min_px``); squares of both sizes centred on the left and right
+        borders (half outside the frame, ``border_windows``); and quarter-size squares (``fine_windows``)."""
         side = float(min(h, w))
-        sides = (side, side / 2.0) if min(h, w) >= self.small_windows_min_px else (side,)
-        grid: list[list] = [[(0.0, 0.0, float(w), float(h))], [], []]
-        for k, sd in enumerate(sides):
+        sides = [(side, 0)] + [(side / 2.0, 1)] * (min(h, w) >= self.small_windows_min_px)
+        sides += [(side / 4.0, 3)] * bool(self.fine_windows)
+        grid: list[list] = [[(0.0, 0.0, float(w), float(h))], [], [], []]
+        for sd, k in sides:
             # overlapping squares at half-side steps, the last one flush with the far edge (every pixel covered)
             ys = np.linspace(0.0, h - sd, int(np.ceil((h - sd) / (sd / 2))) + 1)
             xs = np.linspace(0.0, w - sd, int(np.ceil((w - sd) / (sd / 2))) + 1)
             grid[k] += [(x, y, x + sd, y + sd) for y in ys for x in xs]
-            if self.border_windows:
+            if self.border_windows and k < 2:
                 grid[2] += [(x - sd / 2, y, x + sd / 2, y + sd) for y in ys for x in (0.0, float(w))]
-        return grid[0], grid[1], grid[2]
+        return grid[0], grid[1], grid[2], grid[3]
 
     def _find(self, image, known=(), limit: int | None = None, part: tuple | None = None) -> list[tuple]:
         """(box, landmarks) of people not among ``known`` boxes: BlazePose's own detector (it ships in the mediapipe
@@ -407,19 +418,22 @@ class MediaPipeBackend:
         black margin (the detector needs a person well inside its window, and one cut by a border sits at the edge
         of every window flush with it), and the frame on a larger canvas of its replicated edges (``discover_pad``:
         room for the body of a close-up cut at the bottom, whose face alone fills the frame). Landmarks outside the
-        frame are not seen (:meth:`_person`)."""
+        frame are not seen (:meth:`_person`). Quarter-size windows (``fine_windows``), checked last, are not split by
+        ``part``: only a first discovery has them."""
         h, w = image.shape[:2]
         if self._finder is None:
             self._finder = _BlazePoseGraphs(self.discover_min_score)
         rgb = np.ascontiguousarray(image[:, :, ::-1])
-        full, small, border = self._windows(h, w)
+        full, small, border, fine = self._windows(h, w)
         if part is not None:
-            small, border = small[part[0]::part[1]], border[part[0]::part[1]]
+            small, border, fine = small[part[0]::part[1]], border[part[0]::part[1]], []
         # views of the frame: (image, offset of the frame's origin in it)
         views = [(rgb, np.zeros(2))]
         found = [(0, s, kp, 0) for win in full for s, kp in self._finder.detect(rgb, win)]
         found += [(1, s, kp, 0) for win in small for s, kp in self._finder.detect(rgb, win)
                   if s >= self.small_windows_min_score]
+        found += [(3, s, kp, 0) for win in fine for s, kp in self._finder.detect(rgb, win)
+                  if s >= self.fine_windows_min_score]
         border_view = -1
         if border:
             m = round(min(h, w) / 2)
@@ -437,7 +451,7 @@ class MediaPipeBackend:
         found.sort(key=lambda d: (d[0], -d[1]))
         boxes, new, tried, shadowed = list(known), [], [], set()
         limit = self.max_people if limit is None else limit
-        for _, _, kp, src in found:
+        for _, score, kp, src in found:
             if len(new) >= limit:
                 break
             size = math.hypot(*(kp[1] - kp[0]))
@@ -457,8 +471,10 @@ class MediaPipeBackend:
                 continue
             res = (res[0], res[1] - off, res[2])
             cand, box = self._person(-1, *res, shape=image.shape)
-            if not (self._plausible(cand) and float(np.ptp(res[1], axis=0).max()) >= self.discover_min_height * h
-                    and _upright_body(res[1], self.discover_max_torso)):
+            # a confident detection may be a person seen from afar (20-40 px tall)
+            min_px = self.small_people_min_px if score >= self.small_people_min_score else self.min_seen_px
+            tall = float(np.ptp(res[1], axis=0).max()) >= self.discover_min_height * h
+            if not (self._plausible(cand, min_px) and tall and _upright_body(res[1], self.discover_max_torso)):
                 continue
             if src == border_view and not (res[1][:, 0].min() < 0 or res[1][:, 0].max() > w - 1):
                 continue  # the border windows look for people cut by the left or right border
@@ -470,7 +486,7 @@ class MediaPipeBackend:
                 boxes.append(box)
             elif all(_overlap(box, b) < 0.5 for b in boxes):
                 boxes.append(box)
-                new.append((box, res))
+                new.append((box, res, min_px))
         return new
 
     def _discover(self, image) -> None:
@@ -480,9 +496,9 @@ class MediaPipeBackend:
         n = max(int(self.discover_spread), 1)
         part = None if self._frame <= 1 or n == 1 else (self._discoveries % n, n)
         self._discoveries += 1
-        for box, res in self._find(image, [t.box for t in self._tracks], self.max_people - len(self._tracks),
-                                   part):
-            self._tracks.append(_Track(self._next_id, box, self._new_model(), seed=res))
+        for box, res, min_px in self._find(image, [t.box for t in self._tracks], self.max_people - len(self._tracks),
+                                           part):
+            self._tracks.append(_Track(self._next_id, box, self._new_model(), seed=res, min_px=min_px))
             self._next_id += 1
 
     @staticmethod
@@ -583,11 +599,13 @@ class MediaPipeBackend:
         return BlazePosePerson(j, kp, conf[:, 0], box, tid, kp_all, np.asarray(img, float).copy(),
                                np.asarray(world, float).copy(), np.asarray(vis, float).copy()), box
 
-    def _plausible(self, person: PersonPose3D) -> bool:
+    def _plausible(self, person: PersonPose3D, min_px: float | None = None) -> bool:
         """A result is a person when at least ``min_seen_joints`` joints are seen and the seen joints span at least
-        ``min_seen_px`` (BlazePose answers with a few low-visibility landmarks on clutter)."""
+        ``min_px`` (``min_seen_px`` unless given; BlazePose answers with a few low-visibility landmarks on
+        clutter)."""
         kp = person.keypoints_px[np.isfinite(person.keypoints_px).all(axis=1)]
-        return len(kp) >= self.min_seen_joints and float(np.ptp(kp, axis=0).max()) >= self.min_seen_px
+        min_px = self.min_seen_px if min_px is None else min_px
+        return len(kp) >= self.min_seen_joints and float(np.ptp(kp, axis=0).max()) >= min_px
 
     def __call__(self, image: np.ndarray) -> list[PersonPose3D]:
         """Poses of the people in one BGR frame (tracks carry over between calls)."""
@@ -620,12 +638,12 @@ class MediaPipeBackend:
                 if res is not None:
                     break
             person, box = self._person(t.tid, *res, shape=image.shape) if res is not None else (None, None)
-            if (person is None or not self._plausible(person)) and t.seed is not None:
+            if (person is None or not self._plausible(person, t.min_px)) and t.seed is not None:
                 # the track's own model missed on its first crop, or answered on something else: discovery's
                 # landmarks of this frame stand in
                 person, box = self._person(t.tid, *t.seed, shape=image.shape)
             t.seed = None
-            if person is None or not self._plausible(person):
+            if person is None or not self._plausible(person, t.min_px):
                 t.misses += 1
                 if t.misses > self.max_misses:
                     t.close()
