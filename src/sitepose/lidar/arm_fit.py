@@ -71,8 +71,8 @@ def arm_boxes(v, base_xy, foot_x_m: float, link_width_m: float, bucket_width_m: 
         ca, sa = np.cos(ang), np.sin(ang)
         mid = start + 0.5 * length * np.array([ca, sa])
         centers.append(origin + mid[0] * d + mid[1] * ez)
-        along = ca * d + sa * ez
-        rots.append(np.column_stack([along, n, np.cross(along, n)]))
+        a0, a1 = ca * d[0], ca * d[1]         # along the link: ca d + sa ez; the columns along, n, along x n
+        rots.append(np.array([[a0, n[0], -(sa * n[1])], [a1, n[1], sa * n[0]], [sa, 0.0, a0 * n[1] - a1 * n[0]]]))
         halves.append(h)
     return np.array(centers), np.array(rots), np.array(halves, float)
 
