@@ -316,8 +316,6 @@ class MediaPipeBackend:
         taken for a body spans about its own torso).
     discover_spread : in a video, discoveries after the first frame take turns over the half-size and border
         windows, a 1/``discover_spread`` share each.
-    fine_windows, fine_windows_min_score : the first discovery (a photo, a video's first frame) also tries
-        quarter-size windows, checked last, keeping their detections from ``fine_windows_min_score``.
     small_people_min_score, small_people_min_px : a discovered person whose detection scores at least
         ``small_people_min_score`` needs its seen joints to span only ``small_people_min_px`` (people 20-40 px tall,
         seen from afar), and so does its track.
@@ -353,8 +351,6 @@ class MediaPipeBackend:
     discover_pad: tuple = (0.25, 0.1, 0.25, 0.3)
     discover_max_torso: float = 0.75
     discover_spread: int = 4
-    fine_windows: bool = False
-    fine_windows_min_score: float = 0.6
     small_people_min_score: float = 0.8
     small_people_min_px: float = 20.0
     min_seen_px: float = 40.0
@@ -388,25 +384,24 @@ class MediaPipeBackend:
         """Boxes of people not among ``known`` boxes (:meth:`_find`)."""
         return [found[0] for found in self._find(image, known, limit)]
 
-    def _windows(self, h: int, w: int) -> tuple[list, list, list, list]:
+    def _windows(self, h: int, w: int) -> tuple[list, list, list]:
         """Square windows (x0, y0, x1, y1) px of discovery: the whole frame and squares of the short side at half-side
-        steps; half-size squares (``small_windows_min_px``); squares of both sizes centred on the left and right
-        borders (half outside the frame, ``border_windows``); and quarter-size squares (``fine_windows``)."""
+        steps; half-size squares (``small_windows_min_px``); and squares of both sizes centred on the left and right
+        borders (half outside the frame, ``border_windows``)."""
         side = float(min(h, w))
-        sides = [(side, 0)] + [(side / 2.0, 1)] * (min(h, w) >= self.small_windows_min_px)
-        sides += [(side / 4.0, 3)] * bool(self.fine_windows)
-        grid: list[list] = [[(0.0, 0.0, float(w), float(h))], [], [], []]
-        for sd, k in sides:
+        sides = (side, side / 2.0) if min(h, w) >= self.small_windows_min_px else (side,)
+        grid: list[list] = [[(0.0, 0.0, float(w), float(h))], [], []]
+        for k, sd in enumerate(sides):
             # overlapping squares at half-side steps, the last one flush with the far edge (every pixel covered)
             ys = np.linspace(0.0, h - sd, int(np.ceil((h - sd) / (sd / 2))) + 1)
             xs = np.linspace(0.0, w - sd, int(np.ceil((w - sd) / (sd / 2))) + 1)
             grid[k] += [(x, y, x + sd, y + sd) for y in ys for x in xs]
-            if self.border_windows and k < 2:
+            if self.border_windows:
                 grid[2] += [(x - sd / 2, y, x + sd / 2, y + sd) for y in ys for x in (0.0, float(w))]
-        return grid[0], grid[1], grid[2], grid[3]
+        return grid[0], grid[1], grid[2]
 
     def _find(self, image, known=(), limit: int | None = None, part: tuple | None = None) -> list[tuple]:
-        """(box, landmarks) of people not among ``known`` boxes: BlazePose's own detector (it ships in the mediapipe
+        """(box, landmarks, min_px) of people not among ``known`` boxes: BlazePose's detector (it ships in the mediapipe
         wheel) on the whole frame and on overlapping square windows at two scales keeps every detection, best score
         first; the landmark model checks each in the detector's region, and a plausible person whose box overlaps
         no known or found box is new. Finds bent, crouched, kneeling and seated people that HOG (trained on upright
@@ -418,22 +413,20 @@ class MediaPipeBackend:
         black margin (the detector needs a person well inside its window, and one cut by a border sits at the edge
         of every window flush with it), and the frame on a larger canvas of its replicated edges (``discover_pad``:
         room for the body of a close-up cut at the bottom, whose face alone fills the frame). Landmarks outside the
-        frame are not seen (:meth:`_person`). Quarter-size windows (``fine_windows``), checked last, are not split by
-        ``part``: only a first discovery has them."""
+        frame are not seen (:meth:`_person`); ``min_px`` is the least span of seen joints the person was checked
+        with (``small_people_min_px`` for a confident detection)."""
         h, w = image.shape[:2]
         if self._finder is None:
             self._finder = _BlazePoseGraphs(self.discover_min_score)
         rgb = np.ascontiguousarray(image[:, :, ::-1])
-        full, small, border, fine = self._windows(h, w)
+        full, small, border = self._windows(h, w)
         if part is not None:
-            small, border, fine = small[part[0]::part[1]], border[part[0]::part[1]], []
+            small, border = small[part[0]::part[1]], border[part[0]::part[1]]
         # views of the frame: (image, offset of the frame's origin in it)
         views = [(rgb, np.zeros(2))]
         found = [(0, s, kp, 0) for win in full for s, kp in self._finder.detect(rgb, win)]
         found += [(1, s, kp, 0) for win in small for s, kp in self._finder.detect(rgb, win)
                   if s >= self.small_windows_min_score]
-        found += [(3, s, kp, 0) for win in fine for s, kp in self._finder.detect(rgb, win)
-                  if s >= self.fine_windows_min_score]
         border_view = -1
         if border:
             m = round(min(h, w) / 2)
