@@ -97,7 +97,7 @@ def bench_angles(rng):
     return out
 
 
-def run_clip(frames, context, folder: Path) -> tuple[dict, float]:
+def run_clip(frames, context, folder: Path, bent_passes: bool = True) -> tuple[dict, float]:
     """Write ``frames`` as a 15 fps MP4 in ``folder`` and run ``ergo video``'s analysis on it into folder/out:
     (its summary, the seconds it took end to end)."""
     import cv2
@@ -111,7 +111,7 @@ def run_clip(frames, context, folder: Path) -> tuple[dict, float]:
     for f in frames:
         vw.write(f)
     vw.release()
-    backend = MediaPipeBackend()
+    backend = MediaPipeBackend(bent_passes=bent_passes)
     t = time.perf_counter()
     s = analyse_frames(open_source(str(path)), 15.0, folder / "out", backend, context)
     seconds = time.perf_counter() - t
@@ -164,6 +164,19 @@ def bench_video():
     with tempfile.TemporaryDirectory() as d:
         s, seconds = run_clip(frames, ErgoContext(**m.context), Path(d))
         out["clip_20s"] = {"frames": s["frames"], "end_to_end_fps": s["frames"] / seconds, "loop_fps": s["loop_fps"]}
+    # A deeply bent worker (every frame past the bent passes' 45 deg trigger: four BlazePose runs a frame), with and
+    # without the passes, alternated over two rounds
+    m = activity_motion("drilling_bent_over", 40, rng=0)
+    m.params["yaw_deg"][:] = 135.0
+    frames = render_worker_frames(pose_skeleton(m.params))
+    bent: dict[bool, list] = {True: [], False: []}
+    for _ in range(2):
+        for on in (True, False):
+            with tempfile.TemporaryDirectory() as d:
+                s, seconds = run_clip(frames, ErgoContext(**m.context), Path(d), bent_passes=on)
+                bent[on].append(s["frames"] / seconds)
+    out["bent_over_clip"] = {"frames": len(frames), "end_to_end_fps_bent_passes": float(np.mean(bent[True])),
+                             "end_to_end_fps_no_bent_passes": float(np.mean(bent[False]))}
     out["pipeline_fps"] = float(np.mean(fps_runs))
     out["pipeline_loop_fps"] = float(np.mean(loop_runs))
     out["mediapipe_only_fps"] = float(np.mean(mp_only))
@@ -171,7 +184,8 @@ def bench_video():
                    "frames + MediaPipe on the crop + angles + REBA/RULA + JSONL + overlay video + report "
                    "(pipeline_fps); "
                    "pipeline_loop_fps leaves out the one-off report (plots, CSV, HTML) at the end; clip_20s: one "
-                   "300-frame clip end to end, report included")
+                   "300-frame clip end to end, report included; bent_over_clip: drilling bent over, 40 frames, "
+                   "with and without the bent passes (ergo video --no-bent-passes), two alternated runs each")
     return out
 
 
@@ -211,6 +225,7 @@ def main() -> None:
                    "joints_100k_poses_per_s": res["scoring"]["joints_poses_per_s"] >= 1e5,
                    "video_10_fps": res["video"]["pipeline_fps"] >= 10.0,
                    "video_20s_clip_end_to_end_10_fps": res["video"]["clip_20s"]["end_to_end_fps"] >= 10.0,
+                   "video_bent_over_clip_10_fps": res["video"]["bent_over_clip"]["end_to_end_fps_bent_passes"] >= 10.0,
                    "video_loop_10_fps": res["video"]["pipeline_loop_fps"] >= 10.0,
                    "angles_within_1deg_no_noise": all(v["max_abs_err_deg"] < 1.0
                                                       for v in res["angles"]["noise_0mm"].values())}
