@@ -46,19 +46,13 @@ from sitepose.lidar.excavator import (
 from sitepose.lidar.machine_model import BODY_PARTS, machine_boxes, signed_distance_boxes
 from sitepose.lidar.shape import machine_shape_reason
 
-__all__ = ["GEOMETRY_KEYS", "GeometryPrior", "contradiction", "estimate_any_excavator", "fit_learnt",
-           "learnt", "scaled_geometry"]
+__all__ = ["GEOMETRY_KEYS", "GeometryPrior", "contradiction", "estimate_any_excavator", "scaled_geometry"]
 
 GEOMETRY_KEYS = ("body_scale", "boom_m", "stick_m", "tool_m", "boom_foot_z_m", "boom_foot_x_m")
 # The least std of one update's estimate of each of GEOMETRY_KEYS (body scale; boom, stick, tool, foot z, foot x in m).
 STD_FLOOR = np.array([0.1, 0.3, 0.2, 0.15, 0.2, 0.2])
 SCALES = (0.8, 1.15, 1.6, 2.2)            # x the small excavator's 2.6 m boom: 2.1 to 5.7 m, refined after
 PREVIOUS_BASE_M = 1.0     # in a stream, a fit's base this far from the machine's last costs double
-import os as _os
-LEARNT_STD = np.array([0.1, 0.3, 0.2, 0.15, 0.2, 0.2]) * float(_os.environ.get("E_STD", "1.0"))
-LEARNT_N = int(_os.environ.get("E_N", "2"))
-_WARM_RMS = float(_os.environ.get("E_WARM", "inf"))
-_GEOM_FROM = _os.environ.get("E_GEOM", "prior")
 
 
 def scaled_geometry(base: MachineGeometry, body_scale: float, boom_m: float | None = None,
@@ -112,33 +106,6 @@ class GeometryPrior:
             self.var = np.maximum(1 / w, np.var(self.samples, axis=0) / self.n)
 
 
-def learnt(prior: GeometryPrior | None) -> bool:
-    """Whether the stream has learnt the machine's geometry: at least :data:`LEARNT_N` updates and every key's std
-    within :data:`LEARNT_STD`."""
-    return (prior is not None and prior.mean is not None and prior.n >= LEARNT_N
-            and bool(np.all(np.sqrt(prior.var) <= LEARNT_STD + 1e-12)))
-
-
-def fit_learnt(points_m, base: MachineGeometry, prior: GeometryPrior, previous: ExcavatorEstimate,
-               ground_normal=(0, 0, 1), ground_offset_m: float = 0.0, *, scanner_xy_m=(0.0, 0.0), rng=None,
-               max_points: int = 200) -> AnyMachineResult | None:
-    """The pose alone, fitted from the machine's last pose (``previous``) with the geometry learnt over the stream
-    (``prior``'s mean): the fixed-geometry path's warm start (:func:`sitepose.lidar.excavator.estimate_excavator`).
-    None where that warm fit is poor (it fell back to the cold fit): the caller then estimates the geometry."""
-    if _GEOM_FROM == "previous" and previous.geometry:
-        gv = np.clip([previous.geometry[k] for k in GEOMETRY_KEYS], _LO, _HI)
-    else:
-        gv = np.clip(prior.mean, _LO, _HI)
-    geom = _geometry_of(base, gv)
-    e = estimate_excavator(points_m, geom, ground_normal, ground_offset_m, scanner_xy_m=scanner_xy_m,
-                           max_points=max_points, previous=previous, rng=rng, warm_only=True,
-                           warm_rms_m=_WARM_RMS)
-    if not e:
-        return None
-    e = replace(e, method="kinematic fit, learnt geometry")
-    return AnyMachineResult(e, geom, gv, np.sqrt(prior.var))
-
-
 _LO = np.array([0.5, 1.6, 0.8, 0.3, 0.4, -0.5])
 _HI = np.array([3.0, 7.5, 3.8, 2.0, 4.5, 2.5])
 
@@ -172,11 +139,11 @@ def _refine(x0, g0, pts, base, tool, prior: GeometryPrior | None, max_nfev: int 
         shape = np.array([(g[2] / g[1] - 0.48) / 0.08, (g[3] / g[1] - 0.19) / 0.04]) * _SOFT_L1_SCALE_M
         if prior is None or prior.mean is None:
             return shape
-        return np.r_[shape, (g - prior.mean) / np.sqrt(prior.var) * _SOFT_L1_SCALE_M]
+        return np.concatenate([shape, (g - prior.mean) / np.sqrt(prior.var) * _SOFT_L1_SCALE_M])
 
     def fun(u):
         r, _ = soft_l1_residuals(residuals(u), _SOFT_L1_SCALE_M)
-        return np.r_[r, prior_res(np.clip(u[npose:], _LO, _HI))]
+        return np.concatenate([r, prior_res(np.clip(u[npose:], _LO, _HI))])
 
     # The joints within the machine's limits and the gripper's opening within 0-120 deg, as in the pose fit
     # (unbounded, the tool's angle and opening wandered over whole turns: an opening past 180 deg puts the tool

@@ -96,14 +96,26 @@ def _axis_samples(v, base_xy, foot_x_m, link_width_m, bucket_width_m, tool, n_pe
         segs += [(p2, b3 + v[9] / 2, l3, k, 0.06), (p2, b3 - v[9] / 2, l3, k, 0.06)]
     else:
         segs.append((p2, b3, l3, n_per_link[2], min(0.225 * l3, bucket_width_m / 2)))
-    out, reach = [], []
+    m = sum(k for *_, k, _ in segs)
+    out, reach = np.empty((m, 3)), np.empty(m)
+    o = np.asarray(base_xy, float) + lat * n
+    i = 0
     for start, ang, length, k, r in segs:
-        t = (np.arange(k) + 0.5) / k if k else np.zeros(0)
-        sz = start + np.outer(t * length, [np.cos(ang), np.sin(ang)])
-        xy = np.asarray(base_xy, float) + lat * n + sz[:, :1] * d
-        out.append(np.column_stack([xy, sz[:, 1]]))
-        reach.append(np.full(k, r + 0.07))
-    return np.vstack(out), np.concatenate(reach)
+        if not k:
+            continue
+        tl = _AXIS_T.get(k)
+        if tl is None:
+            tl = _AXIS_T[k] = (np.arange(k) + 0.5) / k
+        tl = (tl * length)[:, None]
+        sz = start + tl * np.array([np.cos(ang), np.sin(ang)])
+        out[i:i + k, :2] = o + sz[:, :1] * d
+        out[i:i + k, 2] = sz[:, 1]
+        reach[i:i + k] = r + 0.07
+        i += k
+    return out, reach
+
+
+_AXIS_T: dict = {}            # k -> the k sample fractions along a link
 
 
 def arm_cost(points_g, v, base_xy, foot_x_m: float, link_width_m: float, bucket_width_m: float, tool: str,
@@ -145,7 +157,7 @@ def fit_arm(points_g, v0, base_xy, foot_x_m: float, link_width_m: float, bucket_
         pri = [(u[0] - lat0) / 0.15, (u[1] - theta0) / 0.1]
         if ratio_prior:
             pri += [(u[6] / u[4] - 0.48) / 0.08, (u[8] / u[4] - 0.19) / 0.04]
-        return np.r_[rt, k_cov * cover(u) if coverage else [], np.array(pri) * _SCALE_M]
+        return np.concatenate([rt, k_cov * cover(u) if coverage else [], np.array(pri) * _SCALE_M])
 
     res = least_squares(fun, u0, bounds=(lo, hi), method="trf", max_nfev=max_nfev,
                         x_scale=np.r_[0.1, 0.05, 0.2, 0.05, 0.3, 0.1, 0.2, 0.2, 0.1, 0.2][: len(u0)])
