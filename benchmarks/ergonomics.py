@@ -14,6 +14,7 @@ import numpy as np
 
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
+from _cli import bench_args
 from sitepose.ergonomics import RebaInputs, RulaInputs, reba_arrays, rula_arrays, score_reba, score_rula
 from sitepose.ergonomics.joint_angles import ErgoContext, measure_angles
 from sitepose.ergonomics.metrics import mpjpe_mm, pa_mpjpe_mm
@@ -238,4 +239,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    OUT = bench_args(__doc__, OUT).out
     main()

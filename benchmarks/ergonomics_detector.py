@@ -15,6 +15,7 @@ import numpy as np
 
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
+from _cli import bench_args
 from sitepose.core.transforms import look_at
 from sitepose.ergonomics.backends.detect import HogPeopleDetector, iou, overlap
 from sitepose.ergonomics.backends.mediapipe import BlazePosePeopleDetector
@@ -137,4 +138,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    OUT = bench_args(__doc__, OUT).out
     main()

@@ -18,11 +18,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from _cli import bench_args
 from sitepose.io.results import write_json_atomic
 from sitepose.keypoints.evaluate import evaluate
 from sitepose.keypoints.hourglass import StackedHourglass, get_config
 from sitepose.keypoints.modelfile import load_model
 from sitepose.keypoints.predict import Predictor
+
+OUT = Path(__file__).parent / "results" / "keypoints.json"
 
 THREADS = int(os.environ.get("OMP_NUM_THREADS", "2"))
 N_EVAL = int(os.environ.get("KEYPOINTS_BENCH_N", "30"))
@@ -232,11 +235,12 @@ def main() -> int:
     for name, rates in results["pipeline"].items():
         for k, v in rates.items():
             print(f"{name} pipeline {k}: {v:.2f}")
-    path = Path(__file__).parent / "results" / "keypoints.json"
+    path = OUT
     write_json_atomic(path, results)
     print(f"wrote {path}")
     return 0
 
 
 if __name__ == "__main__":
+    OUT = bench_args(__doc__, OUT).out
     sys.exit(main())

@@ -9,13 +9,12 @@ error (px, % of the diagonal), PCK@0.1 of the box side, machines with every keyp
 fit at the camera's distance (mean, median, share of keypoints off by > 500 mm: the gross errors), root-relative
 3D (the study's measure), fit time; per set: the 2D rate and the full 2D+3D rate of the default.
 
-Run: OMP_NUM_THREADS=1 .venv/bin/python benchmarks/keypoints_candidates.py OUT.json DIR [DIR ...]
+Run: OMP_NUM_THREADS=1 .venv/bin/python benchmarks/keypoints_candidates.py DIR [DIR ...] --out OUT.json
 """
 
 from __future__ import annotations
 
 import os
-import sys
 import time
 from pathlib import Path
 
@@ -23,6 +22,7 @@ import cv2
 import numpy as np
 import torch
 
+from _cli import bench_args
 from sitepose.core.camera import PinholeCamera
 from sitepose.core.transforms import RigidTransform
 from sitepose.io.machines import load_machine
@@ -114,13 +114,12 @@ def run_set(folder: Path, model, limit: int = 0) -> dict:
     return res
 
 
-def main(argv: list[str]) -> None:
+def main(out: Path, folders: list[Path]) -> None:
     torch.set_num_threads(THREADS)
-    out = Path(argv[0])
     limit = int(os.environ.get("KEYPOINTS_BENCH_N", "0"))
     model = load_model(None)
     sets = {}
-    for d in argv[1:]:
+    for d in folders:
         t0 = time.perf_counter()
         r = sets[Path(d).name] = run_set(Path(d), model, limit)
         keep = ("found", "machines", "gross_removed_share", "rate_2d_hz")
@@ -135,4 +134,5 @@ def main(argv: list[str]) -> None:
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    _a = bench_args(__doc__, None, ("folders", Path, None, "rendered image sets (`sitepose synth images`)", "+"))
+    main(_a.out, _a.folders)

@@ -24,6 +24,7 @@ import cv2
 import numpy as np
 import torch
 
+from _cli import bench_args
 from sitepose.core.camera import PinholeCamera
 from sitepose.core.transforms import RigidTransform
 from sitepose.io.machines import load_machine
@@ -35,6 +36,8 @@ from sitepose.keypoints.modelfile import load_model
 from sitepose.keypoints.predict import Predictor
 from sitepose.keypoints.sequence_fit import fit_static_sequence, link_static_tracks
 from sitepose.synthetic.images import SynthOptions, write_dataset
+
+OUT = Path(__file__).parent / "results" / "keypoints_sequences.json"
 
 THREADS = int(os.environ.get("OMP_NUM_THREADS", "1"))
 SETS = {"lab": (SynthOptions("lab", sequence_frames=40), 301),
@@ -156,11 +159,12 @@ def main() -> int:
             results[name]["sequence fit on linked tracks (as predict --static-camera)"] = _linked_errors(frames)
             for k, v in results[name].items():
                 print(f"{name} {k}: {v}")
-    path = Path(__file__).parent / "results" / "keypoints_sequences.json"
+    path = OUT
     write_json_atomic(path, results)
     print(f"wrote {path}")
     return 0
 
 
 if __name__ == "__main__":
+    OUT = bench_args(__doc__, OUT).out
     sys.exit(main())

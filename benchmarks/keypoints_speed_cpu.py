@@ -2,12 +2,11 @@
 as this process's CPU time per frame (time.process_time): on a CPU shared with other jobs the wall-clock rate
 measures the contention, while one thread's CPU time is what the frame costs one core. Also the wall time.
 
-Run: OMP_NUM_THREADS=1 .venv/bin/python benchmarks/keypoints_speed_cpu.py OUT.json DIR [DIR ...]
+Run: OMP_NUM_THREADS=1 .venv/bin/python benchmarks/keypoints_speed_cpu.py DIR [DIR ...] --out OUT.json
 """
 
 from __future__ import annotations
 
-import sys
 import time
 from pathlib import Path
 
@@ -15,6 +14,7 @@ import cv2
 import numpy as np
 import torch
 
+from _cli import bench_args
 from sitepose.core.camera import PinholeCamera
 from sitepose.core.transforms import RigidTransform
 from sitepose.io.machines import load_machine
@@ -24,11 +24,11 @@ from sitepose.keypoints.modelfile import load_model
 from sitepose.keypoints.predict import Predictor
 
 
-def main(argv: list[str]) -> None:
+def main(path: Path, folders: list[Path]) -> None:
     torch.set_num_threads(1)
     pred = Predictor(load_model(None))
     out = {}
-    for d in argv[1:]:
+    for d in folders:
         recs = load_coco(d)[:12]
         imgs = [cv2.imread(str(r.path)) for r in recs]
         g = load_machine(recs[0].annotations[0].machine)
@@ -48,9 +48,10 @@ def main(argv: list[str]) -> None:
                              "cpu_hz_2d": float(1 / np.mean(cpu2d)), "cpu_hz_2d3d": float(1 / np.mean(cpu)),
                              "wall_hz_2d3d": float(1 / np.mean(wall))}
         print(Path(d).name, out[Path(d).name])
-    write_json_atomic(argv[0], {"threads": 1, "backend": "onnxruntime", "note": "cpu_hz: 1 / CPU seconds of this "
+    write_json_atomic(path, {"threads": 1, "backend": "onnxruntime", "note": "cpu_hz: 1 / CPU seconds of this "
                                 "process per frame (one thread); wall_hz under the load of other jobs", "sets": out})
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    _a = bench_args(__doc__, None, ("folders", Path, None, "rendered image sets (`sitepose synth images`)", "+"))
+    main(_a.out, _a.folders)

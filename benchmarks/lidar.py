@@ -14,13 +14,13 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import json  # noqa: E402
-import sys  # noqa: E402
 import time  # noqa: E402
 import tracemalloc  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+from _cli import bench_args  # noqa: E402
 from sitepose.lidar.classify import load_classifier  # noqa: E402
 from sitepose.lidar.scanner import Vlp16Mount  # noqa: E402
 from sitepose.lidar.workspace import process_update  # noqa: E402
@@ -151,4 +151,6 @@ def main(repeats: int = 15, trials: int = 20) -> dict:
 
 
 if __name__ == "__main__":
-    main(trials=int(sys.argv[1]) if len(sys.argv) > 1 else 20)
+    _a = bench_args(__doc__, OUT, ("trials", int, 20, "two-machine trials of Table 2"))
+    OUT = _a.out
+    main(trials=_a.trials)

@@ -20,6 +20,7 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy.spatial import cKDTree  # noqa: E402
 
+from _cli import bench_args  # noqa: E402
 from sitepose.lidar.io import read_pcd, velodyne_typestore  # noqa: E402
 from sitepose.lidar.sensors import decode_packets  # noqa: E402
 from sitepose.lidar.velodyne import read_pcap_packets  # noqa: E402
@@ -99,4 +100,5 @@ def main() -> dict:
 
 
 if __name__ == "__main__":
+    OUT = bench_args(__doc__, OUT).out
     print(json.dumps(main(), indent=1))

@@ -16,13 +16,13 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import json  # noqa: E402
-import sys  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
 import sitepose.lidar.excavator as ex  # noqa: E402
+from _cli import bench_args  # noqa: E402
 from lidar import pin_one_core  # noqa: E402
 from sitepose.lidar.classify import load_classifier  # noqa: E402
 from sitepose.lidar.workspace import WorkspaceConfig, WorkspaceTracker  # noqa: E402
@@ -107,4 +107,6 @@ def main(scenes: int = 5, updates: int = 6) -> dict:
 
 
 if __name__ == "__main__":
-    main(*(int(a) for a in sys.argv[1:3]))
+    _a = bench_args(__doc__, OUT, ("scenes", int, 5, "streams"), ("updates", int, 6, "updates a stream"))
+    OUT = _a.out
+    main(_a.scenes, _a.updates)

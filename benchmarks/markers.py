@@ -21,6 +21,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import cv2
 import numpy as np
 
+from _cli import bench_args
 from sitepose.io.results import JsonlWriter, write_json_atomic
 from sitepose.io.video import Frame
 from sitepose.markers.detect import (
@@ -248,4 +249,5 @@ def main() -> int:
 
 
 if __name__ == "__main__":
+    OUT = bench_args(__doc__, OUT).out
     sys.exit(main())

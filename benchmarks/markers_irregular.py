@@ -33,6 +33,7 @@ ROOT = Path(__file__).parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
 import marker_world as mw  # noqa: E402
+from _cli import bench_args  # noqa: E402
 from sitepose.core.camera import PinholeCamera  # noqa: E402
 from sitepose.io.results import write_json_atomic  # noqa: E402
 from sitepose.io.video import Frame  # noqa: E402
@@ -234,4 +235,5 @@ def main() -> int:
 
 
 if __name__ == "__main__":
+    OUT = bench_args(__doc__, OUT).out
     sys.exit(main())

@@ -19,6 +19,7 @@ import numpy as np
 
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
+from _cli import bench_args
 from sitepose.io.results import write_json_atomic
 from sitepose.synthetic.images import SynthOptions, sample_scene, write_dataset
 from sitepose.synthetic.render import SceneRenderer
@@ -87,4 +88,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    OUT = bench_args(__doc__, OUT).out
     main()

@@ -115,7 +115,7 @@ def q(v, p):
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
+    ap = argparse.ArgumentParser(description=__doc__.strip().split("\n\n")[0])
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--clients", type=int, default=3)
     ap.add_argument("--warmup-s", type=float, default=3.0,
@@ -124,7 +124,10 @@ def main() -> None:
     ap.add_argument("--nice", type=int, default=None,
                     help="Run the server, the browser and the writers at this nice level (e.g. -10 as root), "
                          "to stand for a machine that runs only the view.")
+    ap.add_argument("--out", type=Path, default=OUT, help="the JSON written (default %(default)s); a run is added "
+                                                          "to its runs")
     a = ap.parse_args()
+    out = a.out
     import psutil
     from playwright.sync_api import sync_playwright
 
@@ -240,15 +243,15 @@ def main() -> None:
         "note": "one machine with 2 cores shared with other jobs; the server, 3 Chromium pages and the writers "
                 "all run on it",
     }
-    OUT.parent.mkdir(parents=True, exist_ok=True)
+    out.parent.mkdir(parents=True, exist_ok=True)
     runs = {}
-    if OUT.exists():
+    if out.exists():
         try:
-            runs = json.loads(OUT.read_text()).get("runs", {})
+            runs = json.loads(out.read_text()).get("runs", {})
         except (json.JSONDecodeError, AttributeError):
             runs = {}
     runs[f"clients_{a.clients}" + ("" if a.nice is None else f"_nice_{a.nice}")] = result
-    OUT.write_text(json.dumps({"runs": runs}, indent=1) + "\n")
+    out.write_text(json.dumps({"runs": runs}, indent=1) + "\n")
     print(json.dumps(result, indent=1))
     shutil.rmtree(tmp, ignore_errors=True)
 
