@@ -103,7 +103,7 @@ def run(n_scenes: int, first_seed: int = 0) -> dict:
                 seen.append(tg["n_points"] >= 30)
         tip_a = np.array(tip)
         tg_a = np.array([d for d in tgt if d is not None and d < 1.0])      # found: an estimate within 1 m
-        out[name] = {"found": found, "machines": total, "found_fraction": found / total,
+        out[name] = {"found": found, "machines": total, "found_fraction": found / total if total else None,
                      "phantom_machines": phantoms,
                      "tip_error_m_median": float(np.median(tip_a)) if len(tip_a) else None,
                      "tip_within_0.3m_of_found": float(np.mean(tip_a < 0.3)) if len(tip_a) else None,
@@ -111,6 +111,7 @@ def run(n_scenes: int, first_seed: int = 0) -> dict:
                      "targets_found_of_seen": sum(1 for d, s in zip(tgt, seen) if s and d is not None and d < 1.0),
                      "target_centroid_error_m_median": float(np.median(tg_a)) if len(tg_a) else None,
                      "target_within_0.2m": float(np.mean(tg_a < 0.2)) if len(tg_a) else None,
+                     "targets_within_0.2m_of_seen": sum(1 for d, v in zip(tgt, seen) if v and d is not None and d < .2),
                      "boom_length_error_m_median": float(np.median(boom_err)) if boom_err else None,
                      "update_ms_median": float(np.median(ms))}
     return out
@@ -124,7 +125,7 @@ if __name__ == "__main__":
     ap.add_argument("--first-seed", type=int, default=0, help="the scenes' first seed (streams: always 0..)")
     ap.add_argument("--out", type=Path, default=OUT, help=f"the JSON written (default {OUT.relative_to(ROOT)})")
     a = ap.parse_args()
-    result = run(a.scenes, a.first_seed)
+    result = run(a.scenes, a.first_seed) if a.scenes else {"scenes": 0}
     if a.streams:
         result["estimated_geometry_streams"] = run_streams(a.streams, a.updates)
     a.out.parent.mkdir(parents=True, exist_ok=True)
