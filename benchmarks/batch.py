@@ -38,7 +38,8 @@ from sitepose.io.results import write_json_atomic
 
 HERE = Path(__file__).resolve().parent
 REAL_PCD = HERE.parent / "tests" / "data" / "lidar" / "vlp16_nebula" / "1673400472138016708.pcd"
-# Job kinds, cycled: (job name, stage, share of the jobs). markers-long clips run 5 s or more as a single command.
+# Job kinds, cycled: (job name, stage, share of the jobs). markers-long clips (1,000 frames: with every tag in view
+# the tracker runs 450 frames in under 5 s) run 5 s or more as a single command.
 KINDS = (("markers-short", "markers track", 0.3), ("ergo-score", "ergo score", 0.3), ("scan", "scan process", 0.15),
          ("keypoints", "keypoints predict", 0.1), ("markers-long", "markers track", 0.15))
 TIMING_KEYS = {"frames_per_s", "timing_s"}
@@ -77,7 +78,7 @@ def make_site(root: Path, n_jobs: int) -> Path:
     for k in range(counts["markers-short"]):
         _clip(root / "markers-short" / f"s{k:02d}.avi", 6, scene, k)
     for k in range(counts["markers-long"]):
-        _clip(root / "markers-long" / f"l{k:02d}.avi", 450, scene, k)
+        _clip(root / "markers-long" / f"l{k:02d}.avi", 1000, scene, k)
     for k in range(counts["ergo-score"]):
         r = CliRunner().invoke(app, ["ergo", "synth", acts[k % len(acts)], "--out",
                                      str(root / "ergo-score" / f"w{k:02d}.json"), "--frames", "30", "--seed", str(k)])
