@@ -125,10 +125,15 @@ def pass_to_crop(kind: str, norm_xy, world_m, visibility) -> tuple[np.ndarray, n
     return xy, w, v
 
 
+def _torso_px(landmarks_px) -> np.ndarray:
+    """Mid-hip to mid-shoulder (px) of BlazePose's 33 landmarks."""
+    lm = np.asarray(landmarks_px, float)
+    return (lm[11] + lm[12]) / 2 - (lm[23] + lm[24]) / 2
+
+
 def trunk_from_vertical_deg(landmarks_px) -> float:
     """The 2D trunk's angle (deg) from the image's up: mid-hip to mid-shoulder of BlazePose's 33 landmarks."""
-    lm = np.asarray(landmarks_px, float)
-    vx, vy = (lm[11] + lm[12]) / 2 - (lm[23] + lm[24]) / 2
+    vx, vy = _torso_px(landmarks_px)
     return float(np.degrees(np.arctan2(abs(vx), -vy)))
 
 
@@ -257,7 +262,7 @@ def _upright_body(landmarks_px: np.ndarray, max_torso: float) -> bool:
     shoulder to mid-hip) at most ``max_torso`` of the landmarks' height. Upright people measure 0.3-0.5, crouched
     and seated ones up to 0.55; the detector's answers on a hand or a glove put the whole "body" within the torso's
     length (0.9-1.5)."""
-    torso = float(np.hypot(*((landmarks_px[11] + landmarks_px[12]) / 2 - (landmarks_px[23] + landmarks_px[24]) / 2)))
+    torso = float(np.hypot(*_torso_px(landmarks_px)))
     return torso <= max_torso * float(np.ptp(landmarks_px[:, 1]))
 
 
