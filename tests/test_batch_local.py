@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 import yaml
@@ -93,3 +94,19 @@ def test_outputs_identical_to_single_commands_and_resume(site, tmp_path):
     page = html.read_text()
     assert "markers-track (markers track)" in page
     assert "boom measured (%)" in page and "detection_rate_" not in page and "REBA medium (poses)" in page
+
+
+def test_largest_inputs_start_first(site, tmp_path):
+    """Longest-processing-time-first: the tasks start in decreasing input size, the plan's order on a tie."""
+    root, _ = site
+    m = tmp_path / "manifest.yaml"
+    m.write_text(yaml.safe_dump({"out": str(tmp_path / "out"), "jobs": [
+        {"stage": "ergo score", "name": "scores", "inputs": [str(root / "poses" / "*.json")]},
+        {"stage": "markers track", "inputs": [str(root / "vids")],
+         "options": {"rig": str(root / "rig.yaml"), "method": "planar"}}]}))
+    started = []
+    run_batch(load_manifest(m), workers=1, on_event=lambda kind, task, row: started.append(task.inputs)
+              if kind == "start" else None)
+    sizes = [sum(p.stat().st_size for p in map(Path, paths)) for paths in started]
+    assert len(started) == 4 and sizes == sorted(sizes, reverse=True)
+    assert {Path(p[0]).suffix for p in started[:2]} == {".avi"}     # the clips, planned last, start first

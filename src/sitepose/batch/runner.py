@@ -129,6 +129,12 @@ def run_batch(manifest: Manifest, *, force: bool = False, workers: int = 2, ray:
     return result
 
 
+def start_order(todo: list[tuple[Task, dict]]) -> list[tuple[Task, dict]]:
+    """The tasks to start, largest input first (bytes, the plan's order on a tie): longest-processing-time-first,
+    so a long clip planned last does not run alone while the other workers wait at the end."""
+    return sorted(todo, key=lambda ts: -sum(f.get("size", 0) for f in ts[1].get("files", {}).values()))
+
+
 def _execute(todo, engine, log: JsonlWriter, result: BatchResult, run_id: str, emit) -> None:
     result.engine, result.workers = engine.name, engine.workers
     running: dict = {}
@@ -140,7 +146,7 @@ def _execute(todo, engine, log: JsonlWriter, result: BatchResult, run_id: str, e
         emit("start" if spec["attempt"] == 1 else "retry", task, None)
 
     try:
-        for task, spec in todo:
+        for task, spec in start_order(todo):
             submit(task, spec)
         while running:
             for h in engine.wait(list(running), 0.5):
