@@ -41,6 +41,14 @@ def test_score_writes_one_line_per_pose_with_the_contract(tmp_path):
     assert r["reba"]["score"] == max(r["reba"]["left"]["score"], r["reba"]["right"]["score"])
 
 
+def test_score_out_without_jsonl_keeps_its_whole_name_for_the_csv(tmp_path):
+    path, _ = _poses(tmp_path, n=2)
+    for name in ("run.2026", "run.2027"):
+        res = runner.invoke(app, ["ergo", "score", str(path), "--out", str(tmp_path / name)])
+        assert res.exit_code == 0, res.output
+    assert sorted(p.name for p in tmp_path.glob("run.*")) == ["run.2026", "run.2026.csv", "run.2027", "run.2027.csv"]
+
+
 def test_score_context_yaml_and_bad_key(tmp_path):
     path, _ = _poses(tmp_path)
     ctx = tmp_path / "ctx.yaml"

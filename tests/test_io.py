@@ -5,6 +5,7 @@ import stat
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -12,7 +13,7 @@ import pytest
 
 from sitepose.core.poses import jsonable
 from sitepose.errors import InputError
-from sitepose.io.results import JsonlWriter, RewriteThrottle, read_jsonl, write_json_atomic
+from sitepose.io.results import JsonlWriter, RewriteThrottle, companion_path, read_jsonl, write_json_atomic
 from sitepose.io.video import ImageFolderSource, ListSource, open_source, read_image
 
 
@@ -165,6 +166,15 @@ def test_core_reexports_still_import():
 
 
 # --- output side (sitepose.io.results) --------------------------------------------------------------------------
+
+def test_companion_path_replaces_only_the_own_extension():
+    assert companion_path("d/a.jsonl", ".csv") == Path("d/a.csv")
+    assert companion_path("d/a.JSONL", ".summary.json") == Path("d/a.summary.json")
+    assert companion_path("run.2026", ".csv") == Path("run.2026.csv")
+    assert companion_path("run", ".csv") == Path("run.csv")
+    assert companion_path("m.pt", ".keypoints.ckpt", (".pt",)) == Path("m.keypoints.ckpt")
+    assert companion_path("m.jsonl", ".keypoints.ckpt", (".pt",)) == Path("m.jsonl.keypoints.ckpt")
+
 
 def test_output_checks(tmp_path):
     (tmp_path / "file").write_text("x")

@@ -9,7 +9,7 @@ import json
 from collections import Counter
 from pathlib import Path
 
-from sitepose.io.results import read_jsonl, write_text_atomic
+from sitepose.io.results import companion_path, read_jsonl, write_text_atomic
 
 __all__ = ["headline", "label", "write_report"]
 
@@ -22,7 +22,7 @@ def _mean(values) -> float | None:
 
 
 def _markers(out: Path) -> dict:
-    s = json.loads(out.with_name(out.stem + ".summary.json").read_text(encoding="utf-8"))
+    s = json.loads(companion_path(out, ".summary.json").read_text(encoding="utf-8"))
     fig = {"frames": s["frames"], "frames_with_image": s.get("frames_with_image")}
     for link, rate in s.get("detection_rate", {}).items():
         fig[f"detection_rate_{link}"] = rate
@@ -152,7 +152,7 @@ def write_report(root: Path, out: Path | None = None) -> tuple[Path, Path]:
                                 f"<p>{html.escape(summary)}</p>" + table_html(table, pct), ok=not c.get("failed")))
     render_report(out, f"sitepose batch {root}", sections,
                   "<p>Headline figures of every output of the batch, read from the outputs themselves; the long "
-                  f'form of every figure is <a href="{html.escape(out.with_suffix(".csv").name)}">'
-                  f"{html.escape(out.with_suffix('.csv').name)}</a>.</p>")
-    csv_path = write_text_atomic(out.with_suffix(".csv"), buf.getvalue())
+                  f'form of every figure is <a href="{html.escape(companion_path(out, ".csv", (".html",)).name)}">'
+                  f"{html.escape(companion_path(out, '.csv', ('.html',)).name)}</a>.</p>")
+    csv_path = write_text_atomic(companion_path(out, ".csv", (".html",)), buf.getvalue())
     return out, csv_path

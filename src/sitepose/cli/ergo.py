@@ -60,7 +60,7 @@ def score(poses: Path = typer.Argument(..., help="POSES JSON ({joints: [names], 
     from sitepose.ergonomics.posefile import load_poses
     from sitepose.ergonomics.report import write_csv
     from sitepose.ergonomics.scoring import score_joints
-    from sitepose.io.results import JsonlWriter
+    from sitepose.io.results import JsonlWriter, companion_path
 
     ctx = _context(context_file, load_kg, coupling, static, repeated, rapid, shock, sitting, supported, wrist_twist)
     ps = load_poses(poses)
@@ -76,7 +76,7 @@ def score(poses: Path = typer.Argument(..., help="POSES JSON ({joints: [names], 
             w.write(rec)
             records.append(rec)
             bar.advance(task)
-    write_csv(records, Path(out).with_suffix(".csv"))
+    write_csv(records, companion_path(out, ".csv"))
     reba, _ = scored.worse("reba")
     rula, _ = scored.worse("rula")
     partial = sum(1 for r in records if r["reba"]["assumed"] or r["rula"]["assumed"])

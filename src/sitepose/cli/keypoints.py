@@ -112,6 +112,8 @@ def train(data: list[Path] = typer.Option(..., "--data", help="COCO keypoints fo
     det_net = base.detector if base else None
     lift_net = base.lifting if base else None
     t_all = time.perf_counter()
+    from sitepose.io.results import companion_path
+
     parts_todo = (("keypoints", cfg, steps), ("detector", DETECTOR_CONFIGS[detector_config], detector_steps))
     for part, cfg_p, n_steps in parts_todo:
         if part not in wanted:
@@ -119,7 +121,7 @@ def train(data: list[Path] = typer.Option(..., "--data", help="COCO keypoints fo
         with progress() as bar:
             task = bar.add_task(f"train {part}", total=n_steps)
             net, rep = train_network(records, cfg_p, kind=part, steps=n_steps, batch=batch, lr=lr, seed=seed,
-                                     checkpoint=out.with_suffix(f".{part}.ckpt"), resume=resume,
+                                     checkpoint=companion_path(out, f".{part}.ckpt", (".pt",)), resume=resume,
                                      time_budget_s=budget, noise_prob=detector_noise_images,
                                      init=(kp_net if part == "keypoints" else det_net) if finetune else None,
                                      device=device,
@@ -279,7 +281,7 @@ def predict(images: str = typer.Argument(..., help="Image, folder of images, vid
     import cv2
 
     from sitepose.io.machines import load_machine
-    from sitepose.io.results import JsonlWriter, write_json_atomic
+    from sitepose.io.results import JsonlWriter, companion_path, write_json_atomic
     from sitepose.io.video import LossTally, frame_total, gap_record, open_source
     from sitepose.keypoints.draw import draw_machines
     from sitepose.keypoints.modelfile import load_model
@@ -348,7 +350,7 @@ def predict(images: str = typer.Argument(..., help="Image, folder of images, vid
         typer.echo(f"{len(results)} COCO keypoint results -> {coco_results}")
     typer.echo(f"{n} frames ({lost.summary()}; each gap written as a gap record) -> {out}")
     if static_camera:
-        _write_sequence_fits(out.with_suffix(".sequence.jsonl"), seen, cam, wfc, geom)
+        _write_sequence_fits(companion_path(out, ".sequence.jsonl"), seen, cam, wfc, geom)
 
 
 def _write_sequence_fits(path: Path, seen: list, cam, wfc, geom) -> None:

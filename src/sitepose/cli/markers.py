@@ -8,7 +8,7 @@ import typer
 
 from sitepose.cli._common import fail, new_app, progress
 from sitepose.errors import CalibrationError
-from sitepose.io.results import JsonlWriter, write_json_atomic, write_text_atomic
+from sitepose.io.results import JsonlWriter, companion_path, write_json_atomic, write_text_atomic
 from sitepose.io.video import LossTally, gap_record, open_source
 
 app = new_app("sitepose markers")
@@ -86,7 +86,7 @@ def track(
     tracker = MarkerTracker(r, method, load_ground(ground) if ground is not None else None, filter_kind=filter_kind)
     src = open_source(source, fps)
     writer = OverlayWriter(overlay, getattr(src, "fps", 0.0) or 30.0) if overlay is not None else None
-    csv_path = out.with_suffix(".csv")
+    csv_path = companion_path(out, ".csv")
     rows = []
     lost = LossTally()
     try:
@@ -107,7 +107,7 @@ def track(
     summary = tracker.summary.to_dict(r)
     summary.update(source=str(source), rig=str(rig), method=method, filter=tracker.filter_kind, out=str(out),
                    csv=str(csv_path), lost=lost.to_dict())
-    write_json_atomic(out.with_name(out.stem + ".summary.json"), summary)
+    write_json_atomic(companion_path(out, ".summary.json"), summary)
     rates = ", ".join(f"{k} {100 * v:.1f} %" for k, v in summary["reported_rate"].items())
     meas = ", ".join(f"{k} {100 * v:.1f} %" for k, v in summary["detection_rate"].items())
     fps_txt = f"{summary['frames_per_s']:.1f}" if summary["frames_per_s"] else "n/a"

@@ -21,9 +21,18 @@ from sitepose.core.poses import jsonable
 from sitepose.errors import OutputError
 
 __all__ = ["JsonlWriter", "RewriteThrottle", "check_output_dir", "check_output_parent", "check_output_path",
-           "read_jsonl", "write_bytes_atomic", "write_json_atomic", "write_text_atomic"]
+           "companion_path", "read_jsonl", "write_bytes_atomic", "write_json_atomic", "write_text_atomic"]
 
 STDOUT = "-"
+
+
+def companion_path(out: str | Path, ext: str, own: tuple[str, ...] = (".jsonl",)) -> Path:
+    """The file written beside ``out`` with the extension ``ext``: ``out``'s own extension (one of ``own``)
+    replaced, any other name kept whole (``a.jsonl`` -> ``a.csv``; ``run.2026`` -> ``run.2026.csv``, not
+    ``run.csv``, which ``run.2027`` would overwrite)."""
+    out = Path(out)
+    stem = out.name[:-len(out.suffix)] if out.suffix.lower() in own else out.name
+    return out.with_name(stem + ext)
 
 
 def _umask() -> int:
