@@ -2,19 +2,21 @@
 MediaPipe's own 2D errors, against MediaPipe's world landmarks, on all 14 activities seen from camera views not used
 in training. Writes benchmarks/results/ergonomics_lifter3d.json. Run with OMP_NUM_THREADS=1.
 
-The recipe is :mod:`sitepose.studies.lifter_training` (the one ``sitepose ergo train-lifter --renders`` runs and
-the shipped lifter was made by): (1) renders of the 14 activities from ``VIEWS`` training views each, MediaPipe
-run on every frame; (2) lifters trained on 30,000 synthetic poses of the 14 activities whose 2D takes MediaPipe's
-error on a render of the same activity from a view within 40 deg (30 % a Gaussian error of MediaPipe's per-joint
-bias and scatter), plus MediaPipe's own 2D of the renders (each frame 10 x), one per training seed; ``lifter`` is
-their mean (the shipped ensemble), ``lifter_gaussian_error`` the earlier Gaussian error only and
-``lifter_synthetic_only`` that error without MediaPipe's 2D; (3) all evaluated on 8-frame clips (30 frames/s) from
+The recipe is :mod:`sitepose.studies.lifter_training` (the one ``sitepose ergo train-lifter --renders`` runs and the
+shipped lifter was made by): (1) renders of the 14 activities from ``VIEWS`` training views each, MediaPipe run on
+every frame; (2) lifters reading the 18 joints and BlazePose's 33 landmarks, trained on MediaPipe's output on the
+renders (the 14 activities and the 3 upright ones of ``UPRIGHT_ACTIVITIES``), one per training seed; ``lifter`` is
+their mean (the shipped ensemble). ``lifter_joints18`` is the earlier recipe's ensemble on the renders of the 14:
+the 18 joints only, trained on 30,000 synthetic poses of the 14 activities whose 2D takes MediaPipe's error on a
+render of the same activity from a view within 40 deg (30 % a Gaussian error of MediaPipe's per-joint bias and
+scatter), plus MediaPipe's own 2D of the renders (each frame 10 x); ``lifter_joints18_exact_2d`` that ensemble fed
+the renders' exact 2D (the 33 landmarks have no exact 2D); (3) all evaluated on 8-frame clips (30 frames/s) from
 held-out views (camera azimuths 45, 135, 225, 315 deg about a worker facing +x; training views keep 25 deg away),
-MediaPipe tracking as in ``sitepose ergo video``; the shipped file is evaluated too. (4) ``bent_passes``: the
-held-out clips rendered again and MediaPipe run afresh by today's backend, without and with its bent passes
+MediaPipe tracking as in ``sitepose ergo video``; the shipped file is evaluated too. (4) ``bent_passes``: the held-
+out clips rendered again and MediaPipe run afresh by today's backend, without and with its bent passes
 (``MediaPipeBackend(bent_passes=True)``: mirrored and turned crops of a deeply bent worker, the answer that best
-explains the segmentation mask kept), each lifted by the shipped lifter, with MediaPipe's world landmarks and the
-2D error of knees and ankles (``--bent-passes-only`` runs this part alone).
+explains the segmentation mask kept), each lifted by the shipped lifter, with MediaPipe's world landmarks and the 2D
+error of knees and ankles (``--bent-passes-only`` runs this part alone).
 
 Renders and MediaPipe's outputs are cached per clip under ``~/.cache/sitepose-lifter`` (``SITEPOSE_LIFTER_CACHE``):
 from scratch the renders take about 620 s on one core, a rerun a few seconds.
@@ -23,7 +25,6 @@ from scratch the renders take about 620 s on one core, a rerun a few seconds.
 from __future__ import annotations
 
 import argparse
-import copy
 import json
 import os
 import time
@@ -35,7 +36,7 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
 from sitepose.core.skeleton import JOINTS
 from sitepose.ergonomics.backends.lifted import LiftedBackend
-from sitepose.ergonomics.backends.torch import BUILTIN_LIFTER, LifterConfig, LifterEnsemble, lift, train_lifter
+from sitepose.ergonomics.backends.torch import BUILTIN_LIFTER, INPUTS_JOINTS, LifterEnsemble, lift
 from sitepose.ergonomics.joint_angles import measure_angles
 from sitepose.ergonomics.metrics import mpjpe_mm, pa_mpjpe_mm
 from sitepose.studies.lifter_training import (
@@ -50,15 +51,16 @@ from sitepose.studies.lifter_training import (
     spread_px,
     test_clips,
     train_clips,
-    training_set,
+    upright_clips,
 )
 from sitepose.synthetic.workers import ACTIVITIES
 
 OUT = Path(__file__).parent / "results" / "ergonomics_lifter3d.json"
 ROOT = JOINTS.index("pelvis")
-STEPS = 6000        # with 30,000 poses: 6,000 poses and 1,500 steps gave 146 mm (PA 77 mm, upper arm 12.9 deg)
+STEPS = 24000       # one network, 64 views: 12,000 steps 90.7 mm, 24,000 88.2 (lab note 2026-12-25-landmarks-lifter)
+STEPS_JOINTS18 = 6000   # the earlier recipe's, with 30,000 poses (12,000 steps: 105 mm against 101)
 N_SYNTH = 30000
-VIEWS = 16          # views per activity (scratch runs, 3,000 steps: 4 views 131 mm, 8: 119, 16: 111)
+VIEWS = 64          # views per activity (the earlier recipe, one network: 16 views 104 mm, 64: 101)
 SEEDS = (0, 1, 2)   # training seeds of the ensemble
 SMOOTH_FRAMES = 5
 HARD = ("drilling_bent_over", "tying_rebar")
@@ -74,7 +76,7 @@ def bent_passes(test_c: list[dict], seed: int = 2) -> dict:
 
     rng = np.random.default_rng(seed)
     legs = [JOINTS.index(n) for n in ("r_knee", "r_ankle", "l_knee", "l_ankle")]
-    rows: dict[bool, dict[str, list]] = {on: {k: [] for k in ("kp", "world", "truth", "name", "leg")}
+    rows: dict[bool, dict[str, list]] = {on: {k: [] for k in ("kp", "lm", "world", "truth", "name", "leg")}
                                          for on in (False, True)}
     secs = {False: 0.0, True: 0.0}
     for c in test_c:
@@ -98,6 +100,7 @@ def bent_passes(test_c: list[dict], seed: int = 2) -> dict:
                         p = people[0]
                         w = np.asarray(p.joints_m, float)      # level world back to camera axes
                         r["kp"].append(p.keypoints_pred_px)
+                        r["lm"].append(p.landmarks_px)
                         r["world"].append(np.stack([-w[:, 1], -w[:, 2], w[:, 0]], -1))
                         r["truth"].append(cam[i] - cam[i, ROOT])
                         r["name"].append(c["name"])
@@ -108,7 +111,7 @@ def bent_passes(test_c: list[dict], seed: int = 2) -> dict:
     out = {}
     for on, r in rows.items():
         a = {k: np.array(v) for k, v in r.items()}
-        lifted = mpjpe_mm(shipped.lift_camera(a["kp"], (HEIGHT_PX, WIDTH_PX)), a["truth"])
+        lifted = mpjpe_mm(shipped.lift_camera(a["kp"], (HEIGHT_PX, WIDTH_PX), a["lm"]), a["truth"])
         world = mpjpe_mm(np.where(np.isfinite(a["world"]), a["world"], 0.0), a["truth"])
         hard = np.isin(a["name"], HARD)
         out["with_bent_passes" if on else "plain"] = {
@@ -143,35 +146,33 @@ def main() -> None:
         return
     t0 = time.perf_counter()
     # (1) renders from training views and MediaPipe on them; the held-out clips (cached after the first run)
-    real = frames_of(train_clips(VIEWS))
+    fourteen = train_clips(VIEWS)
+    real14, real = frames_of(fourteen), frames_of(fourteen + upright_clips(VIEWS))
     test_c = test_clips()
     test = frames_of(test_c)
     t_render = time.perf_counter() - t0
     print(f"{len(real['cam_m'])} frames of MediaPipe's 2D on training views, {len(test['cam_m'])} held-out frames, "
           f"{t_render:.0f} s")
-    res2d = (real["mp_kp18_px"] - real["kp_px"]) / spread_px(real["kp_px"])[:, None, None]
+    res2d = (real14["mp_kp18_px"] - real14["kp_px"]) / spread_px(real14["kp_px"])[:, None, None]
     print("2D error per joint (spread units)", np.round(np.linalg.norm(res2d.std(0), axis=1), 3))
-    # (2) the recipe's lifters (one per seed, their mean the shipped ensemble), and the earlier error models
+    # (2) the recipe's lifters (one per seed, their mean the shipped ensemble), and the earlier recipe's
     t = time.perf_counter()
-    poses, rng = draw_poses(N_SYNTH)               # one draw of the poses serves every recipe
-    members, recipe = render_lifters(VIEWS, SEEDS, STEPS, N_SYNTH, real=real, poses=(poses, rng))
+    members, recipe = render_lifters(VIEWS, SEEDS, STEPS, real=real)
     train_s = (time.perf_counter() - t) / len(SEEDS)
     models = {"lifter": LifterEnsemble(members), **{f"lifter_seed_{s}": m for s, m in zip(SEEDS, members, strict=True)}}
-    gauss = training_set(real, poses, copy.deepcopy(rng), "gauss")
-    synth_only = training_set(real, poses, copy.deepcopy(rng), "gauss", real_weight=0)
-    for key, data in (("lifter_gaussian_error", gauss), ("lifter_synthetic_only", synth_only)):
-        models[key], hist = train_lifter(data, LifterConfig(hidden=256), steps=STEPS, rng=0)
-        print(f"{key}: loss {hist[0] * 1000:.0f} -> {hist[-1] * 1000:.0f} mm")
+    old, _ = render_lifters(VIEWS, SEEDS, STEPS_JOINTS18, N_SYNTH, real=real14, poses=draw_poses(N_SYNTH),
+                            inputs=INPUTS_JOINTS)
+    models["lifter_joints18"] = LifterEnsemble(old)
     # (3) held-out views; the shipped file through the backend `sitepose ergo video` uses
     truth_c = test["cam_m"] - test["cam_m"][:, ROOT:ROOT + 1]
     mp_w = test["mp_joints_m"]                      # level world (x away, y left, z up) back to camera axes
     preds = {"mediapipe": np.stack([-mp_w[..., 1], -mp_w[..., 2], mp_w[..., 0]], -1)}
     k = np.broadcast_to(K, (len(truth_c), 3, 3))
-    preds.update({key: lift(model, test["mp_kp18_px"], k) for key, model in models.items()})
-    preds["lifter_exact_2d"] = lift(models["lifter"], test["kp_px"], k)
+    preds.update({key: lift(model, test["mp_kp18_px"], k, test["mp_lm_px"]) for key, model in models.items()})
+    preds["lifter_joints18_exact_2d"] = lift(models["lifter_joints18"], test["kp_px"], k)
     if BUILTIN_LIFTER.is_file():
         shipped = LiftedBackend(backend=None, focal_px=FOCAL_PX)
-        preds["lifter_shipped"] = shipped.lift_camera(test["mp_kp18_px"], (HEIGHT_PX, WIDTH_PX))
+        preds["lifter_shipped"] = shipped.lift_camera(test["mp_kp18_px"], (HEIGHT_PX, WIDTH_PX), test["mp_lm_px"])
         shipped.close()
     out = {"views_test_azimuth_deg": TEST_AZ_DEG, "test_clips": len(test_c), "frames": len(test_c) * 8,
            "found": len(truth_c), "train_s_per_lifter": train_s, "render_and_mediapipe_s": t_render,
@@ -209,15 +210,16 @@ def main() -> None:
                    "upper_arm_le_10deg": lf["upper_arm_mean_abs_err_deg"] <= 10}
     out["note"] = ("root-relative camera-frame MPJPE over every held-out frame where MediaPipe found the worker "
                    "(first_frames: frame 0 of each clip only); MediaPipe's world landmarks (hip-centred, metres) "
-                   "mapped to the 18 joints; lifters from MediaPipe's 2D of all 18 joints, focal length known "
-                   "(550 px); lifter: the mean of the seeds' lifters (the shipped recipe); unseen joints (MediaPipe "
-                   "visibility < 0.5) count at the root in MediaPipe's MPJPE and are NaN for angles; "
-                   "lifter_exact_2d: the lifter fed the renders' exact 2D; bent_over_two: " + ", ".join(HARD))
+                   "mapped to the 18 joints; lifters from MediaPipe's 2D of all 18 joints and its 33 landmarks, focal "
+                   "length known (550 px); lifter: the mean of the seeds' lifters (the shipped recipe); unseen "
+                   "joints (MediaPipe visibility < 0.5) count at the root in MediaPipe's MPJPE and are NaN for angles; "
+                   "lifter_joints18: the earlier recipe (18 joints, synthetic poses); lifter_joints18_exact_2d: it "
+                   "fed the renders' exact 2D; bent_over_two: " + ", ".join(HARD))
     out["bent_passes"] = bent_passes(test_c)
     out["seconds"] = time.perf_counter() - t0
     args.out.write_text(json.dumps(out, indent=1) + "\n")
-    shown = ("mediapipe", "lifter", "lifter_seed_0", "lifter_seed_1", "lifter_seed_2", "lifter_gaussian_error",
-             "lifter_synthetic_only", "lifter_exact_2d", "lifter_shipped", "shipped_equals_benchmark_lifter", "bars",
+    shown = ("mediapipe", "lifter", "lifter_seed_0", "lifter_seed_1", "lifter_seed_2", "lifter_joints18",
+             "lifter_joints18_exact_2d", "lifter_shipped", "shipped_equals_benchmark_lifter", "bars",
              "found")
     print(json.dumps({k: (v if not isinstance(v, dict) or k == "bars" else
                           {m: v[m] for m in ("mpjpe_mm", "pa_mpjpe_mm", "upper_arm_mean_abs_err_deg")})

@@ -48,6 +48,33 @@ def test_lifted_backend_replaces_3d_and_keeps_unseen_joints_unseen(tmp_path, mon
     b.close()
 
 
+def test_lifted_backend_passes_the_landmarks_to_a_lifter_reading_them(tmp_path, monkeypatch):
+    pytest.importorskip("mediapipe")
+    from sitepose.ergonomics.backends.mediapipe import BlazePosePerson
+    from sitepose.ergonomics.backends.torch import INPUTS_LANDMARKS
+
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")
+    data = _data(tmp_path, 64, 0)
+    lm = np.random.default_rng(1).uniform(100.0, 500.0, (64, 33, 2))
+    model, _ = train_lifter(data, LifterConfig(hidden=16, blocks=1, inputs=INPUTS_LANDMARKS), steps=5, rng=0,
+                            landmarks_px=lm)
+    kp, f = data.keypoints_img_px[3], float(data.K[3, 0, 0])
+    joints = np.full((18, 3), 0.5)
+    people = [BlazePosePerson(joints, kp, np.full(18, 0.9), (0, 0, 10, 10), 1, kp, lm[3]),
+              PersonPose3D(joints, kp, np.full(18, 0.9), (0, 0, 10, 10), 2, kp)]   # no landmarks: left as it was
+
+    def inner(image):
+        return people
+
+    inner.close = lambda: None
+    b = LiftedBackend(save_lifter(model, tmp_path / "lm.pt"), backend=inner, focal_px=f)
+    p1, p2 = b(np.zeros((480, 640, 3), np.uint8))
+    K = np.array([[f, 0, 320.0], [0, f, 240.0], [0, 0, 1]])
+    np.testing.assert_allclose(p1.joints_m, camera_to_world_level(lift(b.model, kp[None], K[None], lm[3:4])[0]),
+                               atol=1e-6)
+    assert b.reads_landmarks and p2 is people[1]
+
+
 def test_lifter_file_states_its_inputs_and_other_inputs_are_refused_in_one_line(tmp_path):
     import torch
 
@@ -113,42 +140,60 @@ def test_an_ensemble_lifts_the_mean_of_its_members_and_round_trips(tmp_path):
         save_lifter([members[0], PoseLifter(LifterConfig(hidden=8, blocks=1))], tmp_path / "bad.pt")
 
 
-def _held_out_poses(n: int, seed: int):
-    """Synthetic poses of the 14 activities seen from the held-out azimuths of the lifter's training recipe."""
-    from sitepose.studies.lifter_training import TEST_AZ_DEG, camera, project
-    from sitepose.synthetic.workers import ACTIVITIES, activity_motion, pose_skeleton
-
-    rng = np.random.default_rng(seed)
-    names = sorted(ACTIVITIES)
-    kps, cams = [], []
-    for i in range(n):
-        m = activity_motion(names[i % len(names)], 1, rng=rng, jitter_deg=3.0)
-        m.params["yaw_deg"][:] = 0.0
-        kp, c = project(pose_skeleton(m.params)[0], *camera(TEST_AZ_DEG[i % 4] + rng.uniform(-5, 5), 4.5, 1.3))
-        kps.append(kp)
-        cams.append(c)
-    return np.array(kps), np.array(cams)
-
-
-def test_the_shipped_lifter_is_the_recipe_ensemble_and_lifts_held_out_views():
-    """The shipped file says how it was made, and lifts exact 2D of poses from views left out of its training to
-    within 80 mm MPJPE (the benchmark measures 45 mm on the renders' exact 2D, 112 mm from MediaPipe's 2D)."""
+def test_a_landmarks_lifter_reads_the_33_landmarks_round_trips_and_wants_them(tmp_path):
     import torch
 
-    from sitepose.ergonomics.backends.torch import BUILTIN_LIFTER, LifterEnsemble, load_lifter
-    from sitepose.ergonomics.metrics import mpjpe_mm
-    from sitepose.studies.lifter_training import K
+    from sitepose.ergonomics.backends.torch import INPUTS_LANDMARKS, load_lifter, normalise_2d
+    from sitepose.errors import InputError
 
-    info = torch.load(BUILTIN_LIFTER, weights_only=True)["info"]
-    assert info["recipe"] == "renders" and info["views"] == 16 and info["seeds"] == [0, 1, 2]
+    data = _data(tmp_path, 64, 0)
+    lm = np.random.default_rng(0).uniform(100.0, 500.0, (64, 33, 2))
+    cfg = LifterConfig(hidden=16, blocks=1, inputs=INPUTS_LANDMARKS)
+    model, _ = train_lifter(data, cfg, steps=5, rng=0, landmarks_px=lm)
+    path = save_lifter(model, tmp_path / "lm.pt")
+    assert torch.load(path, weights_only=True)["inputs"] == INPUTS_LANDMARKS
+    again = load_lifter(path)
+    assert again.config == cfg
+    kp, K = data.keypoints_img_px[:4], data.K[:4]
+    np.testing.assert_allclose(lift(again, kp, K, lm[:4]), lift(model, kp, K, lm[:4]), atol=1e-6)
+    moved = lm[:4].copy()
+    moved[:, 31] += 40.0                               # a foot's landmark moved: the 3D moves
+    assert np.abs(lift(again, kp, K, moved) - lift(again, kp, K, lm[:4])).max() > 1e-4
+    with pytest.raises(InputError) as exc:
+        lift(again, kp, K)
+    assert "\n" not in str(exc.value) and "33 landmarks" in str(exc.value)
+    x = normalise_2d(kp, K, lm[:4])                    # the landmarks on the joints' scale, after them
+    assert x.shape == (4, 51, 2)
+    np.testing.assert_allclose(x[:, :18], normalise_2d(kp, K), atol=1e-12)
+
+
+def test_the_shipped_lifter_is_the_recipe_ensemble_and_lifts_mediapipe_on_held_out_views(tmp_path):
+    """The shipped file says how it was made, and lifts MediaPipe's 2D and landmarks of workers rendered from views
+    left out of its training (three clips the benchmark also measures) far closer than MediaPipe's own 3D."""
+    pytest.importorskip("mediapipe")
+    import torch
+
+    from sitepose.ergonomics.backends.torch import BUILTIN_LIFTER, INPUTS_LANDMARKS, LifterEnsemble, load_lifter
+    from sitepose.ergonomics.metrics import mpjpe_mm
+    from sitepose.studies.lifter_training import K, frames_of, render_clip
+
+    d = torch.load(BUILTIN_LIFTER, weights_only=True)
+    info = d["info"]
+    assert d["inputs"] == info["inputs"] == INPUTS_LANDMARKS
+    assert info["recipe"] == "renders" and info["views"] == 64 and info["seeds"] == [0, 1, 2]
     model = load_lifter(BUILTIN_LIFTER)
     assert isinstance(model, LifterEnsemble)
-    kp, cam = _held_out_poses(140, 7)
-    pred = lift(model, kp, np.broadcast_to(K, (len(kp), 3, 3)))
-    truth = cam - cam[:, JOINTS.index("pelvis"):JOINTS.index("pelvis") + 1]
-    err = mpjpe_mm(pred, truth)
-    assert err.mean() < 80.0, err.mean()
-    assert mpjpe_mm(np.broadcast_to(truth.mean(0), truth.shape), truth).mean() > 2 * err.mean()  # beats the mean pose
+    clips = [render_clip(name, az, 4.5, 1.3, 8, 30.0, 3.0, seed, tmp_path) for name, az, seed in
+             (("shoveling", 45.0, 11), ("pushing", 135.0, 12), ("carrying_overhead", 315.0, 13))]
+    f = frames_of(clips)
+    assert len(f["cam_m"]) >= 20
+    pred = lift(model, f["mp_kp18_px"], np.broadcast_to(K, (len(f["cam_m"]), 3, 3)), f["mp_lm_px"])
+    truth = f["cam_m"] - f["cam_m"][:, JOINTS.index("pelvis"):JOINTS.index("pelvis") + 1]
+    w = f["mp_joints_m"]
+    world = np.stack([-w[..., 1], -w[..., 2], w[..., 0]], -1)          # MediaPipe's 3D in camera axes
+    err, err_world = mpjpe_mm(pred, truth), mpjpe_mm(np.where(np.isfinite(world), world, 0.0), truth)
+    assert err.mean() < 120.0 and err.mean() < 0.6 * err_world.mean(), (err.mean(), err_world.mean())
+    assert mpjpe_mm(np.broadcast_to(truth.mean(0), truth.shape), truth).mean() > 1.5 * err.mean()  # beats the mean
 
 
 def _rot(axis, a):

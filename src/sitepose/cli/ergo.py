@@ -317,11 +317,17 @@ def train_lifter_cmd(train: Path = typer.Argument(None, help="COCO-style 3D anno
                      test: Path = typer.Option(None, "--test", help="Annotations to evaluate on."),
                      renders: int = typer.Option(None, "--renders", help="Train the study's way instead: render "
                                                  "the 14 activities from this many training views each, run "
-                                                 "MediaPipe on them and train on MediaPipe's own 2D error (16: the "
+                                                 "MediaPipe on them and train on MediaPipe's own output (64: the "
                                                  "shipped lifter; renders cached in ~/.cache/sitepose-lifter)."),
+                     inputs: str = typer.Option(None, "--inputs", help="With --renders: what the lifter reads, "
+                                                "'landmarks' (the 18 joints and BlazePose's 33 landmarks, trained "
+                                                "on the renders alone: the shipped lifter, the default) or "
+                                                "'joints' (the 18 joints, with synthetic poses: the earlier "
+                                                "recipe). Annotations train a 'joints' lifter."),
                      seeds: int = typer.Option(1, help="With --renders: lifters from this many training seeds, "
                                                        "saved as one ensemble (their mean; the shipped one: 3)."),
-                     steps: int = typer.Option(None, help="Optimiser steps (default 1000; 6000 with --renders)."),
+                     steps: int = typer.Option(None, help="Optimiser steps (default 1000; with --renders 24000, "
+                                                          "6000 with --inputs joints)."),
                      hidden: int = typer.Option(256, help="Network width."),
                      seed: int = typer.Option(0, help="Random seed (the first training seed with --renders).")) -> None:
     """Train the root-relative 3D pose (2D-to-3D lifting) network; print MPJPE against the mean-pose baseline."""
@@ -332,11 +338,18 @@ def train_lifter_cmd(train: Path = typer.Argument(None, help="COCO-style 3D anno
     test_data = load_coco3d(test) if test is not None else None   # a bad file is named before any training
     if (train is None) == (renders is None):
         raise InputError("train-lifter: give either annotations to train on or --renders VIEWS, not both")
+    if inputs not in (None, "landmarks", "joints"):
+        raise InputError(f"train-lifter: --inputs must be landmarks or joints, got {inputs!r}")
     if renders is not None:
+        from sitepose.ergonomics.backends.torch import INPUTS_JOINTS, INPUTS_LANDMARKS
         from sitepose.studies.lifter_training import render_lifters
 
         if renders < 1 or seeds < 1:
             raise InputError(f"train-lifter: --renders {renders} and --seeds {seeds} must be at least 1")
+        reads = INPUTS_JOINTS if inputs == "joints" else INPUTS_LANDMARKS
+        if test_data is not None and reads == INPUTS_LANDMARKS:
+            raise InputError("train-lifter: --test annotations have no BlazePose landmarks; a --inputs landmarks "
+                             "lifter is measured by benchmarks/ergonomics_lifter3d.py (or use --inputs joints)")
         with progress() as bar:
             tasks: dict[str, object] = {}
 
@@ -345,10 +358,11 @@ def train_lifter_cmd(train: Path = typer.Argument(None, help="COCO-style 3D anno
                     tasks[stage] = bar.add_task(stage, total=total)
                 bar.update(tasks[stage], completed=done)
 
-            models, recipe = render_lifters(renders, tuple(range(seed, seed + seeds)), steps or 6000,
-                                            hidden=hidden, progress=show)
+            models, recipe = render_lifters(renders, tuple(range(seed, seed + seeds)),
+                                            steps or (6000 if reads == INPUTS_JOINTS else 24000), hidden=hidden,
+                                            progress=show, inputs=reads)
         save_lifter(models, out, info=recipe)
-        typer.echo(f"{len(models)} lifter(s) from {recipe['real_2d_frames']} MediaPipe frames of "
+        typer.echo(f"{len(models)} lifter(s) reading {reads} from {recipe['real_2d_frames']} MediaPipe frames of "
                    f"{renders} views x 14 activities and {recipe['synthetic_poses']} synthetic poses -> {out}")
         if test_data is not None:
             from sitepose.ergonomics.backends.torch import load_lifter
@@ -356,6 +370,8 @@ def train_lifter_cmd(train: Path = typer.Argument(None, help="COCO-style 3D anno
             ev = evaluate_lifter(load_lifter(out), test_data)
             typer.echo(f"test MPJPE {ev['mpjpe_mm']:.1f} mm (mean-pose baseline {ev['mean_pose_mpjpe_mm']:.1f} mm)")
         return
+    if inputs == "landmarks":
+        raise InputError("train-lifter: annotations have no BlazePose landmarks; --inputs landmarks needs --renders")
     data = load_coco3d(train)
     model, hist = train_lifter(data, LifterConfig(hidden=hidden), steps=steps or 1000, rng=seed)
     save_lifter(model, out)

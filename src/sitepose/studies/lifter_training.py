@@ -1,12 +1,14 @@
 """The lifter's training material, the ergonomics study's way: construction postures with MediaPipe's own 2D error.
 
 Rendered workers of the 14 activities (:mod:`sitepose.synthetic.workers`) are seen from training views, MediaPipe
-runs on every frame, and a 2D-to-3D lifter (:mod:`sitepose.ergonomics.backends.torch`) trains on (1) synthetic
-poses of the activities whose 2D takes MediaPipe's error on a render of the same activity from a nearby view (in
-units of the person's 2D spread; a share of them a Gaussian error of MediaPipe's per-joint bias and scatter) and
-(2) MediaPipe's own 2D of the renders, each frame repeated. ``benchmarks/ergonomics_lifter3d.py`` measures the
-recipe on views left out of training (``TEST_AZ_DEG``); ``sitepose ergo train-lifter --renders`` runs it, and the
-lifter shipped with sitepose was made by it (``docs/ergonomics.md``).
+runs on every frame, and a 2D-to-3D lifter (:mod:`sitepose.ergonomics.backends.torch`) trains on MediaPipe's own
+output on the renders: the 18 joints' 2D and BlazePose's 33 landmarks (``inputs="joints18+landmarks33"``, the
+shipped recipe). The earlier recipe (``inputs="joints18"``, the 18 joints only) trains on (1)
+synthetic poses of the activities whose 2D takes MediaPipe's error on a render of the same activity from a nearby
+view (in units of the person's 2D spread; a share of them a Gaussian error of MediaPipe's per-joint bias and
+scatter) and (2) MediaPipe's own 2D of the renders, each frame repeated. ``benchmarks/ergonomics_lifter3d.py``
+measures both on views left out of training (``TEST_AZ_DEG``); ``sitepose ergo train-lifter --renders`` runs them,
+and the lifter shipped with sitepose was made by the first (``docs/ergonomics.md``).
 
 Renders and MediaPipe's outputs are cached per clip (``cache`` folder), keyed by the clip's parameters,
 MediaPipe's version and the backend's ``ANSWERS_REVISION``: a clip of 8 frames costs about 2 s, a cached one a
@@ -25,10 +27,10 @@ import numpy as np
 
 from sitepose.core.skeleton import JOINTS
 from sitepose.core.transforms import look_at
-from sitepose.synthetic.workers import ACTIVITIES, activity_motion, pose_skeleton
+from sitepose.synthetic.workers import ACTIVITIES, UPRIGHT_ACTIVITIES, activity_motion, pose_skeleton
 
 __all__ = ["TEST_AZ_DEG", "draw_poses", "frames_of", "render_clip", "render_lifters", "spread_px", "synthetic_poses",
-           "test_clips", "train_clips", "training_set"]
+           "test_clips", "train_clips", "training_set", "upright_clips"]
 
 WIDTH_PX, HEIGHT_PX, FOCAL_PX = 640, 480, 550.0
 K = np.array([[FOCAL_PX, 0.0, WIDTH_PX / 2], [0.0, FOCAL_PX, HEIGHT_PX / 2], [0.0, 0.0, 1.0]])
@@ -143,6 +145,24 @@ def train_clips(views: int, frames: int = 8, seed: int = 1, activities=None, cac
     return out
 
 
+def upright_clips(views: int, frames: int = 8, seed: int = 99, cache: Path | None = None,
+                  progress: Callable[[], None] | None = None) -> list[dict]:
+    """The upright activities (:data:`~sitepose.synthetic.workers.UPRIGHT_ACTIVITIES`) from ``views`` training views
+    each, drawn as :func:`train_clips` draws its views, from their own generator (the fourteen's clips stay as
+    they are)."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(views):
+        az, d, h = train_azimuth(rng), rng.uniform(3.5, 6.0), rng.uniform(1.0, 1.8)
+        clip_seed = int(rng.integers(2**31))
+        for name in UPRIGHT_ACTIVITIES:
+            fps = 2 * frames / UPRIGHT_ACTIVITIES[name].period_s
+            out.append(render_clip(name, az, d, h, frames, fps, 6.0, clip_seed, cache))
+            if progress:
+                progress()
+    return out
+
+
 def test_clips(frames: int = 8, seed: int = 2, cache: Path | None = None) -> list[dict]:
     """The 14 activities from the held-out views, 4.5 m away, 1.3 m high, ``frames`` frames at 30 frames/s."""
     rng = np.random.default_rng(seed)
@@ -151,12 +171,13 @@ def test_clips(frames: int = 8, seed: int = 2, cache: Path | None = None) -> lis
 
 
 def frames_of(clips: list[dict]) -> dict[str, np.ndarray]:
-    """Every frame where MediaPipe gave all 18 joints, flattened (with its clip's index, activity and azimuth)."""
-    keys = ("cam_m", "kp_px", "mp_kp18_px", "mp_joints_m")
+    """Every frame where MediaPipe gave all 18 joints and 33 landmarks, flattened (with its clip's index, activity
+    and azimuth)."""
+    keys = ("cam_m", "kp_px", "mp_kp18_px", "mp_joints_m", "mp_lm_px")
     out: dict[str, list] = {k: [] for k in (*keys, "R", "name", "az_deg", "clip", "frame")}
     for ci, c in enumerate(clips):
         for i in range(len(c["cam_m"])):
-            if c["found"][i] and np.isfinite(c["mp_kp18_px"][i]).all():
+            if c["found"][i] and np.isfinite(c["mp_kp18_px"][i]).all() and np.isfinite(c["mp_lm_px"][i]).all():
                 for k in keys:
                     out[k].append(c[k][i])
                 out["R"].append(c["R"])
@@ -232,18 +253,25 @@ def training_set(real: dict, poses: tuple, rng, error: str = "bank", real_weight
     return Coco3D(c_m, k_px, np.tile(K, (len(k_px), 1, 1)), np.tile([WIDTH_PX, HEIGHT_PX], (len(k_px), 1)), ())
 
 
-def render_lifters(views: int = 16, seeds=(0, 1, 2), steps: int = 6000, n_synth: int = 30000, frames: int = 8,
+def render_lifters(views: int = 64, seeds=(0, 1, 2), steps: int = 24000, n_synth: int = 30000, frames: int = 8,
                    activities=None, hidden: int = 256, cache: Path | None = None,
                    progress: Callable[[str, int, int], None] | None = None, real: dict | None = None,
-                   poses: tuple | None = None):
+                   poses: tuple | None = None, inputs: str = "joints18+landmarks33"):
     """The study's recipe end to end: renders from ``views`` training views per activity, MediaPipe on them, then
-    one lifter per training seed on :func:`training_set` ("bank" error). Returns (the lifters, a record of the
-    recipe for the model file). ``progress(stage, done, total)`` is called per clip and per lifter. ``real``
-    (:func:`frames_of` of :func:`train_clips`) and ``poses`` (:func:`draw_poses`) already drawn for the same
-    arguments are used as given (they are not copied; ``poses``' generator is copied)."""
-    from sitepose.ergonomics.backends.torch import LifterConfig, train_lifter
+    one lifter per training seed. ``inputs`` "joints18+landmarks33" (the shipped recipe): the lifters read the 18
+    joints and BlazePose's 33 landmarks and train on MediaPipe's output on the renders alone, the upright
+    activities' (:func:`upright_clips`) among them; "joints18" (the
+    earlier recipe): the 18 joints, on :func:`training_set` ("bank" error, ``n_synth`` synthetic poses). Returns (the
+    lifters, a record of the recipe for the model file). ``progress(stage, done, total)`` is called per clip and per
+    lifter. ``real`` (:func:`frames_of` of :func:`train_clips`) and ``poses`` (:func:`draw_poses`) already drawn
+    for the same arguments are used as given (they are not copied; ``poses``' generator is copied)."""
+    from sitepose.ergonomics.backends.torch import INPUTS_JOINTS, INPUTS_LANDMARKS, LifterConfig, train_lifter
+    from sitepose.ergonomics.mocap import Coco3D
 
-    n_act = len(activities) if activities else len(ACTIVITIES)
+    if inputs not in (INPUTS_JOINTS, INPUTS_LANDMARKS):
+        raise ValueError(f"inputs: {inputs!r} is not {INPUTS_JOINTS!r} or {INPUTS_LANDMARKS!r}")
+    upright = inputs == INPUTS_LANDMARKS
+    n_act = (len(activities) if activities else len(ACTIVITIES)) + (len(UPRIGHT_ACTIVITIES) if upright else 0)
     done = [0]
 
     def tick() -> None:
@@ -252,16 +280,31 @@ def render_lifters(views: int = 16, seeds=(0, 1, 2), steps: int = 6000, n_synth:
             progress("renders", done[0], views * n_act)
 
     if real is None:
-        real = frames_of(train_clips(views, frames, activities=activities, cache=cache, progress=tick))
-    drawn, rng = poses or draw_poses(n_synth, activities)
-    data = training_set(real, drawn, copy.deepcopy(rng), "bank")
+        clips = train_clips(views, frames, activities=activities, cache=cache, progress=tick)
+        if upright:
+            clips += upright_clips(views, frames, cache=cache, progress=tick)
+        real = frames_of(clips)
+    if not len(real["cam_m"]):
+        raise ValueError("render_lifters: MediaPipe found no worker in any render")
+    landmarks = None
+    if inputs == INPUTS_LANDMARKS:
+        n = len(real["cam_m"])
+        data = Coco3D(real["cam_m"], real["mp_kp18_px"], np.tile(K, (n, 1, 1)), np.tile([WIDTH_PX, HEIGHT_PX], (n, 1)),
+                      ())
+        landmarks, n_synth = real["mp_lm_px"], 0
+    else:
+        drawn, rng = poses or draw_poses(n_synth, activities)
+        data = training_set(real, drawn, copy.deepcopy(rng), "bank")
     models = []
     for i, seed in enumerate(seeds):
-        model, _ = train_lifter(data, LifterConfig(hidden=hidden), steps=steps, rng=seed)
+        model, _ = train_lifter(data, LifterConfig(hidden=hidden, inputs=inputs), steps=steps, rng=seed,
+                                landmarks_px=landmarks)
         models.append(model)
         if progress:
             progress("lifters", i + 1, len(seeds))
-    recipe = {"recipe": "renders", "views": views, "frames": frames, "real_2d_frames": len(real["cam_m"]),
-              "synthetic_poses": n_synth, "steps": steps, "seeds": list(seeds), "hidden": hidden,
-              "activities": sorted(activities or ACTIVITIES), "test_azimuths_left_out_deg": list(TEST_AZ_DEG)}
+    recipe = {"recipe": "renders", "inputs": inputs, "views": views, "frames": frames,
+              "real_2d_frames": len(real["cam_m"]), "synthetic_poses": n_synth, "steps": steps, "seeds": list(seeds),
+              "hidden": hidden, "activities": sorted(activities or ACTIVITIES),
+              "upright_activities": sorted(UPRIGHT_ACTIVITIES) if upright else [],
+              "test_azimuths_left_out_deg": list(TEST_AZ_DEG)}
     return models, recipe

@@ -20,7 +20,8 @@ import numpy as np
 from sitepose.core.skeleton import JOINTS
 from sitepose.errors import InputError
 
-__all__ = ["ACTIVITIES", "PARAMS", "Activity", "BodySize", "WorkerMotion", "activity_motion", "pose_skeleton"]
+__all__ = ["ACTIVITIES", "PARAMS", "UPRIGHT_ACTIVITIES", "Activity", "BodySize", "WorkerMotion", "activity_motion",
+           "pose_skeleton"]
 
 _J = {n: i for i, n in enumerate(JOINTS)}
 SIDE_PARAMS = ("upper_arm_flexion_deg", "upper_arm_abduction_deg", "lower_arm_flexion_deg", "wrist_flexion_deg",
@@ -244,6 +245,34 @@ ACTIVITIES = {a.name: a for a in (
 )}
 """The fourteen construction activities."""
 
+UPRIGHT_ACTIVITIES = {a.name: a for a in (
+    Activity("walking_upright", "standing and walking upright, arms swinging",
+             {"trunk_flexion_deg": 3, "neck_flexion_deg": 5, "l_hip_flexion_deg": 20, "r_hip_flexion_deg": -15,
+              "l_knee_flexion_deg": 8, "r_knee_flexion_deg": 25, "l_upper_arm_flexion_deg": -15,
+              "r_upper_arm_flexion_deg": 20, "l_lower_arm_flexion_deg": 15, "r_lower_arm_flexion_deg": 25},
+             {"trunk_flexion_deg": 0, "neck_flexion_deg": 0, "l_hip_flexion_deg": -15, "r_hip_flexion_deg": 20,
+              "l_knee_flexion_deg": 25, "r_knee_flexion_deg": 8, "l_upper_arm_flexion_deg": 20,
+              "r_upper_arm_flexion_deg": -15, "l_lower_arm_flexion_deg": 25, "r_lower_arm_flexion_deg": 15},
+             {}, 1.2),
+    Activity("standing_working", "standing upright, hands working at chest height",
+             {"trunk_flexion_deg": 5, "neck_flexion_deg": 15, "l_upper_arm_flexion_deg": 30,
+              "r_upper_arm_flexion_deg": 55, "l_lower_arm_flexion_deg": 80, "r_lower_arm_flexion_deg": 60,
+              "l_knee_flexion_deg": 5, "r_knee_flexion_deg": 5},
+             {"trunk_flexion_deg": 0, "neck_flexion_deg": 5, "l_upper_arm_flexion_deg": 60,
+              "r_upper_arm_flexion_deg": 25, "l_lower_arm_flexion_deg": 50, "r_lower_arm_flexion_deg": 90,
+              "l_knee_flexion_deg": 5, "r_knee_flexion_deg": 5}, {}, 2.0),
+    Activity("standing_relaxed", "standing upright, arms hanging, weight shifting, looking about",
+             {"trunk_flexion_deg": 0, "neck_flexion_deg": 15, "l_upper_arm_flexion_deg": 5,
+              "r_upper_arm_flexion_deg": -5, "l_lower_arm_flexion_deg": 10, "r_lower_arm_flexion_deg": 20,
+              "l_knee_flexion_deg": 0, "r_knee_flexion_deg": 12, "l_hip_flexion_deg": 0, "r_hip_flexion_deg": 5},
+             {"trunk_flexion_deg": 3, "neck_flexion_deg": -10, "l_upper_arm_flexion_deg": -5,
+              "r_upper_arm_flexion_deg": 10, "l_lower_arm_flexion_deg": 25, "r_lower_arm_flexion_deg": 5,
+              "l_knee_flexion_deg": 12, "r_knee_flexion_deg": 0, "l_hip_flexion_deg": 5, "r_hip_flexion_deg": 0},
+             {}, 3.0),
+)}
+"""Upright postures outside the study's fourteen, for training: a lifter trained on the fourteen alone (nearly all
+bent) leaned standing people in real photos 24-29 deg forward (``docs/lab-notes/2026-12-25-landmarks-lifter.md``)."""
+
 
 @dataclass(frozen=True)
 class WorkerMotion:
@@ -262,12 +291,13 @@ def activity_motion(name: str, n_frames: int = 60, fps: float = 30.0, rng=None, 
 
     ``jitter_deg`` adds a smooth random offset per parameter (same seed, same motion).
     """
-    if name not in ACTIVITIES:
-        raise InputError(f"activity: unknown {name!r}; expected one of {sorted(ACTIVITIES)}")
+    known = ACTIVITIES | UPRIGHT_ACTIVITIES
+    if name not in known:
+        raise InputError(f"activity: unknown {name!r}; expected one of {sorted(known)}")
     if n_frames < 1:
         raise InputError(f"n_frames: must be >= 1, got {n_frames}")
     rng = np.random.default_rng(rng)
-    act = ACTIVITIES[name]
+    act = known[name]
     t = np.arange(n_frames) / fps
     s = 0.5 * (1 - np.cos(2 * np.pi * t / act.period_s))
     params = {}

@@ -1,7 +1,9 @@
 """MediaPipe's 2D joints lifted to 3D by the project's 2D-to-3D network (:mod:`sitepose.ergonomics.backends.torch`),
 in place of MediaPipe's own world landmarks; joints MediaPipe did not see stay NaN.
 
-The lifter sees the 18 2D joints of every person (BlazePose predicts hidden ones too), normalised by the camera's
+The lifter sees the 18 2D joints of every person (BlazePose predicts hidden ones too), and the shipped one also
+BlazePose's 33 landmarks (``landmarks_px``: face, hands and feet, the cues to which way a person faces), normalised
+by the camera's
 intrinsics: a calibrated camera's (``camera_K`` with its image size and distortion, scaled to the frames' size;
 the 2D is undistorted first), else the focal length ``focal_px`` or ``focal_frac`` x the image width (0.86: a
 phone's main camera, about 60 deg horizontal field of view) with the principal point at the image centre.
@@ -63,17 +65,31 @@ class LiftedBackend:
         f = self.focal_px or self.focal_frac * w
         return np.array([[f, 0.0, w / 2.0], [0.0, f, h / 2.0], [0.0, 0.0, 1.0]])
 
-    def lift_camera(self, keypoints_px, image_shape) -> np.ndarray:
-        """Root-relative camera-frame joints (N, 18, 3) m from (N, 18, 2) px."""
+    @property
+    def reads_landmarks(self) -> bool:
+        """The lifter reads BlazePose's 33 landmarks beside the 18 joints."""
+        from sitepose.ergonomics.backends.torch import INPUTS_LANDMARKS
+
+        return self.model.config.inputs == INPUTS_LANDMARKS
+
+    def lift_camera(self, keypoints_px, image_shape, landmarks_px=None) -> np.ndarray:
+        """Root-relative camera-frame joints (N, 18, 3) m from (N, 18, 2) px (and (N, 33, 2) landmarks px for a
+        lifter reading them)."""
         from sitepose.ergonomics.backends.torch import lift
 
-        kp = np.asarray(keypoints_px, float)
         K = self.intrinsics(image_shape)
-        if self.dist.size and np.any(self.dist):
-            import cv2
 
-            kp = cv2.undistortPoints(kp.reshape(-1, 1, 2), K, self.dist, P=K).reshape(kp.shape)
-        return lift(self.model, kp, np.broadcast_to(K, (len(kp), 3, 3)))
+        def undistort(px):
+            px = np.asarray(px, float)
+            if self.dist.size and np.any(self.dist):
+                import cv2
+
+                return cv2.undistortPoints(px.reshape(-1, 1, 2), K, self.dist, P=K).reshape(px.shape)
+            return px
+
+        kp = undistort(keypoints_px)
+        lm = undistort(landmarks_px) if landmarks_px is not None and self.reads_landmarks else None
+        return lift(self.model, kp, np.broadcast_to(K, (len(kp), 3, 3)), lm)
 
     def to_world(self, joints_cam) -> np.ndarray:
         """Camera-frame joints to the level z-up frame of :class:`PersonPose3D`."""
@@ -81,10 +97,14 @@ class LiftedBackend:
 
     def __call__(self, image) -> list[PersonPose3D]:
         people = self.backend(image)
-        todo = [p for p in people if p.keypoints_pred_px is not None and np.isfinite(p.keypoints_pred_px).all()]
+        need_lm = self.reads_landmarks
+        todo = [p for p in people if p.keypoints_pred_px is not None and np.isfinite(p.keypoints_pred_px).all()
+                and (not need_lm or (getattr(p, "landmarks_px", None) is not None
+                                     and np.isfinite(p.landmarks_px).all()))]
         if not todo:
             return people
-        cam = self.lift_camera(np.stack([p.keypoints_pred_px for p in todo]), image.shape)
+        cam = self.lift_camera(np.stack([p.keypoints_pred_px for p in todo]), image.shape,
+                               np.stack([p.landmarks_px for p in todo]) if need_lm else None)
         lifted = {id(p): self.to_world(c) for p, c in zip(todo, cam, strict=True)}
         out = []
         for p in people:
