@@ -161,6 +161,17 @@ def test_video_and_train_lifter_refuse_conflicting_choices_in_one_line(tmp_path)
     for args in ([], [str(tmp_path / "a.json"), "--renders", "2"]):
         res = runner.invoke(app, ["ergo", "train-lifter", *args, "--out", str(tmp_path / "l.pt")])
         assert res.exit_code == 2 and "either annotations to train on or --renders VIEWS" in res.output
+    from sitepose.studies.ergonomics_truth import synthetic_coco3d
+
+    ann = tmp_path / "ann.json"
+    ann.write_text(json.dumps(synthetic_coco3d(4, rng=0)))
+    for args, said in ((["--renders", "2", "--inputs", "world"], "--inputs must be landmarks or joints, got 'world'"),
+                       ([str(ann), "--inputs", "landmarks"], "--inputs landmarks needs --renders"),
+                       (["--renders", "2", "--test", str(ann)], "--test annotations have no BlazePose landmarks")):
+        res = runner.invoke(app, ["ergo", "train-lifter", *args, "--out", str(tmp_path / "l.pt")])
+        assert res.exit_code == 2 and said in res.output, res.output
+        assert "Traceback" not in res.output and len(res.output.strip().splitlines()) == 1
+    assert not (tmp_path / "l.pt").exists()
     photo = Path(__file__).parent / "data" / "ergo" / "photos" / "bus.jpg"
     res = runner.invoke(app, ["ergo", "video", str(photo), "--out", str(tmp_path / "o"),
                               "--lifter", str(tmp_path / "missing.pt")])
