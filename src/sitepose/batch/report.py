@@ -150,9 +150,9 @@ def write_report(root: Path, out: Path | None = None) -> tuple[Path, Path]:
         pct = {k: "{:.1f}" for k in (table[0] if table else {}) if k.endswith("(%)")}
         sections.append(Section(f"{job} ({jrows[0]['stage']})",
                                 f"<p>{html.escape(summary)}</p>" + table_html(table, pct), ok=not c.get("failed")))
+    csv_path = companion_path(out, ".csv", (".html",))
+    csv_name = html.escape(csv_path.name)
     render_report(out, f"sitepose batch {root}", sections,
                   "<p>Headline figures of every output of the batch, read from the outputs themselves; the long "
-                  f'form of every figure is <a href="{html.escape(companion_path(out, ".csv", (".html",)).name)}">'
-                  f"{html.escape(companion_path(out, '.csv', ('.html',)).name)}</a>.</p>")
-    csv_path = write_text_atomic(companion_path(out, ".csv", (".html",)), buf.getvalue())
-    return out, csv_path
+                  f'form of every figure is <a href="{csv_name}">{csv_name}</a>.</p>')
+    return out, write_text_atomic(csv_path, buf.getvalue())

@@ -235,8 +235,6 @@ def training_set(real: dict, poses: tuple, rng, error: str = "bank", real_weight
     (:func:`synthetic_poses`) with MediaPipe's errors (``error`` "bank": drawn per activity and view,
     :func:`error_bank`; "gauss": MediaPipe's per-joint bias and scatter) and MediaPipe's own 2D of the renders
     ``real`` (:func:`frames_of`), each frame ``real_weight`` times."""
-    from sitepose.ergonomics.mocap import Coco3D
-
     if error not in ("bank", "gauss"):
         raise ValueError(f"error: {error!r} is not 'bank' or 'gauss'")
     if not len(real["cam_m"]):
@@ -250,7 +248,15 @@ def training_set(real: dict, poses: tuple, rng, error: str = "bank", real_weight
         noisy = skp + (res.mean(0) + rng.normal(0.0, 1.0, skp.shape) * res.std(0)) * sp
     k_px = np.concatenate([noisy] + [real["mp_kp18_px"]] * real_weight)
     c_m = np.concatenate([scam] + [real["cam_m"]] * real_weight)
-    return Coco3D(c_m, k_px, np.tile(K, (len(k_px), 1, 1)), np.tile([WIDTH_PX, HEIGHT_PX], (len(k_px), 1)), ())
+    return _annotations(c_m, k_px)
+
+
+def _annotations(cam_m, kp_px):
+    """Camera-frame joints (m) and their 2D (px) as annotations of the renders' camera."""
+    from sitepose.ergonomics.mocap import Coco3D
+
+    n = len(kp_px)
+    return Coco3D(cam_m, kp_px, np.tile(K, (n, 1, 1)), np.tile([WIDTH_PX, HEIGHT_PX], (n, 1)), ())
 
 
 def render_lifters(views: int = 64, seeds=(0, 1, 2), steps: int = 24000, n_synth: int = 30000, frames: int = 8,
@@ -266,7 +272,6 @@ def render_lifters(views: int = 64, seeds=(0, 1, 2), steps: int = 24000, n_synth
     lifter. ``real`` (:func:`frames_of` of :func:`train_clips`) and ``poses`` (:func:`draw_poses`) already drawn
     for the same arguments are used as given (they are not copied; ``poses``' generator is copied)."""
     from sitepose.ergonomics.backends.torch import INPUTS_JOINTS, INPUTS_LANDMARKS, LifterConfig, train_lifter
-    from sitepose.ergonomics.mocap import Coco3D
 
     if inputs not in (INPUTS_JOINTS, INPUTS_LANDMARKS):
         raise ValueError(f"inputs: {inputs!r} is not {INPUTS_JOINTS!r} or {INPUTS_LANDMARKS!r}")
@@ -287,11 +292,8 @@ def render_lifters(views: int = 64, seeds=(0, 1, 2), steps: int = 24000, n_synth
     if not len(real["cam_m"]):
         raise ValueError("render_lifters: MediaPipe found no worker in any render")
     landmarks = None
-    if inputs == INPUTS_LANDMARKS:
-        n = len(real["cam_m"])
-        data = Coco3D(real["cam_m"], real["mp_kp18_px"], np.tile(K, (n, 1, 1)), np.tile([WIDTH_PX, HEIGHT_PX], (n, 1)),
-                      ())
-        landmarks, n_synth = real["mp_lm_px"], 0
+    if upright:
+        data, landmarks, n_synth = _annotations(real["cam_m"], real["mp_kp18_px"]), real["mp_lm_px"], 0
     else:
         drawn, rng = poses or draw_poses(n_synth, activities)
         data = training_set(real, drawn, copy.deepcopy(rng), "bank")
