@@ -362,8 +362,9 @@ def train_lifter_cmd(train: Path = typer.Argument(None, help="COCO-style 3D anno
                                             steps or (6000 if reads == INPUTS_JOINTS else 24000), hidden=hidden,
                                             progress=show, inputs=reads)
         save_lifter(models, out, info=recipe)
+        n_act = len(recipe["activities"]) + len(recipe["upright_activities"])
         typer.echo(f"{len(models)} lifter(s) reading {reads} from {recipe['real_2d_frames']} MediaPipe frames of "
-                   f"{renders} views x 14 activities and {recipe['synthetic_poses']} synthetic poses -> {out}")
+                   f"{renders} views x {n_act} activities and {recipe['synthetic_poses']} synthetic poses -> {out}")
         if test_data is not None:
             from sitepose.ergonomics.backends.torch import load_lifter
 
