@@ -178,6 +178,17 @@ def bench_video():
                 bent[on].append(s["frames"] / seconds)
     out["bent_over_clip"] = {"frames": len(frames), "end_to_end_fps_bent_passes": float(np.mean(bent[True])),
                              "end_to_end_fps_no_bent_passes": float(np.mean(bent[False]))}
+    # The same worker for 20 s (300 frames), the one-off discovery and report spread as over a phone video
+    m = activity_motion("drilling_bent_over", 300, rng=1)
+    m.params["yaw_deg"][:] = 135.0
+    frames = render_worker_frames(pose_skeleton(m.params))
+    long: dict = {}
+    for on in (True, False):
+        with tempfile.TemporaryDirectory() as d:
+            s, seconds = run_clip(frames, ErgoContext(**m.context), Path(d), bent_passes=on)
+            long[on] = (s["frames"] / seconds, s["loop_fps"])
+    out["bent_over_clip_20s"] = {"frames": len(frames), "end_to_end_fps_bent_passes": long[True][0],
+                                 "loop_fps_bent_passes": long[True][1], "end_to_end_fps_no_bent_passes": long[False][0]}
     out["pipeline_fps"] = float(np.mean(fps_runs))
     out["pipeline_loop_fps"] = float(np.mean(loop_runs))
     out["mediapipe_only_fps"] = float(np.mean(mp_only))
@@ -186,7 +197,8 @@ def bench_video():
                    "(pipeline_fps); "
                    "pipeline_loop_fps leaves out the one-off report (plots, CSV, HTML) at the end; clip_20s: one "
                    "300-frame clip end to end, report included; bent_over_clip: drilling bent over, 40 frames, "
-                   "with and without the bent passes (ergo video --no-bent-passes), two alternated runs each")
+                   "with and without the bent passes (ergo video --no-bent-passes), two alternated runs each; "
+                   "bent_over_clip_20s: the same worker for 300 frames, one run each")
     return out
 
 
@@ -227,6 +239,8 @@ def main() -> None:
                    "video_10_fps": res["video"]["pipeline_fps"] >= 10.0,
                    "video_20s_clip_end_to_end_10_fps": res["video"]["clip_20s"]["end_to_end_fps"] >= 10.0,
                    "video_bent_over_clip_10_fps": res["video"]["bent_over_clip"]["end_to_end_fps_bent_passes"] >= 10.0,
+                   "video_bent_over_20s_clip_10_fps":
+                       res["video"]["bent_over_clip_20s"]["end_to_end_fps_bent_passes"] >= 10.0,
                    "video_loop_10_fps": res["video"]["pipeline_loop_fps"] >= 10.0,
                    "angles_within_1deg_no_noise": all(v["max_abs_err_deg"] < 1.0
                                                       for v in res["angles"]["noise_0mm"].values())}

@@ -88,3 +88,65 @@ def test_bent_passes_unfold_the_legs_of_a_rendered_bent_worker(name, seed):
         err[on] = np.linalg.norm(people[0].keypoints_pred_px[LEGS] - truth[LEGS], axis=1)
     assert err[False].mean() > 40.0 and err[False].max() > 90.0
     assert err[True].max() < 20.0
+
+
+def test_the_passes_side_by_side_answer_as_one_after_another():
+    # the three extra passes of a bent frame run on threads, each its own BlazePose graph: the answers over a clip
+    # (tracking state included) equal those of the passes run one after another
+    from concurrent.futures import ThreadPoolExecutor
+
+    from sitepose.ergonomics.backends.mediapipe import MediaPipeBackend
+    from sitepose.studies.lifter_training import FOCAL_PX, HEIGHT_PX, WIDTH_PX, camera
+    from sitepose.synthetic.workers import activity_motion, pose_skeleton, render_worker_frames
+
+    class InTurn:
+        def map(self, f, items):
+            return [f(x) for x in items]
+
+        def shutdown(self):
+            pass
+
+    m = activity_motion("drilling_bent_over", 8, fps=30.0, rng=719155818, jitter_deg=3.0)
+    m.params["yaw_deg"][:] = 0.0
+    eye, target = camera(45.0, 4.5, 1.3)
+    frames = render_worker_frames(pose_skeleton(m.params)[:4], eye_m=eye, target_m=target, width_px=WIDTH_PX,
+                                  height_px=HEIGHT_PX, focal_px=FOCAL_PX)
+    answers = {}
+    for threaded in (True, False):
+        backend = MediaPipeBackend(max_people=1)
+        if not threaded:
+            backend._threads = InTurn()
+        try:
+            answers[threaded] = [backend(f)[0].landmarks_px for f in frames]
+            assert isinstance(backend._threads, ThreadPoolExecutor if threaded else InTurn)
+        finally:
+            backend.close()
+    np.testing.assert_array_equal(np.stack(answers[True]), np.stack(answers[False]))
+
+
+def test_a_bent_workers_wider_crop_keeps_the_legs_in_view():
+    # the held-out clip of rebar tying seen from 225 deg: the landmarks fold the legs onto the torso at frame 0, and
+    # a crop about them (half-side 0.65) cuts the feet off in the frames after (legs measured 45-58 px off); the bent
+    # person's crop (bent_margin, 1.1) holds them and the legs come right from frame 1 (7-9 px)
+    from sitepose.ergonomics.backends.mediapipe import MediaPipeBackend
+    from sitepose.studies.lifter_training import FOCAL_PX, HEIGHT_PX, WIDTH_PX, camera, project
+    from sitepose.synthetic.workers import activity_motion, pose_skeleton, render_worker_frames
+
+    m = activity_motion("tying_rebar", 8, fps=30.0, rng=1222783484, jitter_deg=3.0)
+    m.params["yaw_deg"][:] = 0.0
+    j = pose_skeleton(m.params)[:4]
+    eye, target = camera(225.0, 4.5, 1.3)
+    frames = render_worker_frames(j, eye_m=eye, target_m=target, width_px=WIDTH_PX, height_px=HEIGHT_PX,
+                                  focal_px=FOCAL_PX)
+    truth = project(j, eye, target)[0]
+    err = {}
+    for margin in (None, 1.1):
+        backend = MediaPipeBackend(max_people=1, bent_margin=margin)
+        try:
+            err[margin] = [np.linalg.norm(backend(f)[0].keypoints_pred_px[LEGS] - t[LEGS], axis=1).mean()
+                           for f, t in zip(frames, truth, strict=True)][1:]
+        finally:
+            backend.close()
+    assert MediaPipeBackend.bent_margin == 1.1
+    assert max(err[1.1]) < 25.0
+    assert np.mean(err[None]) > 30.0

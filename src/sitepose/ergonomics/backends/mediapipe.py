@@ -91,10 +91,11 @@ def padded_crop(image: np.ndarray, x0: int, y0: int, size: int) -> np.ndarray:
 
 
 BENT_PASSES = ("mirror", "cw", "ccw")
-# Raised whenever the backend's answers on the same frames change (2: the bent passes on by default); the lifter's
-# render cache (`sitepose.studies.lifter_training.render_clip`) keys on it, so its 2D is never an older backend's.
-ANSWERS_REVISION = 2
 """The extra passes of a deeply bent person's crop: mirrored left-right, turned 90 deg clockwise, counter-clockwise."""
+# Raised whenever the backend's answers on the same frames change (2: the bent passes on by default; 3: a bent
+# person's wider crop, ``bent_margin``); the lifter's render cache (`sitepose.studies.lifter_training.render_clip`)
+# keys on it, so its 2D is never an older backend's.
+ANSWERS_REVISION = 3
 _SWAP33 = np.array([0, 4, 5, 6, 1, 2, 3, 8, 7, 10, 9] + [i + (1 if i % 2 else -1) for i in range(11, 33)])
 
 
@@ -330,8 +331,11 @@ class MediaPipeBackend:
         sees the crop mirrored and turned 90 deg both ways (:data:`BENT_PASSES`, each pass its own tracking model),
         and the answer whose skeleton best explains the plain pass's segmentation mask is kept
         (:func:`mask_to_skeleton_px`): BlazePose folds a deeply bent worker's legs onto the torso in some views, and
-        one of the other passes often has them right. ``bent_every``: the passes are compared every this many bent
-        frames, the winner alone running in between.
+        one of the other passes often has them right; the three extra passes run side by side on threads.
+        ``bent_every``: the passes are compared every this many bent frames, the winner alone running in between.
+        ``bent_margin``: the crop's half-side (as ``crop_margins``) for a person bent at the last frame, tried first:
+        a bent person's landmarks often fold the legs onto the torso, and the crop about them then cuts off the
+        feet (the true ankles lay outside 22-41 % of the bent held-out crops at 0.65).
     pitch_down_deg : camera pitch below the horizon (deg), for the vertical of the world frame.
     world_from_camera_rot : the camera's measured rotation (3 x 3, world z up; ``markers ground-pose``), in place of
         ``pitch_down_deg``: pitch and roll.
@@ -362,6 +366,8 @@ class MediaPipeBackend:
     bent_passes: bool = True
     bent_trunk_deg: float = 45.0
     bent_every: int = 1
+    bent_margin: float | None = 1.1
+    _threads: object = field(default=None, repr=False)
     _finder: object = field(default=None, repr=False)
     _tracks: list = field(default_factory=list, repr=False)
     _next_id: int = 0
@@ -519,16 +525,24 @@ class MediaPipeBackend:
         lead back to the plain pass."""
         size = crop.shape[0]
         models = {"plain": track.model, **track.passes}
+        got: dict = {}
 
-        def model(kind):
-            if kind not in models:
-                models[kind] = track.passes[kind] = self._new_model(segmentation=False)
-            return models[kind]
+        def run(kinds):
+            kinds = [k for k in dict.fromkeys(kinds) if k not in got]
+            for k in kinds:
+                if k not in models:
+                    models[k] = track.passes[k] = self._new_model(segmentation=False)
+            if len(kinds) == 1:
+                got[kinds[0]] = self._pass(models[kinds[0]], crop, kinds[0])
+            else:
+                got.update(zip(kinds, self._pool().map(lambda k: self._pass(models[k], crop, k), kinds), strict=True))
 
-        got = {track.lead: self._pass(model(track.lead), crop, track.lead)}
+        # bent at the last frame: the passes are likely to be compared, and all of them run at once, side by side
+        due = track.since is not None and track.since + 1 >= self.bent_every
+        run([track.lead, *(("plain", *BENT_PASSES) if due else ())])
         if got[track.lead] is None and track.lead != "plain":
             track.lead, track.since = "plain", None
-            got = {"plain": self._pass(model("plain"), crop)}
+            run(["plain"])
         res = got[track.lead]
         if res is None:
             return None
@@ -539,21 +553,29 @@ class MediaPipeBackend:
             track.since += 1
             return res
         track.since = 0
-        if "plain" not in got:
-            got["plain"] = self._pass(model("plain"), crop)
+        run(["plain"])
         if got["plain"] is None or got["plain"][3] is None:
             return res
+        run(BENT_PASSES)
         mask = got["plain"][3]
         best, score = "plain", mask_to_skeleton_px(from_mediapipe33(got["plain"][0] * size)[0], mask)
         for kind in BENT_PASSES:
-            if kind not in got:
-                got[kind] = self._pass(model(kind), crop, kind)
             if got[kind] is not None:
                 s = mask_to_skeleton_px(from_mediapipe33(got[kind][0] * size)[0], mask)
                 if s < score:
                     best, score = kind, s
         track.lead = best
         return got[best]
+
+    def _pool(self):
+        """Threads for the bent passes: each pass is its own BlazePose graph, which runs outside the GIL, so the
+        passes of a frame run side by side on the cores (on 2 cores 4 passes took 67 ms against 121 ms one after
+        another)."""
+        if self._threads is None:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._threads = ThreadPoolExecutor(1 + len(BENT_PASSES), thread_name_prefix="bent-pass")
+        return self._threads
 
     def _run(self, model, image, box, margin: float = 0.65, track: _Track | None = None):
         """BlazePose on a square crop about ``box``: the box is clipped to the image first (BlazePose predicts the
@@ -631,7 +653,10 @@ class MediaPipeBackend:
         for t in list(self._tracks):
             view = mask_others(image, t.box, [b for i, b in boxes.items() if i != t.tid], fill)
             res = None
-            for margin in self.crop_margins:  # BlazePose's detector is sensitive to the crop's scale: retry
+            margins = self.crop_margins
+            if self.bent_passes and self.bent_margin is not None and t.since is not None:
+                margins = (self.bent_margin, *margins)   # a bent person's crop: see lab note 2026-12-25-bent-crop
+            for margin in margins:  # BlazePose's detector is sensitive to the crop's scale: retry
                 res = self._run(t.model, view, t.box, margin, t if self.bent_passes else None)
                 if res is not None:
                     break
@@ -666,6 +691,9 @@ class MediaPipeBackend:
         if self._finder is not None:
             self._finder.close()
             self._finder = None
+        if self._threads is not None:
+            self._threads.shutdown()
+            self._threads = None
 
 
 class BlazePosePeopleDetector:
