@@ -227,7 +227,8 @@ def video(source: str = typer.Argument(..., help="Video file, image folder, imag
           bent_passes: bool = typer.Option(True, "--bent-passes/--no-bent-passes",
                                            help="Where a worker is bent deeply, also run MediaPipe on the crop "
                                                 "mirrored and turned 90 deg and keep the skeleton that best explains "
-                                                "the silhouette (legs right more often; such frames cost 4 runs)."),
+                                                "the silhouette, on a wider crop (legs right more often; such "
+                                                "frames cost 4 runs, side by side)."),
           context_file: Path = _O["context_file"], load_kg: float = _O["load_kg"], coupling: int = _O["coupling"],
           static: bool = _O["static"], repeated: bool = _O["repeated"], rapid: bool = _O["rapid"],
           shock: bool = _O["shock"], sitting: bool = _O["sitting"], supported: bool = _O["supported"],

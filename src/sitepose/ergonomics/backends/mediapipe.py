@@ -522,7 +522,7 @@ class MediaPipeBackend:
         runs; where its 2D trunk leans at least ``bent_trunk_deg``, every ``bent_every``-th such frame compares all
         passes by how well each skeleton explains the plain pass's segmentation mask (:func:`mask_to_skeleton_px`,
         the plain pass kept on a tie) and the best one leads until the next comparison; an upright answer hands the
-        lead back to the plain pass."""
+        lead back to the plain pass. Where the last frame was bent, every pass runs at once (:meth:`_pool`)."""
         size = crop.shape[0]
         models = {"plain": track.model, **track.passes}
         got: dict = {}
