@@ -529,6 +529,8 @@ class MediaPipeBackend:
 
         def run(kinds):
             kinds = [k for k in dict.fromkeys(kinds) if k not in got]
+            if not kinds:
+                return
             for k in kinds:
                 if k not in models:
                     models[k] = track.passes[k] = self._new_model(segmentation=False)
