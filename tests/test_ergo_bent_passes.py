@@ -16,6 +16,21 @@ from sitepose.ergonomics.backends.mediapipe import (
 LEGS = [JOINTS.index(n) for n in ("r_knee", "r_ankle", "l_knee", "l_ankle")]
 
 
+def _held_out(name, seed, az_deg, n):
+    """The first ``n`` frames of the lifter benchmark's held-out clip of ``name`` seen from ``az_deg``
+    (:func:`sitepose.studies.lifter_training.test_clips`' draw ``seed``) and their true 2D joints."""
+    from sitepose.studies.lifter_training import FOCAL_PX, HEIGHT_PX, WIDTH_PX, camera, project
+    from sitepose.synthetic.workers import activity_motion, pose_skeleton, render_worker_frames
+
+    m = activity_motion(name, 8, fps=30.0, rng=seed, jitter_deg=3.0)
+    m.params["yaw_deg"][:] = 0.0
+    j = pose_skeleton(m.params)[:n]
+    eye, target = camera(az_deg, 4.5, 1.3)
+    frames = render_worker_frames(j, eye_m=eye, target_m=target, width_px=WIDTH_PX, height_px=HEIGHT_PX,
+                                  focal_px=FOCAL_PX)
+    return frames, project(j, eye, target)[0]
+
+
 @pytest.mark.parametrize("kind", ("plain", *BENT_PASSES))
 def test_a_pass_maps_back_onto_the_plain_crop(kind):
     # a pixel marked in the crop, found in the pass's image, maps back onto itself (pixel centres, normalised)
@@ -67,16 +82,9 @@ def test_bent_passes_unfold_the_legs_of_a_rendered_bent_worker(name, seed):
     # frame 0: the plain pass folds the legs onto the torso (measured 42-121 px off), the bent passes find them
     # (1-9 px)
     from sitepose.ergonomics.backends.mediapipe import MediaPipeBackend
-    from sitepose.studies.lifter_training import FOCAL_PX, HEIGHT_PX, WIDTH_PX, camera, project
-    from sitepose.synthetic.workers import activity_motion, pose_skeleton, render_worker_frames
 
-    m = activity_motion(name, 8, fps=30.0, rng=seed, jitter_deg=3.0)
-    m.params["yaw_deg"][:] = 0.0
-    j = pose_skeleton(m.params)[:1]
-    eye, target = camera(45.0, 4.5, 1.3)
-    image = render_worker_frames(j, eye_m=eye, target_m=target, width_px=WIDTH_PX, height_px=HEIGHT_PX,
-                                 focal_px=FOCAL_PX)[0]
-    truth = project(j, eye, target)[0][0]
+    frames, truth = _held_out(name, seed, 45.0, 1)
+    image, truth = frames[0], truth[0]
     err = {}
     for on in (False, True):
         backend = MediaPipeBackend(max_people=1, bent_passes=on)
@@ -96,8 +104,6 @@ def test_the_passes_side_by_side_answer_as_one_after_another():
     from concurrent.futures import ThreadPoolExecutor
 
     from sitepose.ergonomics.backends.mediapipe import MediaPipeBackend
-    from sitepose.studies.lifter_training import FOCAL_PX, HEIGHT_PX, WIDTH_PX, camera
-    from sitepose.synthetic.workers import activity_motion, pose_skeleton, render_worker_frames
 
     class InTurn:
         def map(self, f, items):
@@ -106,11 +112,7 @@ def test_the_passes_side_by_side_answer_as_one_after_another():
         def shutdown(self):
             pass
 
-    m = activity_motion("drilling_bent_over", 8, fps=30.0, rng=719155818, jitter_deg=3.0)
-    m.params["yaw_deg"][:] = 0.0
-    eye, target = camera(45.0, 4.5, 1.3)
-    frames = render_worker_frames(pose_skeleton(m.params)[:4], eye_m=eye, target_m=target, width_px=WIDTH_PX,
-                                  height_px=HEIGHT_PX, focal_px=FOCAL_PX)
+    frames, _ = _held_out("drilling_bent_over", 719155818, 45.0, 4)
     answers = {}
     for threaded in (True, False):
         backend = MediaPipeBackend(max_people=1)
@@ -129,16 +131,8 @@ def test_a_bent_workers_wider_crop_keeps_the_legs_in_view():
     # a crop about them (half-side 0.65) cuts the feet off in the frames after (legs measured 45-58 px off); the bent
     # person's crop (bent_margin, 1.1) holds them and the legs come right from frame 1 (7-9 px)
     from sitepose.ergonomics.backends.mediapipe import MediaPipeBackend
-    from sitepose.studies.lifter_training import FOCAL_PX, HEIGHT_PX, WIDTH_PX, camera, project
-    from sitepose.synthetic.workers import activity_motion, pose_skeleton, render_worker_frames
 
-    m = activity_motion("tying_rebar", 8, fps=30.0, rng=1222783484, jitter_deg=3.0)
-    m.params["yaw_deg"][:] = 0.0
-    j = pose_skeleton(m.params)[:4]
-    eye, target = camera(225.0, 4.5, 1.3)
-    frames = render_worker_frames(j, eye_m=eye, target_m=target, width_px=WIDTH_PX, height_px=HEIGHT_PX,
-                                  focal_px=FOCAL_PX)
-    truth = project(j, eye, target)[0]
+    frames, truth = _held_out("tying_rebar", 1222783484, 225.0, 4)
     err = {}
     for margin in (None, 1.1):
         backend = MediaPipeBackend(max_people=1, bent_margin=margin)

@@ -359,8 +359,7 @@ def train_lifter_cmd(train: Path = typer.Argument(None, help="COCO-style 3D anno
                     tasks[stage] = bar.add_task(stage, total=total)
                 bar.update(tasks[stage], completed=done)
 
-            models, recipe = render_lifters(renders, tuple(range(seed, seed + seeds)),
-                                            steps or (6000 if reads == INPUTS_JOINTS else 24000), hidden=hidden,
+            models, recipe = render_lifters(renders, tuple(range(seed, seed + seeds)), steps or None, hidden=hidden,
                                             progress=show, inputs=reads)
         save_lifter(models, out, info=recipe)
         n_act = len(recipe["activities"]) + len(recipe["upright_activities"])

@@ -259,23 +259,26 @@ def _annotations(cam_m, kp_px):
     return Coco3D(cam_m, kp_px, np.tile(K, (n, 1, 1)), np.tile([WIDTH_PX, HEIGHT_PX], (n, 1)), ())
 
 
-def render_lifters(views: int = 64, seeds=(0, 1, 2), steps: int = 24000, n_synth: int = 30000, frames: int = 8,
+def render_lifters(views: int = 64, seeds=(0, 1, 2), steps: int | None = None, n_synth: int = 30000, frames: int = 8,
                    activities=None, hidden: int = 256, cache: Path | None = None,
                    progress: Callable[[str, int, int], None] | None = None, real: dict | None = None,
-                   poses: tuple | None = None, inputs: str = "joints18+landmarks33"):
+                   poses: tuple | None = None, inputs: str | None = None):
     """The study's recipe end to end: renders from ``views`` training views per activity, MediaPipe on them, then
-    one lifter per training seed. ``inputs`` "joints18+landmarks33" (the shipped recipe): the lifters read the 18
-    joints and BlazePose's 33 landmarks and train on MediaPipe's output on the renders alone, the upright
-    activities' (:func:`upright_clips`) among them; "joints18" (the
-    earlier recipe): the 18 joints, on :func:`training_set` ("bank" error, ``n_synth`` synthetic poses). Returns (the
+    one lifter per training seed. ``inputs`` "joints18+landmarks33" (the default, the shipped recipe): the lifters
+    read the 18 joints and BlazePose's 33 landmarks and train on MediaPipe's output on the renders alone, the
+    upright activities' (:func:`upright_clips`) among them; "joints18" (the earlier recipe): the 18 joints, on
+    :func:`training_set` ("bank" error, ``n_synth`` synthetic poses). Returns (the
     lifters, a record of the recipe for the model file). ``progress(stage, done, total)`` is called per clip and per
-    lifter. ``real`` (:func:`frames_of` of :func:`train_clips`) and ``poses`` (:func:`draw_poses`) already drawn
-    for the same arguments are used as given (they are not copied; ``poses``' generator is copied)."""
+    lifter; ``steps`` defaults to 24,000 for the shipped recipe and 6,000 for the earlier one. ``real``
+    (:func:`frames_of` of :func:`train_clips`) and ``poses`` (:func:`draw_poses`) already drawn for the same
+    arguments are used as given (they are not copied; ``poses``' generator is copied)."""
     from sitepose.ergonomics.backends.torch import INPUTS_JOINTS, INPUTS_LANDMARKS, LifterConfig, train_lifter
 
+    inputs = INPUTS_LANDMARKS if inputs is None else inputs
     if inputs not in (INPUTS_JOINTS, INPUTS_LANDMARKS):
         raise ValueError(f"inputs: {inputs!r} is not {INPUTS_JOINTS!r} or {INPUTS_LANDMARKS!r}")
     upright = inputs == INPUTS_LANDMARKS
+    steps = (24000 if upright else 6000) if steps is None else steps
     n_act = (len(activities) if activities else len(ACTIVITIES)) + (len(UPRIGHT_ACTIVITIES) if upright else 0)
     done = [0]
 

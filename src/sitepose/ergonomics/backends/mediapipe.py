@@ -656,7 +656,7 @@ class MediaPipeBackend:
             view = mask_others(image, t.box, [b for i, b in boxes.items() if i != t.tid], fill)
             res = None
             margins = self.crop_margins
-            if self.bent_passes and self.bent_margin is not None and t.since is not None:
+            if self.bent_margin is not None and t.since is not None:  # since: set by the bent passes alone
                 margins = (self.bent_margin, *margins)   # a bent person's crop: see lab note 2026-12-25-bent-crop
             for margin in margins:  # BlazePose's detector is sensitive to the crop's scale: retry
                 res = self._run(t.model, view, t.box, margin, t if self.bent_passes else None)
