@@ -8,7 +8,8 @@ estimate runs in two steps on the candidate's points:
    the scale whose fit is tightest and whose shape is a machine's (:mod:`sitepose.lidar.shape`) is kept.
 2. Geometry and pose: from there, robust least squares frees the body scale, the boom, stick and tool lengths
    and the boom foot's height next to the pose (SciPy ``least_squares``, soft-L1 loss, forward-difference
-   Jacobian), with a weak prior on the proportions (stick and tool against the boom); their 1-sigma uncertainty
+   Jacobian; the model and all its steps evaluated in one compiled call, :mod:`sitepose.lidar.geometry_kernels`),
+   with a weak prior on the proportions (stick and tool against the boom); their 1-sigma uncertainty
    comes from the fit's covariance ``s^2 (J^T J)^-1``.
 
 A stream narrows the geometry: :class:`GeometryPrior` keeps an inverse-variance weighted mean of each update's
@@ -43,6 +44,7 @@ from sitepose.lidar.excavator import (
     ground_frame,
     soft_l1_residuals,
 )
+from sitepose.lidar.geometry_kernels import forward_difference, refine_distances
 from sitepose.lidar.machine_model import BODY_PARTS, machine_boxes, signed_distance_boxes
 from sitepose.lidar.shape import machine_shape_reason
 
@@ -118,49 +120,53 @@ def _pose_bounds(base: MachineGeometry, npose: int) -> tuple[np.ndarray, np.ndar
     return lo, hi
 
 
+def _body_vector(base: MachineGeometry) -> np.ndarray:
+    """The base machine's body dimensions in the order of :func:`geometry_kernels.refine_distances`."""
+    b = base.body
+    return np.array([b.track_length_m, b.track_width_m, b.track_height_m, b.house_length_m, b.house_width_m,
+                     b.house_height_m, b.cab_height_m, b.link_width_m, b.bucket_width_m])
+
+
 def _refine(x0, g0, pts, base, tool, prior: GeometryPrior | None, max_nfev: int = 15):
     """Pose and geometry together: (pose x, geometry g, residuals, jacobian, g's std)."""
     npose = len(x0)
     eps = np.r_[np.full(npose, 1e-4), 1e-3 * np.maximum(np.abs(g0), 0.1)]
+    body = _body_vector(base)
+    pts = np.ascontiguousarray(pts, dtype=float)
 
-    memo: dict = {}             # the geometry of g (the pose's Jacobian columns share one)
-
-    def residuals(u):
-        x, g = u[:npose], np.clip(u[npose:], _LO, _HI)
-        key = g.tobytes()
-        if key not in memo:
-            memo.clear()
-            memo[key] = _geometry_of(base, g)
-        return _residuals_batch(x[None], pts, memo[key], tool)[0]
+    def distances(us):
+        return refine_distances(np.ascontiguousarray(us, dtype=float), pts, body, npose, tool == "gripper", _LO, _HI)
 
     def prior_res(g):
         # Excavators' proportions (a weak prior: the tool is the least seen link): stick 0.40-0.55 and bucket
-        # 0.16-0.22 of the boom, as on the 1.5-40 t machines' data sheets.
-        shape = np.array([(g[2] / g[1] - 0.48) / 0.08, (g[3] / g[1] - 0.19) / 0.04]) * _SOFT_L1_SCALE_M
+        # 0.16-0.22 of the boom, as on the 1.5-40 t machines' data sheets. ``g`` (K, 6).
+        shape = np.stack([(g[:, 2] / g[:, 1] - 0.48) / 0.08, (g[:, 3] / g[:, 1] - 0.19) / 0.04], 1) * _SOFT_L1_SCALE_M
         if prior is None or prior.mean is None:
             return shape
-        return np.concatenate([shape, (g - prior.mean) / np.sqrt(prior.var) * _SOFT_L1_SCALE_M])
+        return np.concatenate([shape, (g - prior.mean) / np.sqrt(prior.var) * _SOFT_L1_SCALE_M], 1)
 
-    def fun(u):
-        r, _ = soft_l1_residuals(residuals(u), _SOFT_L1_SCALE_M)
-        return np.concatenate([r, prior_res(np.clip(u[npose:], _LO, _HI))])
+    def rows(us):
+        r, _ = soft_l1_residuals(distances(us), _SOFT_L1_SCALE_M)
+        return np.concatenate([r, prior_res(np.clip(us[:, npose:], _LO, _HI))], 1)
 
     # The joints within the machine's limits and the gripper's opening within 0-120 deg, as in the pose fit
     # (unbounded, the tool's angle and opening wandered over whole turns: an opening past 180 deg puts the tool
     # point behind the wrist).
     lo_x, hi_x = _pose_bounds(base, npose)
     u0 = np.r_[np.clip(x0, lo_x + 1e-6, hi_x - 1e-6), np.clip(g0, _LO, _HI)]
-    res = least_squares(fun, u0, method="trf", diff_step=eps / np.maximum(np.abs(u0), 1e-3),
+    lo, hi = np.r_[lo_x, _LO], np.r_[hi_x, _HI]
+    step = eps / np.maximum(np.abs(u0), 1e-3)
+    res = least_squares(lambda u: rows(u[None])[0], u0, method="trf",
+                        jac=lambda u: forward_difference(rows, u, lo, hi, step)[1],
                         x_scale=np.r_[_X_SCALE[:npose], 0.1, 0.3, 0.2, 0.1, 0.2, 0.2], max_nfev=max_nfev,
-                        bounds=(np.r_[lo_x, _LO], np.r_[hi_x, _HI]))
+                        bounds=(lo, hi))
     x, g = res.x[:npose], res.x[npose:]
-    r = residuals(res.x)
-    # Jacobian of the raw distances, forward differences (the covariance's J).
-    jac = np.empty((len(r), len(res.x)))
-    for i in range(len(res.x)):
-        u = res.x.copy()
-        u[i] += eps[i]
-        jac[:, i] = (residuals(u) - r) / eps[i]
+    # Jacobian of the raw distances, forward differences of eps (the covariance's J).
+    us = np.repeat(res.x[None], len(res.x) + 1, axis=0)
+    us[np.arange(1, len(res.x) + 1), np.arange(len(res.x))] += eps
+    d = distances(us)
+    r = d[0]
+    jac = ((d[1:] - r) / eps[:, None]).T
     dof = max(len(r) - len(res.x), 1)
     s2 = float(np.sum(np.minimum(r, 0.3) ** 2) / dof)
     cov = np.linalg.pinv(jac.T @ jac) * s2

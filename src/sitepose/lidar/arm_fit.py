@@ -18,11 +18,11 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import least_squares
-from scipy.spatial import cKDTree
 
-from sitepose.lidar.kernels import box_distances, soft_l1_residuals
+from sitepose.lidar.geometry_kernels import arm_parts, forward_difference
+from sitepose.lidar.kernels import soft_l1_residuals
 
-__all__ = ["ArmFit", "arm_boxes", "arm_cost", "arm_tool_point", "fit_arm", "refit_arm"]
+__all__ = ["ArmFit", "arm_boxes", "arm_cost", "arm_costs", "arm_tool_point", "fit_arm", "refit_arm"]
 
 _SCALE_M = 0.05                  # soft-L1 scale, as the pose fit's
 
@@ -52,7 +52,8 @@ class ArmFit:
 def arm_boxes(v, base_xy, foot_x_m: float, link_width_m: float, bucket_width_m: float, tool: str):
     """Centres (B, 3), rotations (B, 3, 3) and half sizes (B, 3) of the arm's boxes (boom, stick, tool or two
     fingers) for the arm vector ``v`` (:class:`ArmFit`), with the sections of
-    :func:`sitepose.lidar.machine_model.machine_boxes_batch`."""
+    :func:`sitepose.lidar.machine_model.machine_boxes_batch` (the fit's compiled residuals pose the same boxes:
+    :func:`sitepose.lidar.geometry_kernels.arm_parts`)."""
     lat, theta, l1, l2, l3 = v[0], v[1], v[4], v[6], v[8]
     d = np.array([np.cos(theta), np.sin(theta), 0.0])
     n = np.array([-d[1], d[0], 0.0])
@@ -77,59 +78,30 @@ def arm_boxes(v, base_xy, foot_x_m: float, link_width_m: float, bucket_width_m: 
     return np.array(centers), np.array(rots), np.array(halves, float)
 
 
-def _residuals(v, pts, base_xy, foot_x_m, lw, bw, tool):
-    c, r, h = arm_boxes(v, base_xy, foot_x_m, lw, bw, tool)
-    return box_distances(pts, c[None], r[None], h[None], False)[0].min(0)
-
-
-def _axis_samples(v, base_xy, foot_x_m, link_width_m, bucket_width_m, tool, n_per_link=(0, 4, 4)):
-    """Points (M, 3) along the links' axes and each one's reach (M,): the nearest surface point of a link seen from
-    any side lies within its smaller half section of the axis (plus a voxel's half)."""
-    lat, theta, l1, l2, l3 = v[0], v[1], v[4], v[6], v[8]
-    d = np.array([np.cos(theta), np.sin(theta)])
-    n = np.array([-d[1], d[0]])
-    (b1, b2, b3), (p0, p1, p2) = _chain(v, foot_x_m)
-    lw = link_width_m
-    segs = [(p0, b1, l1, n_per_link[0], 0.5 * lw), (p1, b2, l2, n_per_link[1], 0.5 * lw)]
-    if tool == "gripper":
-        k = n_per_link[2] // 2
-        segs += [(p2, b3 + v[9] / 2, l3, k, 0.06), (p2, b3 - v[9] / 2, l3, k, 0.06)]
-    else:
-        segs.append((p2, b3, l3, n_per_link[2], min(0.225 * l3, bucket_width_m / 2)))
-    m = sum(k for *_, k, _ in segs)
-    out, reach = np.empty((m, 3)), np.empty(m)
-    o = np.asarray(base_xy, float) + lat * n
-    i = 0
-    for start, ang, length, k, r in segs:
-        if not k:
-            continue
-        tl = _AXIS_T.get(k)
-        if tl is None:
-            tl = _AXIS_T[k] = (np.arange(k) + 0.5) / k
-        tl = (tl * length)[:, None]
-        sz = start + tl * np.array([np.cos(ang), np.sin(ang)])
-        out[i:i + k, :2] = o + sz[:, :1] * d
-        out[i:i + k, 2] = sz[:, 1]
-        reach[i:i + k] = r + 0.07
-        i += k
-    return out, reach
-
-
-_AXIS_T: dict = {}            # k -> the k sample fractions along a link
+def _parts(vs, pts, base_xy, foot_x_m, lw, bw, tool, n_per_link):
+    """Point distances (K, N) and coverage terms (K, M) of arm vectors (K, P) (:func:`geometry_kernels.arm_parts`)."""
+    return arm_parts(np.ascontiguousarray(np.atleast_2d(vs), dtype=float), pts,
+                     np.asarray(base_xy, float)[:2].copy(), float(foot_x_m), float(lw), float(bw), tool == "gripper",
+                     np.asarray(n_per_link, np.int64))
 
 
 def arm_cost(points_g, v, base_xy, foot_x_m: float, link_width_m: float, bucket_width_m: float, tool: str,
-             coverage: float = 0.5, n_per_link=(0, 4, 4), tree=None) -> float:
+             coverage: float = 0.5, n_per_link=(0, 4, 4)) -> float:
     """The fit's robust cost of arm vector ``v``: mean point distance to the arm's boxes (each capped at 0.3 m) plus
-    ``coverage`` x the mean distance of the links' axis samples beyond their reach from every point (capped 0.5 m)."""
+    ``coverage`` x the mean distance of the links' axis samples (``n_per_link`` on the boom, stick and tool) beyond
+    their reach from every point (capped 0.5 m); the reach is the link's smaller half section plus 7 cm (the nearest
+    surface point of a link seen from any side lies within it)."""
+    return float(arm_costs(points_g, np.atleast_2d(v), base_xy, foot_x_m, link_width_m, bucket_width_m, tool,
+                           coverage, n_per_link)[0])
+
+
+def arm_costs(points_g, vs, base_xy, foot_x_m: float, link_width_m: float, bucket_width_m: float, tool: str,
+              coverage: float = 0.5, n_per_link=(0, 4, 4)) -> np.ndarray:
+    """:func:`arm_cost` of each of arm vectors ``vs`` (K, P), (K,)."""
     pts = np.ascontiguousarray(points_g, dtype=float)
-    r = _residuals(np.asarray(v, float), pts, base_xy, foot_x_m, link_width_m, bucket_width_m, tool)
-    cost = float(np.minimum(r, 0.3).mean())
-    if coverage:
-        samples, reach = _axis_samples(v, base_xy, foot_x_m, link_width_m, bucket_width_m, tool, n_per_link)
-        dist, _ = (tree or cKDTree(pts)).query(samples)
-        cost += coverage * float(np.minimum(np.maximum(dist - reach, 0.0), 0.5).mean())
-    return cost
+    r, cover = _parts(vs, pts, base_xy, foot_x_m, link_width_m, bucket_width_m, tool, n_per_link)
+    cost = np.minimum(r, 0.3).mean(1)
+    return cost + coverage * cover.mean(1) if coverage else cost
 
 
 def fit_arm(points_g, v0, base_xy, foot_x_m: float, link_width_m: float, bucket_width_m: float, tool: str,
@@ -138,34 +110,27 @@ def fit_arm(points_g, v0, base_xy, foot_x_m: float, link_width_m: float, bucket_
     """Fit the arm vector (:class:`ArmFit`) to arm points (N, 3), ground frame, from ``v0`` within
     ``lower``/``upper``. ``ratio_prior``: a weak prior on the stick and tool against the boom. ``coverage``: the
     weight of the model-to-points term (samples along the links' axes farther from every point than the link's
-    half section: a link laid where no points are)."""
+    half section: a link laid where no points are). SciPy's trust-region solver; the residuals of the vector and
+    of its forward-difference steps come from one compiled call (:func:`geometry_kernels.forward_difference`)."""
     pts = np.ascontiguousarray(points_g, dtype=float)
-    tree = cKDTree(pts)
     lo, hi = np.asarray(lower, float), np.asarray(upper, float)
     u0 = np.clip(np.asarray(v0, float), lo + 1e-6, hi - 1e-6)
     lat0, theta0 = u0[0], u0[1]
     k_cov = np.sqrt(coverage * len(pts) / max(sum(n_per_link), 1))
 
-    def cover(u):
-        samples, reach = _axis_samples(u, base_xy, foot_x_m, link_width_m, bucket_width_m, tool, n_per_link)
-        dist, _ = tree.query(samples)
-        return np.minimum(np.maximum(dist - reach, 0.0), 0.5)
-
-    def fun(u):
-        r = _residuals(u, pts, base_xy, foot_x_m, link_width_m, bucket_width_m, tool)
+    def rows(us):
+        r, cover = _parts(us, pts, base_xy, foot_x_m, link_width_m, bucket_width_m, tool, n_per_link)
         rt, _ = soft_l1_residuals(r, _SCALE_M)
-        pri = [(u[0] - lat0) / 0.15, (u[1] - theta0) / 0.1]
+        pri = [(us[:, 0] - lat0) / 0.15, (us[:, 1] - theta0) / 0.1]
         if ratio_prior:
-            pri += [(u[6] / u[4] - 0.48) / 0.08, (u[8] / u[4] - 0.19) / 0.04]
-        return np.concatenate([rt, k_cov * cover(u) if coverage else [], np.array(pri) * _SCALE_M])
+            pri += [(us[:, 6] / us[:, 4] - 0.48) / 0.08, (us[:, 8] / us[:, 4] - 0.19) / 0.04]
+        return np.concatenate([rt, k_cov * cover if coverage else cover[:, :0], np.stack(pri, 1) * _SCALE_M], 1)
 
-    res = least_squares(fun, u0, bounds=(lo, hi), method="trf", max_nfev=max_nfev,
+    res = least_squares(lambda u: rows(u[None])[0], u0, bounds=(lo, hi), method="trf", max_nfev=max_nfev,
+                        jac=lambda u: forward_difference(rows, u, lo, hi)[1],
                         x_scale=np.r_[0.1, 0.05, 0.2, 0.05, 0.3, 0.1, 0.2, 0.2, 0.1, 0.2][: len(u0)])
-    r = _residuals(res.x, pts, base_xy, foot_x_m, link_width_m, bucket_width_m, tool)
-    cost = float(np.minimum(r, 0.3).mean())
-    if coverage:
-        cost += coverage * float(cover(res.x).mean())
-    return ArmFit(res.x, tool, cost, len(pts))
+    return ArmFit(res.x, tool, float(arm_costs(pts, res.x[None], base_xy, foot_x_m, link_width_m, bucket_width_m,
+                                               tool, coverage, n_per_link)[0]), len(pts))
 
 
 def arm_tool_point(v, base_xy, foot_x_m: float, tool: str) -> np.ndarray:
@@ -194,17 +159,14 @@ def refit_arm(arm_points_g, v0, base_xy, foot_x_m: float, link_width_m: float, b
     pts = np.ascontiguousarray(arm_points_g, dtype=float)
     if len(pts) < 15:
         return None
-    tree = cKDTree(pts)
     geo = (base_xy, foot_x_m, link_width_m, bucket_width_m)
     v0 = np.asarray(v0, float)
     starts = []
     for tl in ("bucket", "gripper"):
         tail = [v0[9] if (tl == tool and len(v0) > 9) else opening_rad] if tl == "gripper" else []
-        for f in stick_factors:
-            for length in (v0[8], *(r * v0[6] * f for r in tool_of_stick)):
-                for a in np.radians(tool_deg):
-                    v = np.r_[v0[:6], v0[6] * f, a, length, tail]
-                    starts.append((arm_cost(pts, v, *geo, tl, coverage, tree=tree), tl, v))
+        vs = np.array([np.r_[v0[:6], v0[6] * f, a, length, tail] for f in stick_factors
+                       for length in (v0[8], *(r * v0[6] * f for r in tool_of_stick)) for a in np.radians(tool_deg)])
+        starts += [(c, tl, v) for c, v in zip(arm_costs(pts, vs, *geo, tl, coverage), vs)]
     starts.sort(key=lambda s: s[0])
     own = [(0.0, tool, v0)]
     best = None

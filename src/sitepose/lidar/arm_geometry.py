@@ -3,9 +3,10 @@
 The study's model-free reading of the arm (a line on the boom points, the stick's principal axis, the bucket
 cluster) generalised to one robust fit: the arm points (those off the body, in the arm's vertical plane) are
 projected into that plane and a chain of three segments (boom, stick, tool) from a free boom foot is fitted to
-them (SciPy ``least_squares``, soft-L1 loss), its joints placed where the links meet. The chain gives the boom and
-stick lengths and the boom foot directly; the tool length is the reach of the points beyond the wrist pin (the
-bucket cluster's extent). It seeds the joint fit of pose and geometry (:mod:`sitepose.lidar.any_machine`).
+them (SciPy ``least_squares``, soft-L1 loss; the distances compiled in :mod:`sitepose.lidar.geometry_kernels`),
+its joints placed where the links meet. The chain gives the boom and stick lengths and the boom foot directly;
+the tool length is the reach of the points beyond the wrist pin (the bucket cluster's extent). It seeds the joint
+fit of pose and geometry (:mod:`sitepose.lidar.any_machine`).
 """
 
 from __future__ import annotations
@@ -14,6 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import least_squares
+
+from sitepose.lidar.geometry_kernels import chain_distances, forward_difference
 
 __all__ = ["ArmChain", "apex_start", "arm_plane_points", "fit_arm_chain"]
 
@@ -62,12 +65,7 @@ def _joints(u):
 
 
 def _distances(u, sz):
-    j = _joints(u)
-    a, b = j[:-1], j[1:]                                          # (3, 2) segment ends
-    ab = b - a
-    t = np.clip(((sz[:, None, :] - a) * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-9), 0, 1)
-    e = sz[:, None, :] - (a + t[..., None] * ab)
-    return np.sqrt((e * e).sum(-1)).min(1)
+    return chain_distances(np.atleast_2d(u), sz)[0]
 
 
 def apex_start(sz, foot_m) -> np.ndarray | None:
@@ -97,7 +95,7 @@ def fit_arm_chain(sz, starts, lower, upper, scale_m: float = 0.15) -> ArmChain |
     their axes. The tool length is then read from the points (the tool cluster's reach from the wrist pin).
     Returns None with fewer than 15 points.
     """
-    sz = np.asarray(sz, float)
+    sz = np.ascontiguousarray(sz, dtype=float)
     if len(sz) < 15:
         return None
     lo, hi = np.asarray(lower, float), np.asarray(upper, float)
@@ -107,6 +105,7 @@ def fit_arm_chain(sz, starts, lower, upper, scale_m: float = 0.15) -> ArmChain |
     for start in (np.asarray(s0, float) for s0 in starts if s0 is not None):
         u0 = np.clip(start, lo + 1e-6, hi - 1e-6)
         res = least_squares(lambda u: _distances(u, sz), u0, bounds=(lo, hi), loss="soft_l1", f_scale=scale_m,
+                            jac=lambda u: forward_difference(lambda us: chain_distances(us, sz), u, lo, hi)[1],
                             max_nfev=60, x_scale=np.array([0.3, 0.3, 0.2, 0.5, 0.2, 0.3, 0.3, 0.2]))
         u = res.x.copy()
         j = _joints(u)

@@ -24,7 +24,7 @@ from types import SimpleNamespace
 
 import cv2
 import numpy as np
-from scipy.optimize import least_squares
+from scipy.optimize import leastsq
 
 from sitepose.core.kinematics import MachineGeometry
 from sitepose.lidar.kernels import (
@@ -413,7 +413,7 @@ def _fit(x0, pts, geometry, tool, max_nfev):
 
 
 def _fit_minpack(x0, pts, geometry, tool, max_nfev):
-    """:func:`_fit` by SciPy's MINPACK (``least_squares(method="lm")``) on the same transformed problem: the solver
+    """:func:`_fit` by SciPy's MINPACK (``leastsq``, lmder) on the same transformed problem: the solver
     that machines of unknown size (:mod:`sitepose.lidar.any_machine`) were measured and tested with."""
     u0, lo, hi = _sine_start(x0, geometry, tool)
     half = (hi - lo) / 2
@@ -434,10 +434,12 @@ def _fit_minpack(x0, pts, geometry, tool, max_nfev):
         dx[4:] = half * np.cos(u[4:])
         return e["d"][:, None] * e["j"] * dx
 
-    res = least_squares(lambda u: evaluate(u)["rt"], u0, jac=jac, method="lm", max_nfev=max_nfev, xtol=1e-3,
-                        ftol=1e-3, x_scale=_X_SCALE[: len(u0)])
-    e = evaluate(res.x)
-    return SimpleNamespace(x=e["x"], fun=e["r"], jac=e["j"], nfev=res.nfev)
+    # leastsq: the MINPACK call of least_squares(method="lm") (the same lmder, tolerances, factor 100 and
+    # diag 1 / x_scale: the same path) without its wrappers, which took half of a fit's time.
+    u, _, info, *_ = leastsq(lambda u: evaluate(u)["rt"], u0, Dfun=jac, full_output=True, ftol=1e-3, xtol=1e-3,
+                          gtol=1e-8, maxfev=max_nfev, factor=100.0, diag=1 / _X_SCALE[: len(u0)])
+    e = evaluate(u)
+    return SimpleNamespace(x=e["x"], fun=e["r"], jac=e["j"], nfev=int(info["nfev"]))
 
 
 @dataclass(frozen=True)
