@@ -7,8 +7,9 @@ estimate runs in two steps on the candidate's points:
    fitted at a few scales spanning the classes (:func:`sitepose.lidar.excavator.estimate_excavator`, pose only);
    the scale whose fit is tightest and whose shape is a machine's (:mod:`sitepose.lidar.shape`) is kept.
 2. Geometry and pose: from there, robust least squares frees the body scale, the boom, stick and tool lengths
-   and the boom foot's height next to the pose (SciPy ``least_squares``, soft-L1 loss, forward-difference
-   Jacobian; the model and all its steps evaluated in one compiled call, :mod:`sitepose.lidar.geometry_kernels`),
+   and the boom foot's height next to the pose (SciPy's trust-region least squares, compiled step for step in
+   :mod:`sitepose.lidar.trust_region`; soft-L1 loss; forward-difference Jacobian, the model and all its steps
+   evaluated in one compiled call, :mod:`sitepose.lidar.geometry_kernels`),
    with a weak prior on the proportions (stick and tool against the boom); their 1-sigma uncertainty
    comes from the fit's covariance ``s^2 (J^T J)^-1``.
 
@@ -25,7 +26,6 @@ from dataclasses import dataclass, field, replace
 from types import SimpleNamespace
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from sitepose.core.body import MachineBody
 from sitepose.core.kinematics import MachineGeometry
@@ -47,6 +47,7 @@ from sitepose.lidar.excavator import (
 from sitepose.lidar.geometry_kernels import forward_difference, refine_distances
 from sitepose.lidar.machine_model import BODY_PARTS, machine_boxes, signed_distance_boxes
 from sitepose.lidar.shape import machine_shape_reason
+from sitepose.lidar.trust_region import least_squares_trf
 
 __all__ = ["GEOMETRY_KEYS", "GeometryPrior", "contradiction", "estimate_any_excavator", "scaled_geometry"]
 
@@ -156,18 +157,16 @@ def _refine(x0, g0, pts, base, tool, prior: GeometryPrior | None, max_nfev: int 
     u0 = np.r_[np.clip(x0, lo_x + 1e-6, hi_x - 1e-6), np.clip(g0, _LO, _HI)]
     lo, hi = np.r_[lo_x, _LO], np.r_[hi_x, _HI]
     step = eps / np.maximum(np.abs(u0), 1e-3)
-    res = least_squares(lambda u: rows(u[None])[0], u0, method="trf",
-                        jac=lambda u: forward_difference(rows, u, lo, hi, step)[1],
-                        x_scale=np.r_[_X_SCALE[:npose], 0.1, 0.3, 0.2, 0.1, 0.2, 0.2], max_nfev=max_nfev,
-                        bounds=(lo, hi))
-    x, g = res.x[:npose], res.x[npose:]
+    xg, _ = least_squares_trf(lambda u: rows(u[None])[0], lambda u: forward_difference(rows, u, lo, hi, step)[1],
+                              u0, lo, hi, np.r_[_X_SCALE[:npose], 0.1, 0.3, 0.2, 0.1, 0.2, 0.2], max_nfev)
+    x, g = xg[:npose], xg[npose:]
     # Jacobian of the raw distances, forward differences of eps (the covariance's J).
-    us = np.repeat(res.x[None], len(res.x) + 1, axis=0)
-    us[np.arange(1, len(res.x) + 1), np.arange(len(res.x))] += eps
+    us = np.repeat(xg[None], len(xg) + 1, axis=0)
+    us[np.arange(1, len(xg) + 1), np.arange(len(xg))] += eps
     d = distances(us)
     r = d[0]
     jac = ((d[1:] - r) / eps[:, None]).T
-    dof = max(len(r) - len(res.x), 1)
+    dof = max(len(r) - len(xg), 1)
     s2 = float(np.sum(np.minimum(r, 0.3) ** 2) / dof)
     cov = np.linalg.pinv(jac.T @ jac) * s2
     std = np.sqrt(np.clip(np.diag(cov)[npose:], 0, None))

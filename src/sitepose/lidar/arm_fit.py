@@ -17,10 +17,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from sitepose.lidar.geometry_kernels import arm_parts, forward_difference
 from sitepose.lidar.kernels import soft_l1_residuals
+from sitepose.lidar.trust_region import least_squares_trf
 
 __all__ = ["ArmFit", "arm_boxes", "arm_cost", "arm_costs", "arm_tool_point", "fit_arm", "refit_arm"]
 
@@ -110,8 +110,9 @@ def fit_arm(points_g, v0, base_xy, foot_x_m: float, link_width_m: float, bucket_
     """Fit the arm vector (:class:`ArmFit`) to arm points (N, 3), ground frame, from ``v0`` within
     ``lower``/``upper``. ``ratio_prior``: a weak prior on the stick and tool against the boom. ``coverage``: the
     weight of the model-to-points term (samples along the links' axes farther from every point than the link's
-    half section: a link laid where no points are). SciPy's trust-region solver; the residuals of the vector and
-    of its forward-difference steps come from one compiled call (:func:`geometry_kernels.forward_difference`)."""
+    half section: a link laid where no points are). SciPy's trust-region solver (its compiled twin,
+    :mod:`sitepose.lidar.trust_region`); the residuals of the vector and of its forward-difference steps come from
+    one compiled call (:func:`geometry_kernels.forward_difference`)."""
     pts = np.ascontiguousarray(points_g, dtype=float)
     lo, hi = np.asarray(lower, float), np.asarray(upper, float)
     u0 = np.clip(np.asarray(v0, float), lo + 1e-6, hi - 1e-6)
@@ -126,11 +127,10 @@ def fit_arm(points_g, v0, base_xy, foot_x_m: float, link_width_m: float, bucket_
             pri += [(us[:, 6] / us[:, 4] - 0.48) / 0.08, (us[:, 8] / us[:, 4] - 0.19) / 0.04]
         return np.concatenate([rt, k_cov * cover if coverage else cover[:, :0], np.stack(pri, 1) * _SCALE_M], 1)
 
-    res = least_squares(lambda u: rows(u[None])[0], u0, bounds=(lo, hi), method="trf", max_nfev=max_nfev,
-                        jac=lambda u: forward_difference(rows, u, lo, hi)[1],
-                        x_scale=np.r_[0.1, 0.05, 0.2, 0.05, 0.3, 0.1, 0.2, 0.2, 0.1, 0.2][: len(u0)])
-    return ArmFit(res.x, tool, float(arm_costs(pts, res.x[None], base_xy, foot_x_m, link_width_m, bucket_width_m,
-                                               tool, coverage, n_per_link)[0]), len(pts))
+    x, _ = least_squares_trf(lambda u: rows(u[None])[0], lambda u: forward_difference(rows, u, lo, hi)[1], u0, lo,
+                             hi, np.r_[0.1, 0.05, 0.2, 0.05, 0.3, 0.1, 0.2, 0.2, 0.1, 0.2][: len(u0)], max_nfev)
+    return ArmFit(x, tool, float(arm_costs(pts, x[None], base_xy, foot_x_m, link_width_m, bucket_width_m, tool,
+                                           coverage, n_per_link)[0]), len(pts))
 
 
 def arm_tool_point(v, base_xy, foot_x_m: float, tool: str) -> np.ndarray:

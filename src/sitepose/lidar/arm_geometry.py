@@ -3,7 +3,8 @@
 The study's model-free reading of the arm (a line on the boom points, the stick's principal axis, the bucket
 cluster) generalised to one robust fit: the arm points (those off the body, in the arm's vertical plane) are
 projected into that plane and a chain of three segments (boom, stick, tool) from a free boom foot is fitted to
-them (SciPy ``least_squares``, soft-L1 loss; the distances compiled in :mod:`sitepose.lidar.geometry_kernels`),
+them (SciPy's trust-region least squares compiled in :mod:`sitepose.lidar.trust_region`, soft-L1 loss; the
+distances compiled in :mod:`sitepose.lidar.geometry_kernels`),
 its joints placed where the links meet. The chain gives the boom and stick lengths and the boom foot directly;
 the tool length is the reach of the points beyond the wrist pin (the bucket cluster's extent). It seeds the joint
 fit of pose and geometry (:mod:`sitepose.lidar.any_machine`).
@@ -14,9 +15,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from sitepose.lidar.geometry_kernels import chain_distances, forward_difference
+from sitepose.lidar.trust_region import least_squares_trf
 
 __all__ = ["ArmChain", "apex_start", "arm_plane_points", "fit_arm_chain"]
 
@@ -104,10 +105,11 @@ def fit_arm_chain(sz, starts, lower, upper, scale_m: float = 0.15) -> ArmChain |
         starts = [starts]
     for start in (np.asarray(s0, float) for s0 in starts if s0 is not None):
         u0 = np.clip(start, lo + 1e-6, hi - 1e-6)
-        res = least_squares(lambda u: _distances(u, sz), u0, bounds=(lo, hi), loss="soft_l1", f_scale=scale_m,
-                            jac=lambda u: forward_difference(lambda us: chain_distances(us, sz), u, lo, hi)[1],
-                            max_nfev=60, x_scale=np.array([0.3, 0.3, 0.2, 0.5, 0.2, 0.3, 0.3, 0.2]))
-        u = res.x.copy()
+        u, _ = least_squares_trf(lambda u: _distances(u, sz),
+                                 lambda u: forward_difference(lambda us: chain_distances(us, sz), u, lo, hi)[1], u0,
+                                 lo, hi, np.array([0.3, 0.3, 0.2, 0.5, 0.2, 0.3, 0.3, 0.2]), 60, loss="soft_l1",
+                                 f_scale=scale_m)
+        u = u.copy()
         j = _joints(u)
         # The tool's points: nearer the tool than the other links, and beyond the wrist pin along the stick (or on
         # the tool's axis); the farthest of them from the pin gives the tool's length.
