@@ -13,8 +13,15 @@ from scipy.spatial import cKDTree
 from sitepose.lidar.any_machine import _HI, _LO, _body_vector, scaled_geometry
 from sitepose.lidar.arm_fit import arm_boxes
 from sitepose.lidar.excavator import _residuals_batch
-from sitepose.lidar.geometry_kernels import arm_parts, chain_distances, forward_difference, refine_distances
-from sitepose.lidar.kernels import box_distances
+from sitepose.lidar.geometry_kernels import (
+    arm_parts,
+    arm_rows,
+    chain_distances,
+    forward_difference,
+    refine_distances,
+    refine_rows,
+)
+from sitepose.lidar.kernels import box_distances, soft_l1_residuals
 from sitepose.lidar.machine_model import default_machine
 
 
@@ -113,3 +120,33 @@ def test_forward_difference_follows_scipys_path(rel_step):
     b = least_squares(lambda p: rows(p[None])[0], x0, jac=lambda p: forward_difference(rows, p, lo, hi, step)[1], **kw)
     np.testing.assert_array_equal(a.x, b.x)
     assert a.nfev == b.nfev
+
+
+def test_refine_rows_are_the_soft_l1_distances_and_the_priors():
+    rng = np.random.default_rng(3)
+    base, npose, s = default_machine(), 7, 0.05
+    pts = rng.normal(0, 3, (80, 3)) + [5, 0, 1.5]
+    us = np.array([np.r_[rng.normal(0, 1, 2), rng.uniform(-3, 3, 2), rng.uniform(-1, 1, 3), rng.uniform(_LO, _HI)]
+                   for _ in range(3)])
+    mean, sd = rng.uniform(_LO, _HI), rng.uniform(0.1, 0.5, 6)
+    d = refine_distances(us, pts, _body_vector(base), npose, False, _LO, _HI)
+    g = np.clip(us[:, npose:], _LO, _HI)
+    want = np.concatenate([soft_l1_residuals(d, s)[0], np.stack([(g[:, 2] / g[:, 1] - 0.48) / 0.08,
+                           (g[:, 3] / g[:, 1] - 0.19) / 0.04], 1) * s, (g - mean) / sd * s], 1)
+    np.testing.assert_array_equal(refine_rows(us, pts, _body_vector(base), npose, False, _LO, _HI, s, mean, sd), want)
+    plain = refine_rows(us, pts, _body_vector(base), npose, False, _LO, _HI, s, np.empty(0), np.empty(0))
+    np.testing.assert_array_equal(plain, want[:, :-6])
+
+
+@pytest.mark.parametrize("k_cov", [0.0, 2.5])
+def test_arm_rows_are_the_soft_l1_distances_the_coverage_and_the_priors(k_cov):
+    rng = np.random.default_rng(4)
+    vs = np.array([_random_arm(rng, "bucket") for _ in range(3)])
+    pts = rng.normal(0, 2, (60, 3)) + [1, 1, 2]
+    args = (np.array([0.5, -1.0]), 0.4, 0.4, 0.9, False, np.array([0, 4, 4]))
+    r, cover = arm_parts(vs, pts, *args)
+    pri = np.stack([(vs[:, 0] - 0.1) / 0.15, (vs[:, 1] - 0.2) / 0.1, (vs[:, 6] / vs[:, 4] - 0.48) / 0.08,
+                    (vs[:, 8] / vs[:, 4] - 0.19) / 0.04], 1) * 0.05
+    want = np.concatenate([soft_l1_residuals(r, 0.05)[0], k_cov * cover if k_cov else cover[:, :0], pri], 1)
+    np.testing.assert_array_equal(arm_rows(vs, pts, *args, 0.05, k_cov, 0.1, 0.2, True), want)
+    np.testing.assert_array_equal(arm_rows(vs, pts, *args, 0.05, k_cov, 0.1, 0.2, False), want[:, :-2])

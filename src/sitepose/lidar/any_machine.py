@@ -42,9 +42,8 @@ from sitepose.lidar.excavator import (
     estimate_excavator,
     fit_pose,
     ground_frame,
-    soft_l1_residuals,
 )
-from sitepose.lidar.geometry_kernels import forward_difference, refine_distances
+from sitepose.lidar.geometry_kernels import forward_difference, refine_distances, refine_rows
 from sitepose.lidar.machine_model import BODY_PARTS, machine_boxes, signed_distance_boxes
 from sitepose.lidar.shape import machine_shape_reason
 from sitepose.lidar.trust_region import least_squares_trf
@@ -138,17 +137,15 @@ def _refine(x0, g0, pts, base, tool, prior: GeometryPrior | None, max_nfev: int 
     def distances(us):
         return refine_distances(np.ascontiguousarray(us, dtype=float), pts, body, npose, tool == "gripper", _LO, _HI)
 
-    def prior_res(g):
-        # Excavators' proportions (a weak prior: the tool is the least seen link): stick 0.40-0.55 and bucket
-        # 0.16-0.22 of the boom, as on the 1.5-40 t machines' data sheets. ``g`` (K, 6).
-        shape = np.stack([(g[:, 2] / g[:, 1] - 0.48) / 0.08, (g[:, 3] / g[:, 1] - 0.19) / 0.04], 1) * _SOFT_L1_SCALE_M
-        if prior is None or prior.mean is None:
-            return shape
-        return np.concatenate([shape, (g - prior.mean) / np.sqrt(prior.var) * _SOFT_L1_SCALE_M], 1)
+    # The rows: the soft-L1 residuals, the proportions' prior (a weak one: the tool is the least seen link; stick
+    # 0.40-0.55 and bucket 0.16-0.22 of the boom, as on the 1.5-40 t machines' data sheets) and the stream's prior.
+    learnt = prior is not None and prior.mean is not None
+    mean = np.asarray(prior.mean, float) if learnt else np.empty(0)
+    sd = np.sqrt(prior.var) if learnt else np.empty(0)
 
     def rows(us):
-        r, _ = soft_l1_residuals(distances(us), _SOFT_L1_SCALE_M)
-        return np.concatenate([r, prior_res(np.clip(us[:, npose:], _LO, _HI))], 1)
+        return refine_rows(np.ascontiguousarray(us, dtype=float), pts, body, npose, tool == "gripper", _LO, _HI,
+                           _SOFT_L1_SCALE_M, mean, sd)
 
     # The joints within the machine's limits and the gripper's opening within 0-120 deg, as in the pose fit
     # (unbounded, the tool's angle and opening wandered over whole turns: an opening past 180 deg puts the tool

@@ -18,8 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sitepose.lidar.geometry_kernels import arm_parts, forward_difference
-from sitepose.lidar.kernels import soft_l1_residuals
+from sitepose.lidar.geometry_kernels import arm_parts, arm_rows, forward_difference
 from sitepose.lidar.trust_region import least_squares_trf
 
 __all__ = ["ArmFit", "arm_boxes", "arm_cost", "arm_costs", "arm_tool_point", "fit_arm", "refit_arm"]
@@ -119,13 +118,12 @@ def fit_arm(points_g, v0, base_xy, foot_x_m: float, link_width_m: float, bucket_
     lat0, theta0 = u0[0], u0[1]
     k_cov = np.sqrt(coverage * len(pts) / max(sum(n_per_link), 1))
 
+    geo = (np.asarray(base_xy, float)[:2].copy(), float(foot_x_m), float(link_width_m), float(bucket_width_m),
+           tool == "gripper", np.asarray(n_per_link, np.int64))
+
     def rows(us):
-        r, cover = _parts(us, pts, base_xy, foot_x_m, link_width_m, bucket_width_m, tool, n_per_link)
-        rt, _ = soft_l1_residuals(r, _SCALE_M)
-        pri = [(us[:, 0] - lat0) / 0.15, (us[:, 1] - theta0) / 0.1]
-        if ratio_prior:
-            pri += [(us[:, 6] / us[:, 4] - 0.48) / 0.08, (us[:, 8] / us[:, 4] - 0.19) / 0.04]
-        return np.concatenate([rt, k_cov * cover if coverage else cover[:, :0], np.stack(pri, 1) * _SCALE_M], 1)
+        return arm_rows(np.ascontiguousarray(us, dtype=float), pts, *geo, _SCALE_M, k_cov if coverage else 0.0,
+                        lat0, theta0, ratio_prior)
 
     x, _ = least_squares_trf(lambda u: rows(u[None])[0], lambda u: forward_difference(rows, u, lo, hi)[1], u0, lo,
                              hi, np.r_[0.1, 0.05, 0.2, 0.05, 0.3, 0.1, 0.2, 0.2, 0.1, 0.2][: len(u0)], max_nfev)

@@ -15,9 +15,9 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from sitepose.lidar.kernels import _box_distance, machine_residuals
+from sitepose.lidar.kernels import _box_distance, machine_residuals, soft_l1_residuals
 
-__all__ = ["arm_parts", "chain_distances", "forward_difference", "refine_distances"]
+__all__ = ["arm_parts", "arm_rows", "chain_distances", "forward_difference", "refine_distances", "refine_rows"]
 
 
 @numba.njit(cache=True)
@@ -100,6 +100,31 @@ def arm_parts(vs, pts, base_xy, foot_x, lw, bw, grip, n_links):
 
 
 @numba.njit(cache=True)
+def arm_rows(vs, pts, base_xy, foot_x, lw, bw, grip, n_links, scale_m, k_cov, lat0, theta0, ratio_prior):
+    """The arm refit's residual rows (K, N + M + 2 or 4) of arm vectors (K, P): the soft-L1 residuals of the point
+    distances, ``k_cov`` x the coverage terms (none where ``k_cov`` is 0), and the priors on the arm plane's
+    offset and heading (against ``lat0``, ``theta0``) and, with ``ratio_prior``, on the stick and tool against the
+    boom (``arm_fit.fit_arm``)."""
+    r, cover = arm_parts(vs, pts, base_xy, foot_x, lw, bw, grip, n_links)
+    rt, _ = soft_l1_residuals(r, scale_m)
+    k, n = r.shape
+    m = cover.shape[1] if k_cov != 0 else 0
+    npri = 4 if ratio_prior else 2
+    out = np.empty((k, n + m + npri))
+    for a in range(k):
+        out[a, :n] = rt[a]
+        for i in range(m):
+            out[a, n + i] = k_cov * cover[a, i]
+        v = vs[a]
+        out[a, n + m] = ((v[0] - lat0) / 0.15) * scale_m
+        out[a, n + m + 1] = ((v[1] - theta0) / 0.1) * scale_m
+        if ratio_prior:
+            out[a, n + m + 2] = ((v[6] / v[4] - 0.48) / 0.08) * scale_m
+            out[a, n + m + 3] = ((v[8] / v[4] - 0.19) / 0.04) * scale_m
+    return out
+
+
+@numba.njit(cache=True)
 def refine_distances(us, pts, body, npose, grip, lo_g, hi_g):
     """Point-to-model distances (K, N) of K vectors (K, npose + 6) of pose and geometry (body scale, boom, stick,
     tool, boom foot z and x; clipped to ``lo_g``/``hi_g``): the box model of ``machine_model.box_dims`` for
@@ -134,6 +159,28 @@ def refine_distances(us, pts, body, npose, grip, lo_g, hi_g):
 
 
 @numba.njit(cache=True)
+def refine_rows(us, pts, body, npose, grip, lo_g, hi_g, scale_m, prior_mean, prior_sd):
+    """The joint refinement's residual rows (K, N + 2 + G): the soft-L1 residuals of :func:`refine_distances`, the
+    proportions' prior (stick and tool against the boom) and, where ``prior_mean`` is not empty, the stream's
+    prior on each geometry entry (``any_machine._refine``)."""
+    d = refine_distances(us, pts, body, npose, grip, lo_g, hi_g)
+    rt, _ = soft_l1_residuals(d, scale_m)
+    k, n = d.shape
+    ng = prior_mean.shape[0]
+    out = np.empty((k, n + 2 + ng))
+    g = np.empty(6)
+    for a in range(k):
+        out[a, :n] = rt[a]
+        for j in range(6):
+            g[j] = min(max(us[a, npose + j], lo_g[j]), hi_g[j])
+        out[a, n] = ((g[2] / g[1] - 0.48) / 0.08) * scale_m
+        out[a, n + 1] = ((g[3] / g[1] - 0.19) / 0.04) * scale_m
+        for j in range(ng):
+            out[a, n + 2 + j] = ((g[j] - prior_mean[j]) / prior_sd[j]) * scale_m
+    return out
+
+
+@numba.njit(cache=True)
 def chain_distances(us, sz):
     """Distance (K, M) of arm-plane points (M, 2) to the nearest of the three segments of K chains (K, 8): foot s,
     foot z, boom angle, boom length, stick angle, stick length, tool angle, tool length (``arm_geometry``)."""
@@ -164,29 +211,47 @@ def chain_distances(us, sz):
 _EPS = float(np.sqrt(np.finfo(float).eps))
 
 
+@numba.njit(cache=True)
+def _steps(x, rel_step, lo, hi):
+    """The (P + 1, P) stack of ``x`` and its forward steps, and the steps taken (P,): SciPy's '2-point' rule (the
+    default relative step where ``rel_step`` is empty or its step vanishes; a step flipped back where it would leave
+    the bounds, or cut to the farther bound where neither way fits)."""
+    p = x.shape[0]
+    xs = np.empty((p + 1, p))
+    dx = np.empty(p)
+    for i in range(p + 1):
+        xs[i] = x
+    for j in range(p):
+        sign = 1.0 if x[j] >= 0 else -1.0
+        default = _EPS * sign * max(1.0, abs(x[j]))
+        h = default
+        if rel_step.shape[0]:
+            h = rel_step[j] * sign * abs(x[j])
+            if (x[j] + h) - x[j] == 0:
+                h = default
+        below, above = x[j] - lo[j], hi[j] - x[j]
+        fits = abs(h) <= max(below, above)
+        if fits and ((x[j] + h) < lo[j] or (x[j] + h) > hi[j]):
+            h = -h
+        elif not fits:
+            h = above if above >= below else -below
+        xs[j + 1, j] = x[j] + h
+        dx[j] = xs[j + 1, j] - x[j]
+    return xs, dx
+
+
+_NO_STEP = np.empty(0)
+
+
 def forward_difference(rows_fn, x, lower=None, upper=None, rel_step=None):
     """Function value (M,) and forward-difference Jacobian (M, P) at ``x`` from one call ``rows_fn(X)`` on the
     (P + 1, P) stack of ``x`` and its steps: the steps of SciPy's ``approx_derivative`` ('2-point', ``rel_step``
     None or per parameter, a step flipped backwards where it would leave the bounds), so ``least_squares(...,
     jac=...)`` follows the path it follows with ``jac="2-point"``."""
     x = np.asarray(x, float)
-    sign = (x >= 0).astype(float) * 2 - 1
-    default = _EPS * sign * np.maximum(1.0, np.abs(x))
-    if rel_step is None:
-        h = default
-    else:
-        h = rel_step * sign * np.abs(x)
-        h = np.where((x + h) - x == 0, default, h)
-    if lower is not None:
-        lo, hi = np.broadcast_to(lower, x.shape), np.broadcast_to(upper, x.shape)
-        out = ((x + h) < lo) | ((x + h) > hi)
-        fits = np.abs(h) <= np.maximum(x - lo, hi - x)
-        h = np.where(out & fits, -h, h)
-        h = np.where(~fits & (hi - x >= x - lo), hi - x, h)
-        h = np.where(~fits & (hi - x < x - lo), -(x - lo), h)
-    xs = np.repeat(x[None], len(x) + 1, axis=0)
-    idx = np.arange(len(x))
-    xs[idx + 1, idx] = x + h
+    n = len(x)
+    lo = np.full(n, -np.inf) if lower is None else np.broadcast_to(np.asarray(lower, float), (n,))
+    hi = np.full(n, np.inf) if upper is None else np.broadcast_to(np.asarray(upper, float), (n,))
+    xs, dx = _steps(x, _NO_STEP if rel_step is None else np.asarray(rel_step, float), lo, hi)
     f = rows_fn(xs)
-    dx = xs[idx + 1, idx] - x
     return f[0], ((f[1:] - f[0]) / dx[:, None]).T
