@@ -432,6 +432,31 @@ def test_compiled_kernels_equal_the_numpy_distances(tool):
         np.testing.assert_allclose(diff[:, j], (dj[near, np.arange(300)] - r0) / 0.5, atol=1e-12)
 
 
+@pytest.mark.parametrize("tool", ["bucket", "gripper"])
+def test_sine_model_is_the_minpack_fits_numpy_model(tool):
+    """The MINPACK fit's compiled model: the sine map, the residuals and differences, and the soft-L1 chain rule,
+    equal to the NumPy expressions it replaced, bit for bit."""
+    from sitepose.lidar.kernels import machine_residuals_and_differences, sine_model, soft_l1_residuals
+    from sitepose.lidar.machine_model import box_dims
+
+    g = small_excavator()
+    rng = np.random.default_rng(5)
+    n = 8 if tool == "gripper" else 7
+    u = np.r_[rng.normal(0, 2, 2), rng.uniform(-3, 3, 2), rng.uniform(-1.5, 1.5, n - 4)]
+    lo, half = rng.uniform(-2, 0, n - 4), rng.uniform(0.5, 2, n - 4)
+    pts = rng.normal(0, 3, (150, 3))
+    dims, halves, _ = box_dims(g, tool)
+    x, r, j, rt, jt = sine_model(u, lo, half, pts, dims, halves, tool == "gripper", 0.05)
+    want_x = u.copy()
+    want_x[4:] = lo + half * (1 + np.sin(u[4:]))
+    want_r, want_j = machine_residuals_and_differences(want_x, pts, dims, halves, tool == "gripper", 1e-4)
+    want_rt, d = soft_l1_residuals(want_r, 0.05)
+    dx = np.ones(n)
+    dx[4:] = half * np.cos(u[4:])
+    for got, want in ((x, want_x), (r, want_r), (j, want_j), (rt, want_rt), (jt, d[:, None] * want_j * dx)):
+        np.testing.assert_array_equal(got, want)
+
+
 @pytest.mark.parametrize("seed", range(4))
 def test_compiled_solver_reaches_scipy_minpack_on_the_same_problem(seed, two_machines):
     """The compiled Levenberg-Marquardt against SciPy's MINPACK on the same transformed problem (robust residuals,

@@ -32,6 +32,7 @@ from sitepose.lidar.kernels import (
     fit_machine_lm,
     machine_residuals,
     machine_residuals_and_differences,
+    sine_model,
     soft_l1_residuals,
 )
 from sitepose.lidar.machine_model import (
@@ -418,28 +419,20 @@ def _fit_minpack(x0, pts, geometry, tool, max_nfev):
     u0, lo, hi = _sine_start(x0, geometry, tool)
     half = (hi - lo) / 2
     last: dict = {}                 # the solver asks for the Jacobian where it has just evaluated: one evaluation
-    dims, halves, _ = box_dims(geometry, tool)          # as _residuals_and_jacobian, once a fit
+    dims, halves, _ = box_dims(geometry, tool)
     pts_c = np.ascontiguousarray(pts, dtype=float)
 
     def evaluate(u):
         if "u" not in last or not np.array_equal(u, last["u"]):
-            x = u.copy()
-            x[4:] = lo + half * (1 + np.sin(u[4:]))
-            r, j = machine_residuals_and_differences(x, pts_c, dims, halves, tool == "gripper", 1e-4)
-            rt, d = soft_l1_residuals(r, _SOFT_L1_SCALE_M)
-            last.update(u=u.copy(), x=x, r=r, j=j, rt=rt, d=d)
+            x, r, j, rt, jt = sine_model(u, lo, half, pts_c, dims, halves, tool == "gripper", _SOFT_L1_SCALE_M)
+            last.update(u=u.copy(), x=x, r=r, j=j, rt=rt, jt=jt)
         return last
-
-    def jac(u):
-        e = evaluate(u)
-        dx = np.ones(len(u))
-        dx[4:] = half * np.cos(u[4:])
-        return e["d"][:, None] * e["j"] * dx
 
     # leastsq: the MINPACK call of least_squares(method="lm") (the same lmder, tolerances, factor 100 and
     # diag 1 / x_scale: the same path) without its wrappers, which took 40 % of the fits' time (profiled).
-    u, _, info, *_ = leastsq(lambda u: evaluate(u)["rt"], u0, Dfun=jac, full_output=True, ftol=1e-3, xtol=1e-3,
-                          gtol=1e-8, maxfev=max_nfev, factor=100.0, diag=1 / _X_SCALE[: len(u0)])
+    u, _, info, *_ = leastsq(lambda u: evaluate(u)["rt"], u0, Dfun=lambda u: evaluate(u)["jt"], full_output=True,
+                             ftol=1e-3, xtol=1e-3, gtol=1e-8, maxfev=max_nfev, factor=100.0,
+                             diag=1 / _X_SCALE[: len(u0)])
     e = evaluate(u)
     return SimpleNamespace(x=e["x"], fun=e["r"], jac=e["j"], nfev=int(info["nfev"]))
 

@@ -12,7 +12,7 @@ import numba
 import numpy as np
 
 __all__ = ["arm_grid_search", "box_distances", "fit_machine_lm", "machine_residuals",
-           "machine_residuals_and_differences", "pose_boxes", "soft_l1_residuals"]
+           "machine_residuals_and_differences", "pose_boxes", "sine_model", "soft_l1_residuals"]
 
 
 @numba.njit(cache=True, inline="always")
@@ -183,6 +183,24 @@ def soft_l1_residuals(r, scale_m):
     minimises the robust cost exactly."""
     z = np.sqrt(1.0 + (r / scale_m) ** 2)
     return r * np.sqrt(2.0 / (1.0 + z)), np.sqrt((1.0 + z) / 2.0) / z   # z - 1 = (r/s)^2 / (z + 1): no cancellation
+
+
+@numba.njit(cache=True)
+def sine_model(u, lo, half, points_m, dims, half_m, grip, soft_scale_m):
+    """The MINPACK pose fit's model at ``u`` (parameters 4.. as ``x = lo + half (1 + sin u)``): x, the residuals
+    (N,) and their forward differences (N, P) in x (:func:`machine_residuals_and_differences`), the soft-L1
+    residuals and their Jacobian in u."""
+    x = u.copy()
+    for j in range(4, u.shape[0]):
+        x[j] = lo[j - 4] + half[j - 4] * (1.0 + np.sin(u[j]))
+    r, jac = machine_residuals_and_differences(x, points_m, dims, half_m, grip, 1e-4)
+    rt, d = soft_l1_residuals(r, soft_scale_m)
+    jt = np.empty_like(jac)
+    for j in range(u.shape[0]):
+        dx = half[j - 4] * np.cos(u[j]) if j >= 4 else 1.0
+        for i in range(r.shape[0]):
+            jt[i, j] = d[i] * jac[i, j] * dx
+    return x, r, jac, rt, jt
 
 
 @numba.njit(cache=True)
