@@ -2,9 +2,10 @@
 
 The arm refit (:mod:`sitepose.lidar.arm_fit`), the joint refinement of pose and geometry
 (:mod:`sitepose.lidar.any_machine`) and the arm chain (:mod:`sitepose.lidar.arm_geometry`) are solved by SciPy's
-``least_squares`` with forward-difference Jacobians. Each row of a call here is one parameter vector, so a whole
-Jacobian (the vector and its P steps) is one call (:func:`forward_difference`) where SciPy made P + 1 Python calls.
-The arithmetic is that of the NumPy functions they replace, operation for operation (tested equal).
+trust-region least squares (:mod:`sitepose.lidar.trust_region`, its compiled twin) with forward-difference
+Jacobians. Each row of a call here is one parameter vector, so a whole Jacobian (the vector and its P steps) is one
+call (:func:`forward_difference`) where SciPy made P + 1 Python calls. The arithmetic is that of the NumPy functions
+they replaced, operation for operation (tested equal).
 
 Written by hand because each update evaluates these some 10,000 times on a few hundred points, where the NumPy
 calls' overhead, not the arithmetic, took 3.2 of 3.6 s (docs/lab-notes/2026-12-25-lidar-stream-speed.md).
