@@ -27,15 +27,16 @@ EPS = np.finfo(float).eps
 _EXPONENTS = np.array([0.5, 2.0, 3.0, -0.5, -1.5])
 
 _jit = numba.njit(cache=True, error_model="numpy")
+_inline = numba.njit(cache=True, error_model="numpy", inline="always")   # the small helpers: 6 s less compiling
 
 
-@_jit
+@_inline
 def _norm(a):
     """``numpy.linalg.norm(a)`` of a vector: the square root of a BLAS dot."""
     return np.sqrt(np.dot(a, a))
 
 
-@_jit
+@_inline
 def _pymax(a, b):
     """Python's ``max(a, b)``: ``a`` unless ``b`` is larger."""
     return b if b > a else a
@@ -129,7 +130,7 @@ def _strictly_feasible(x, lb, ub, rstep):
     return x_new
 
 
-@_jit
+@_inline
 def _step_size_to_bound(x, s, lb, ub):
     """SciPy's ``step_size_to_bound``: the step along ``s`` to the first bound and which bounds it hits (-1, 0, 1)."""
     n = x.size
@@ -146,7 +147,7 @@ def _step_size_to_bound(x, s, lb, ub):
     return min_step, hits
 
 
-@_jit
+@_inline
 def _intersect_trust_region(x, s, Delta, ex):
     """SciPy's ``intersect_trust_region``: the negative and positive ``t`` with ``||x + s t|| = Delta``."""
     a = np.dot(s, s)
@@ -162,7 +163,7 @@ def _intersect_trust_region(x, s, Delta, ex):
     return (t1, t2) if t1 < t2 else (t2, t1)
 
 
-@_jit
+@_inline
 def _quadratic_1d(J, g, s, diag):
     """SciPy's ``build_quadratic_1d`` without ``s0``: ``a, b`` of the model along ``s``."""
     v = np.dot(J, s)
@@ -173,7 +174,7 @@ def _quadratic_1d(J, g, s, diag):
     return a, b, v
 
 
-@_jit
+@_inline
 def _quadratic_1d_from(J, g, s, diag, s0):
     """SciPy's ``build_quadratic_1d`` with ``s0``: ``a, b, c`` of the model along ``s0 + s t``."""
     a, b, v = _quadratic_1d(J, g, s, diag)
@@ -185,7 +186,7 @@ def _quadratic_1d_from(J, g, s, diag, s0):
     return a, b, c
 
 
-@_jit
+@_inline
 def _minimize_quadratic_1d(a, b, lb, ub, c):
     """SciPy's ``minimize_quadratic_1d``: the minimum ``(t, y)`` of ``a t^2 + b t + c`` on ``[lb, ub]``."""
     t = np.empty(3)
@@ -206,7 +207,7 @@ def _minimize_quadratic_1d(a, b, lb, ub, c):
     return t[best], y_best
 
 
-@_jit
+@_inline
 def _evaluate_quadratic(J, g, s, diag):
     """SciPy's ``evaluate_quadratic`` for one step: ``0.5 s^T (J^T J + diag) s + g^T s``."""
     Js = np.dot(J, s)
@@ -215,7 +216,7 @@ def _evaluate_quadratic(J, g, s, diag):
     return 0.5 * q + np.dot(s, g)
 
 
-@_jit
+@_inline
 def _phi_and_derivative(alpha, suf, s, Delta, ex):
     """The root function of SciPy's ``solve_lsq_trust_region`` and its derivative."""
     denom = s * s + alpha
@@ -262,7 +263,7 @@ def _solve_lsq_trust_region(n, m, uf, s, V, Delta, initial_alpha, ex):
     return p, alpha
 
 
-@_jit
+@_inline
 def _in_bounds(x, lb, ub):
     for i in range(x.size):
         if not (x[i] >= lb[i] and x[i] <= ub[i]):
