@@ -14,9 +14,9 @@ estimate runs in two steps on the candidate's points:
    comes from the fit's covariance ``s^2 (J^T J)^-1``.
 
 A stream narrows the geometry: :class:`GeometryPrior` keeps an inverse-variance weighted mean of each update's
-estimate, and the next update's fit starts from it with it as a prior (a residual per parameter). The machine's
-last estimate is one more start (pose and geometry: the joints move a few degrees an update), and the arm refit
-keeps the learnt link lengths (within one std) where that costs at most :data:`HELD_TOLERANCE` more.
+estimate, and the next update's fit has it as a prior (a residual per parameter). The machine's last estimate
+(pose and geometry: the joints move a few degrees an update) is then the start, in place of the sizes, and the arm
+refit keeps the learnt link lengths (within one std) where that costs at most :data:`HELD_TOLERANCE` more.
 When the fit fails, the model-free line fit of the study stays as the fallback (``method`` says which).
 """
 
@@ -196,20 +196,26 @@ def estimate_any_excavator(points_m, base: MachineGeometry, ground_normal=(0, 0,
 
     ``base_is_the_machine``: ``base`` is the user's machine file (``--machine``), not a shape to scale: the fit
     starts from it at scale 1 and :func:`contradiction` then says where the points disagree with it.
-    ``previous``: this machine's estimate at the stream's last update (with its ``geometry``), one more start; a
-    size start whose base lies over :data:`PREVIOUS_BASE_M` from its base costs double. ``prior``: the geometry
-    learnt over the stream.
+    ``previous``: this machine's estimate at the stream's last update (with its ``geometry``): the only start once
+    ``prior`` (the geometry learnt over the stream) has learnt from an update, else one more start beside the
+    sizes, a size start whose base lies over :data:`PREVIOUS_BASE_M` from its base costing double.
     """
     p = np.asarray(points_m, float)
     r_g, o_g = ground_frame(ground_normal, ground_offset_m)
     pg = (p - o_g) @ r_g.T
     rng_ = np.random.default_rng(rng)
     sub = pg if len(pg) <= max_points else pg[rng_.choice(len(pg), max_points, replace=False)]
-    # Starts: the machine file, or the shipped machine at each of SCALES (in a stream too: the learnt geometry as
-    # the only start held later estimates near an early wrong one; it enters as a prior in the refinement).
+    # Starts: the machine file, or the shipped machine at each of SCALES (the learnt geometry as the only start
+    # held later estimates near an early wrong one; it enters as a prior in the refinement).
     starts = [scaled_geometry(base, 1.0)] if base_is_the_machine else [scaled_geometry(base, s) for s in SCALES]
     if previous is not None and not (previous.geometry and len(previous.params) >= 7):
         previous = None                  # no fitted pose and geometry to start from
+    if previous is not None and prior is not None and prior.n >= 1:
+        # Later in a stream the machine's last estimate (pose and geometry, refined below on this update's points
+        # with the geometry freed) is the only start: on 30 streams the same accuracy as with the size starts
+        # beside it, at half the time (lab note 2026-12-25-compiled-objectives.md). A fit the shape gate refuses
+        # leaves no estimate to start from, so the next update searches the sizes again.
+        starts = []
     best = None
     for g in starts:
         # SciPy's solver: the figures and tests of machines of unknown size were measured with it; on the
