@@ -162,8 +162,12 @@ def refit_arm(arm_points_g, v0, base_xy, foot_x_m: float, link_width_m: float, b
     starts = []
     for tl in ("bucket", "gripper"):
         tail = [v0[9] if (tl == tool and len(v0) > 9) else opening_rad] if tl == "gripper" else []
-        vs = np.array([np.r_[v0[:6], v0[6] * f, a, length, tail] for f in stick_factors
-                       for length in (v0[8], *(r * v0[6] * f for r in tool_of_stick)) for a in np.radians(tool_deg)])
+        grid = [(v0[6] * f, a, length) for f in stick_factors
+                for length in (v0[8], *(r * v0[6] * f for r in tool_of_stick)) for a in np.radians(tool_deg)]
+        vs = np.empty((len(grid), 9 + len(tail)))
+        vs[:, :6] = v0[:6]
+        vs[:, 6:9] = grid
+        vs[:, 9:] = tail
         starts += [(c, tl, v) for c, v in zip(arm_costs(pts, vs, *geo, tl, coverage), vs)]
     starts.sort(key=lambda s: s[0])
     own = [(0.0, tool, v0)]

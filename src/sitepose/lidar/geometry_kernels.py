@@ -244,15 +244,20 @@ def _steps(x, rel_step, lo, hi):
 _NO_STEP = np.empty(0)
 
 
+def _bound(b, x, default):
+    """Bounds ``b`` (None, a scalar or (P,)) as a float array of ``x``'s shape."""
+    if isinstance(b, np.ndarray) and b.shape == x.shape and b.dtype == float:
+        return b
+    return np.full(x.shape, default) if b is None else np.broadcast_to(np.asarray(b, float), x.shape)
+
+
 def forward_difference(rows_fn, x, lower=None, upper=None, rel_step=None):
     """Function value (M,) and forward-difference Jacobian (M, P) at ``x`` from one call ``rows_fn(X)`` on the
     (P + 1, P) stack of ``x`` and its steps: the steps of SciPy's ``approx_derivative`` ('2-point', ``rel_step``
     None or per parameter, a step flipped backwards where it would leave the bounds), so ``least_squares(...,
     jac=...)`` follows the path it follows with ``jac="2-point"``."""
     x = np.asarray(x, float)
-    n = len(x)
-    lo = np.full(n, -np.inf) if lower is None else np.broadcast_to(np.asarray(lower, float), (n,))
-    hi = np.full(n, np.inf) if upper is None else np.broadcast_to(np.asarray(upper, float), (n,))
-    xs, dx = _steps(x, _NO_STEP if rel_step is None else np.asarray(rel_step, float), lo, hi)
+    xs, dx = _steps(x, _NO_STEP if rel_step is None else np.asarray(rel_step, float), _bound(lower, x, -np.inf),
+                    _bound(upper, x, np.inf))
     f = rows_fn(xs)
     return f[0], ((f[1:] - f[0]) / dx[:, None]).T
