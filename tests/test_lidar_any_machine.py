@@ -387,19 +387,23 @@ def test_the_arm_refit_keeps_the_streams_lengths_where_the_points_allow():
 
 
 def test_later_in_a_stream_the_last_estimate_is_the_only_start(monkeypatch):
-    """The first update searches the sizes (one pose fit at each of SCALES); once the prior has learnt from it, the
-    machine's last estimate is the only start, and the tool point holds (stream 8: a 1-machine stream of the
-    independent builder, tool point within 0.1 m on each update)."""
+    """The first update searches the sizes (one pose fit at each of SCALES) and seeds a fit from the arm chain; once
+    the prior has learnt from it, the machine's last estimate is the only start and no chain is fitted, and the tool
+    point holds (stream 8: a 1-machine stream of the independent builder, within 0.1 m on each update)."""
     import sitepose.lidar.any_machine as am
     from lidar_boxes_scene import build_stream
     from sitepose.lidar.workspace import WorkspaceConfig, WorkspaceTracker
 
-    calls = []
+    calls, chains = [], []
     monkeypatch.setattr(am, "estimate_excavator", lambda *a, **k: calls.append(1) or estimate_excavator(*a, **k))
+    chain_seed = am._chain_seed
+    monkeypatch.setattr(am, "_chain_seed", lambda *a: chains.append(1) or chain_seed(*a))
     tracker = WorkspaceTracker(WorkspaceConfig(estimate_geometry=True))
     for u, (pts, truth) in enumerate(build_stream(8, 1, 3)):
         calls.clear()
+        chains.clear()
         r = tracker.step(pts, u, float(u))
         assert len(calls) == (len(am.SCALES) if u == 0 else 0), u
+        assert len(chains) == (1 if u == 0 else 0), u
         (_, e), = r.excavators
         assert np.linalg.norm(e.end_effector_m - truth["machines"][0]["tip_m"]) < 0.1, u

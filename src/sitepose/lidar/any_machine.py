@@ -210,11 +210,13 @@ def estimate_any_excavator(points_m, base: MachineGeometry, ground_normal=(0, 0,
     starts = [scaled_geometry(base, 1.0)] if base_is_the_machine else [scaled_geometry(base, s) for s in SCALES]
     if previous is not None and not (previous.geometry and len(previous.params) >= 7):
         previous = None                  # no fitted pose and geometry to start from
-    if previous is not None and prior is not None and prior.n >= 1:
+    later = previous is not None and prior is not None and prior.n >= 1
+    if later:
         # Later in a stream the machine's last estimate (pose and geometry, refined below on this update's points
-        # with the geometry freed) is the only start: on 30 streams the same accuracy as with the size starts
-        # beside it, at half the time (lab note 2026-12-25-compiled-objectives.md). A fit the shape gate refuses
-        # leaves no estimate to start from, so the next update searches the sizes again.
+        # with the geometry freed) is the only start, and the arm chain seeds no fit: on 30 streams the same
+        # accuracy as with the size starts and the chain, at a third of the time (lab note
+        # 2026-12-25-compiled-objectives.md). A fit the shape gate refuses leaves no estimate to start from, so the
+        # next update searches the sizes again.
         starts = []
     best = None
     for g in starts:
@@ -259,8 +261,8 @@ def estimate_any_excavator(points_m, base: MachineGeometry, ground_normal=(0, 0,
             tool, x, gv, r, jac, std = tool2, x2, gv2, r2, jac2, std2
             geom = _geometry_of(base, gv)
     # The arm's own geometry (model-free chain in the arm plane: boom foot, joints, tool reach) seeds one more
-    # joint fit; the better of the two is kept.
-    seed = _chain_seed(pg, x, gv, base, tool)
+    # joint fit (not later in a stream); the better of the two is kept.
+    seed = None if later else _chain_seed(pg, x, gv, base, tool)
     if seed is not None:
         x2, gv2, r2, jac2, std2 = _refine(seed[0], seed[1], sub, base, tool, prior)
         if _better(pg, base, (x2, gv2, r2, tool), (x, gv, r, tool)):
