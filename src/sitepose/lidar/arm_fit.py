@@ -77,11 +77,10 @@ def arm_boxes(v, base_xy, foot_x_m: float, link_width_m: float, bucket_width_m: 
     return np.array(centers), np.array(rots), np.array(halves, float)
 
 
-def _parts(vs, pts, base_xy, foot_x_m, lw, bw, tool, n_per_link):
-    """Point distances (K, N) and coverage terms (K, M) of arm vectors (K, P) (:func:`geometry_kernels.arm_parts`)."""
-    return arm_parts(np.ascontiguousarray(np.atleast_2d(vs), dtype=float), pts,
-                     np.asarray(base_xy, float)[:2].copy(), float(foot_x_m), float(lw), float(bw), tool == "gripper",
-                     np.asarray(n_per_link, np.int64))
+def _kernel_args(base_xy, foot_x_m, lw, bw, tool, n_per_link) -> tuple:
+    """The arm's geometry as :func:`geometry_kernels.arm_parts` and ``arm_rows`` take it."""
+    return (np.asarray(base_xy, float)[:2].copy(), float(foot_x_m), float(lw), float(bw), tool == "gripper",
+            np.asarray(n_per_link, np.int64))
 
 
 def arm_cost(points_g, v, base_xy, foot_x_m: float, link_width_m: float, bucket_width_m: float, tool: str,
@@ -98,7 +97,8 @@ def arm_costs(points_g, vs, base_xy, foot_x_m: float, link_width_m: float, bucke
               coverage: float = 0.5, n_per_link=(0, 4, 4)) -> np.ndarray:
     """:func:`arm_cost` of each of arm vectors ``vs`` (K, P), (K,)."""
     pts = np.ascontiguousarray(points_g, dtype=float)
-    r, cover = _parts(vs, pts, base_xy, foot_x_m, link_width_m, bucket_width_m, tool, n_per_link)
+    r, cover = arm_parts(np.ascontiguousarray(np.atleast_2d(vs), dtype=float), pts,
+                         *_kernel_args(base_xy, foot_x_m, link_width_m, bucket_width_m, tool, n_per_link))
     cost = np.minimum(r, 0.3).mean(1)
     return cost + coverage * cover.mean(1) if coverage else cost
 
@@ -116,14 +116,11 @@ def fit_arm(points_g, v0, base_xy, foot_x_m: float, link_width_m: float, bucket_
     lo, hi = np.asarray(lower, float), np.asarray(upper, float)
     u0 = np.clip(np.asarray(v0, float), lo + 1e-6, hi - 1e-6)
     lat0, theta0 = u0[0], u0[1]
-    k_cov = np.sqrt(coverage * len(pts) / max(sum(n_per_link), 1))
-
-    geo = (np.asarray(base_xy, float)[:2].copy(), float(foot_x_m), float(link_width_m), float(bucket_width_m),
-           tool == "gripper", np.asarray(n_per_link, np.int64))
+    k_cov = np.sqrt(coverage * len(pts) / max(sum(n_per_link), 1))      # 0 without coverage: no coverage rows
+    geo = _kernel_args(base_xy, foot_x_m, link_width_m, bucket_width_m, tool, n_per_link)
 
     def rows(us):
-        return arm_rows(np.ascontiguousarray(us, dtype=float), pts, *geo, _SCALE_M, k_cov if coverage else 0.0,
-                        lat0, theta0, ratio_prior)
+        return arm_rows(np.ascontiguousarray(us, dtype=float), pts, *geo, _SCALE_M, k_cov, lat0, theta0, ratio_prior)
 
     x, _ = least_squares_trf(lambda u: rows(u[None])[0], lambda u: forward_difference(rows, u, lo, hi)[1], u0, lo,
                              hi, np.r_[0.1, 0.05, 0.2, 0.05, 0.3, 0.1, 0.2, 0.2, 0.1, 0.2][: len(u0)], max_nfev)

@@ -4,10 +4,10 @@ The study's model-free reading of the arm (a line on the boom points, the stick'
 cluster) generalised to one robust fit: the arm points (those off the body, in the arm's vertical plane) are
 projected into that plane and a chain of three segments (boom, stick, tool) from a free boom foot is fitted to
 them (SciPy's trust-region least squares compiled in :mod:`sitepose.lidar.trust_region`, soft-L1 loss; the
-distances compiled in :mod:`sitepose.lidar.geometry_kernels`),
-its joints placed where the links meet. The chain gives the boom and stick lengths and the boom foot directly;
-the tool length is the reach of the points beyond the wrist pin (the bucket cluster's extent). It seeds the joint
-fit of pose and geometry (:mod:`sitepose.lidar.any_machine`).
+distances compiled in :mod:`sitepose.lidar.geometry_kernels`), its joints placed where the links meet. The chain
+gives the boom and stick lengths and the boom foot directly; the tool length is the reach of the points beyond the
+wrist pin (the bucket cluster's extent). It seeds the joint fit of pose and geometry
+(:mod:`sitepose.lidar.any_machine`).
 """
 
 from __future__ import annotations

@@ -190,9 +190,7 @@ def sine_model(u, lo, half, points_m, dims, half_m, grip, soft_scale_m):
     """The MINPACK pose fit's model at ``u`` (parameters 4.. as ``x = lo + half (1 + sin u)``): x, the residuals
     (N,) and their forward differences (N, P) in x (:func:`machine_residuals_and_differences`), the soft-L1
     residuals and their Jacobian in u."""
-    x = u.copy()
-    for j in range(4, u.shape[0]):
-        x[j] = lo[j - 4] + half[j - 4] * (1.0 + np.sin(u[j]))
+    x = _to_x(u, lo, half)
     r, jac = machine_residuals_and_differences(x, points_m, dims, half_m, grip, 1e-4)
     rt, d = soft_l1_residuals(r, soft_scale_m)
     jt = np.empty_like(jac)
