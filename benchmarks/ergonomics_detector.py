@@ -1,7 +1,9 @@
 """Person-detector recall on rendered workers: HOG (OpenCV's people SVM) against BlazePose's detector
-(``BlazePosePeopleDetector``, ships in the mediapipe wheel) and the default backend's chain (HOG, then BlazePose on
-what HOG missed), for bent, crouched, kneeling and sitting postures, the same with the lower body hidden behind a
-panel, and scenes of three workers. Writes benchmarks/results/ergonomics_detector.json. Run with OMP_NUM_THREADS=1.
+(``BlazePosePeopleDetector``, ships in the mediapipe wheel), CenterNet's raw person boxes (``CenterNetPeopleDetector``,
+ships in the package), the default backend's discovery (BlazePose's detections and CenterNet's boxes, each checked by
+the landmark model) and its chain (HOG, then discovery on what HOG missed), for bent, crouched, kneeling and sitting
+postures, the same with the lower body hidden behind a panel, and scenes of three workers. Writes
+benchmarks/results/ergonomics_detector.json. Run with OMP_NUM_THREADS=1.
 """
 
 from __future__ import annotations
@@ -17,8 +19,9 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
 from _cli import bench_args
 from sitepose.core.transforms import look_at
+from sitepose.ergonomics.backends.centernet import CenterNetPeopleDetector
 from sitepose.ergonomics.backends.detect import HogPeopleDetector, iou, overlap
-from sitepose.ergonomics.backends.mediapipe import BlazePosePeopleDetector
+from sitepose.ergonomics.backends.mediapipe import BlazePosePeopleDetector, MediaPipeBackend
 from sitepose.synthetic.workers import activity_motion, pose_skeleton, render_worker_frames
 
 OUT = Path(__file__).parent / "results" / "ergonomics_detector.json"
@@ -93,37 +96,36 @@ def recall(found, truth) -> int:
 
 def main() -> None:
     t0 = time.perf_counter()
-    hog, blaze = HogPeopleDetector(), BlazePosePeopleDetector()
+    hog, blaze, net = HogPeopleDetector(), BlazePosePeopleDetector(), CenterNetPeopleDetector()
+    disc = MediaPipeBackend(max_people=6, detect_widths_px=(), discover=False)  # discovery with CenterNet
+    names = ("hog", "blazepose", "centernet", "discovery", "chain")
     rows = []
-    times = {"hog": [], "blazepose": []}
+    times: dict[str, list] = {"hog": [], "blazepose": [], "centernet": [], "discovery": []}
     for kind, name, img, truth in scenes():
-        t = time.perf_counter()
-        h = hog(img)
-        times["hog"].append(time.perf_counter() - t)
-        t = time.perf_counter()
-        b = blaze(img)
-        times["blazepose"].append(time.perf_counter() - t)
-        # the backend's chain: HOG boxes, then BlazePose's detections that are not HOG's people
-        chain = h + blaze._backend.find_people(img, h)
-        rows.append({"kind": kind, "posture": name, "people": len(truth), "hog": recall(h, truth),
-                     "blazepose": recall(b, truth), "chain": recall(chain, truth),
-                     "false_hog": len(h) - recall(h, truth), "false_blazepose": len(b) - recall(b, truth),
-                     "truth_px": [[round(v) for v in t] for t in truth], "hog_px": [[round(v) for v in x] for x in h],
-                     "blazepose_px": [[round(v) for v in x] for x in b]})
+        found = {}
+        for key, fn in (("hog", hog), ("blazepose", blaze), ("centernet", net.boxes), ("discovery", disc.find_people)):
+            t = time.perf_counter()
+            found[key] = fn(img)
+            times[key].append(time.perf_counter() - t)
+        # the backend's chain: HOG boxes, then discovery's people that are not HOG's
+        found["chain"] = found["hog"] + disc.find_people(img, found["hog"])
+        hits = {k: recall(v, truth) for k, v in found.items()}
+        rows.append({"kind": kind, "posture": name, "people": len(truth), **hits,
+                     **{f"false_{k}": len(found[k]) - hits[k] for k in names},
+                     "truth_px": [[round(v) for v in t] for t in truth],
+                     **{f"{k}_px": [[round(v) for v in x] for x in found[k]] for k in names}})
         print({k: v for k, v in rows[-1].items() if not k.endswith('_px')})
+    disc.close()
     blaze.close()
-    res = {"groups": {}}
+    res: dict = {"groups": {}}
     for kind in ("single", "occluded", "multi"):
         r = [x for x in rows if x["kind"] == kind]
         n = sum(x["people"] for x in r)
-        res["groups"][kind] = {"people": n, **{f"recall_{d}": sum(x[d] for x in r) / n
-                                               for d in ("hog", "blazepose", "chain")},
-                               "false_boxes_hog": sum(x["false_hog"] for x in r),
-                               "false_boxes_blazepose": sum(x["false_blazepose"] for x in r)}
+        res["groups"][kind] = {"people": n, **{f"recall_{d}": sum(x[d] for x in r) / n for d in names},
+                               **{f"false_boxes_{d}": sum(x[f"false_{d}"] for x in r) for d in names}}
     for name in POSTURES:
         r = [x for x in rows if x["posture"] == name]
-        res["groups"][name] = {f"recall_{d}": sum(x[d] for x in r) / sum(x["people"] for x in r)
-                               for d in ("hog", "blazepose", "chain")}
+        res["groups"][name] = {f"recall_{d}": sum(x[d] for x in r) / sum(x["people"] for x in r) for d in names}
     res["ms_per_image"] = {k: 1000 * float(np.median(v)) for k, v in times.items()}
     res["rows"] = rows
     res["note"] = ("640x480 rendered capsule workers (pyrender), 5 m, heading 150 deg; occluded = a panel over "

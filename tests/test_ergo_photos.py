@@ -20,6 +20,9 @@ from sitepose.ergonomics.backends.mediapipe import MediaPipeBackend, clip_box, p
 PHOTOS = Path(__file__).parent / "data" / "ergo" / "photos"
 # Hand-drawn boxes (x0, y0, x1, y1 px) of the people in the photos, read off the images by eye.
 PEOPLE = {
+    # baseball: the batter, the umpire, and the catcher crouched behind him (CenterNet's box, BlazePose sees only the
+    # umpire there); not listed: the on-deck batter cut at the left border (two joints inside the image)
+    "COCO_val2014_000000000192.jpg": [(270, 195, 375, 410), (365, 270, 475, 480), (440, 210, 520, 465)],
     "COCO_val2014_000000000241.jpg": [(15, 280, 215, 600),    # man sitting on the left
                                       (150, 5, 310, 640),     # man standing in the middle (legs cut at the bottom)
                                       (280, 280, 420, 540)],  # woman sitting on the right
@@ -33,13 +36,15 @@ PEOPLE = {
                                       (340, 60, 590, 490)],
     "COCO_val2014_000000000338.jpg": [(330, 140, 420, 327),   # man in a cap (cut at the bottom)
                                       (440, 170, 500, 325)],  # woman at the door
-    # a baseball field from the stands (640 x 218): the pitcher and the batter, 45 px tall, and two fielders in the
-    # outfield, 25 px tall
-    "COCO_val2014_000000000357.jpg": [(65, 70, 100, 132), (525, 112, 562, 192), (204, 14, 236, 58),
-                                      (365, 18, 396, 56)],
+    # a baseball field from the stands (640 x 218): the pitcher, the batter and the catcher, 40-50 px tall, and three
+    # fielders in the outfield, 25-45 px tall
+    "COCO_val2014_000000000357.jpg": [(65, 70, 100, 132), (525, 112, 562, 192), (560, 152, 598, 200),
+                                      (204, 14, 236, 58), (265, 10, 300, 58), (365, 18, 396, 56)],
     # a close-up cut at the bottom: his head fills a third of the image, his body lies below it
     "COCO_val2014_000000000395.jpg": [(120, 140, 550, 580),   # man in red on the phone
-                                      (0, 205, 85, 490)],     # man walking behind him at the left, blurred
+                                      (0, 205, 85, 490),      # man walking behind him at the left, blurred
+                                      (78, 262, 162, 485),    # boy in stripes behind him, blurred
+                                      (555, 195, 640, 580)],  # man cut at the right border, blurred
     "COCO_val2014_000000000459.jpg": [(20, 80, 516, 640)],    # man in a suit, a camera in his hand at the border
     "COCO_val2014_000000000474.jpg": [(40, 110, 280, 460)],   # boy bent forward, catching
     "COCO_val2014_000000000536.jpg": [(85, 65, 185, 336),     # three women seated, cut at the bottom
@@ -56,6 +61,7 @@ PEOPLE = {
 # People in the photos that are real but not required (too small, blurred, behind others, mostly outside the image):
 # a person found there is no false person.
 ALSO_REAL = {
+    "COCO_val2014_000000000192.jpg": [(0, 270, 50, 480)],
     "COCO_val2014_000000000257.jpg": [(0, 300, 60, 480), (60, 315, 284, 412), (500, 310, 620, 380)],
     "COCO_val2014_000000000357.jpg": [(200, 0, 400, 60), (555, 140, 630, 205)],
     "COCO_val2014_000000000395.jpg": [(78, 200, 162, 485), (440, 180, 640, 580)],

@@ -210,7 +210,7 @@ def mocap(markers: Path = typer.Argument(..., help="Vicon-style CSV: frame, <MAR
 @renamed_options(onnx="model")
 def video(source: str = typer.Argument(..., help="Video file, image folder, image, camera index or stream URL."),
           out: Path = typer.Option(..., "--out", help="Folder for poses.jsonl, poses.csv, overlay.mp4, report.html."),
-          max_people: int = typer.Option(4, help="Most people tracked at once."),
+          max_people: int = typer.Option(8, help="Most people tracked at once."),
           pitch_down_deg: float | None = typer.Option(None, help="Camera pitch below the horizon (deg; default 0, or "
                                                           "from --camera)."),
           camera: Path = typer.Option(None, "--camera", help="Camera file from `markers calibrate` (intrinsics, "

@@ -258,6 +258,28 @@ class _BlazePoseGraphs:
         self._landmarks.close()
 
 
+def _net_box(kp: np.ndarray) -> tuple:
+    """The box of a CenterNet candidate's keypoints (:meth:`MediaPipeBackend._net_candidates`)."""
+    (cx, cy), (x1, y1) = kp[0], kp[3]
+    return (2 * cx - x1, 2 * cy - y1, x1, y1)
+
+
+def _within(keypoints_px: np.ndarray, box, share: float, margin: float = 0.1) -> bool:
+    """At least ``share`` of the seen keypoints lie in ``box`` grown by ``margin`` of its size on every side."""
+    kp = keypoints_px[np.isfinite(keypoints_px).all(axis=1)]
+    mx, my = margin * (box[2] - box[0]), margin * (box[3] - box[1])
+    ok = (kp[:, 0] >= box[0] - mx) & (kp[:, 0] <= box[2] + mx) & (kp[:, 1] >= box[1] - my) & (kp[:, 1] <= box[3] + my)
+    return len(kp) > 0 and float(ok.mean()) >= share
+
+
+def _resized_region(kp: np.ndarray, factor: float) -> np.ndarray:
+    """The keypoints with the size point moved so that the landmark region is ``factor`` times the box's longer side
+    (1.25 as laid out)."""
+    out = kp.copy()
+    out[1] = kp[0] + (kp[1] - kp[0]) * factor / 1.25
+    return out
+
+
 def _upright_body(landmarks_px: np.ndarray, max_torso: float) -> bool:
     """BlazePose's 33 landmarks (seen or not) look like a standing, bent, seated or crouched body: the torso (mid-
     shoulder to mid-hip) at most ``max_torso`` of the landmarks' height. Upright people measure 0.3-0.5, crouched
@@ -341,7 +363,7 @@ class MediaPipeBackend:
         ``pitch_down_deg``: pitch and roll.
     """
 
-    max_people: int = 4
+    max_people: int = 8
     detect_every: int = 15
     min_visibility: float = 0.5
     pitch_down_deg: float = 0.0
@@ -362,6 +384,11 @@ class MediaPipeBackend:
     discover_spread: int = 4
     small_people_min_score: float = 0.8
     small_people_min_px: float = 20.0
+    discover_net: bool = True
+    net_min_score: float = 0.3
+    net_small_score: float = 0.35
+    net_roi_sizes: tuple = (1.25, 2.0, 1.0)
+    net_agree: float = 0.8
     min_seen_px: float = 40.0
     bent_passes: bool = True
     bent_trunk_deg: float = 45.0
@@ -369,6 +396,7 @@ class MediaPipeBackend:
     bent_margin: float | None = 1.1
     _threads: object = field(default=None, repr=False)
     _finder: object = field(default=None, repr=False)
+    _net: object = field(default=None, repr=False)
     _tracks: list = field(default_factory=list, repr=False)
     _next_id: int = 0
     _frame: int = 0
@@ -452,17 +480,21 @@ class MediaPipeBackend:
             views.append((np.ascontiguousarray(canvas), np.array([left, top], float)))
             found += [(2, s, kp - views[-1][1], len(views) - 1)
                       for s, kp in self._finder.detect(canvas, (0, 0, canvas.shape[1], canvas.shape[0]))]
+        if self.discover_net:
+            found += self._net_candidates(image)
         found.sort(key=lambda d: (d[0], -d[1]))
         boxes, new, tried, shadowed = list(known), [], [], set()
         limit = self.max_people if limit is None else limit
-        for _, score, kp, src in found:
+        for kind, score, kp, src in found:
             if len(new) >= limit:
                 break
             size = math.hypot(*(kp[1] - kp[0]))
             # the same person seen again in another window (hips and shoulders within a fifth of its size): no
             # landmark run (the whole frame's windows come first: a half-size window's poorer answer on a person
             # must not hide theirs)
-            if any(np.hypot(*(kp[0] - t[0])) < 0.2 * size and np.hypot(*(kp[2] - t[2])) < 0.2 * size for t in tried):
+            # (CenterNet's candidates are all looked at: their region differs from the detector's)
+            if kind != 3 and any(np.hypot(*(kp[0] - t[0])) < 0.2 * size and np.hypot(*(kp[2] - t[2])) < 0.2 * size
+                                 for t in tried):
                 continue
             tried.append(kp)
             inside = [i for i, b in enumerate(known) if all(b[0] <= x <= b[2] and b[1] <= y <= b[3]
@@ -470,18 +502,33 @@ class MediaPipeBackend:
             if inside and (len(inside) > 1 or inside[0] in shadowed):
                 continue
             view, off = views[src]
-            res = self._finder.landmarks(view, kp + off)
+            # CenterNet's box gives no body scale: its region is tried at several sizes until one answers
+            sizes = self.net_roi_sizes if kind == 3 else (None,)
+            if kind == 3 and any(_overlap(_net_box(kp), b) >= 0.5 for b in boxes):
+                continue
+            # a confident detection may be a person seen from afar (20-40 px tall)
+            confident = score >= (self.net_small_score if kind == 3 else self.small_people_min_score)
+            min_px = self.small_people_min_px if confident else self.min_seen_px
+            for f in sizes:
+                roi = kp if f is None else _resized_region(kp, f)
+                res = self._finder.landmarks(view, roi + off)
+                if res is None:
+                    continue
+                res = (res[0], res[1] - off, res[2])
+                cand, box = self._person(-1, *res, shape=image.shape)
+                tall = float(np.ptp(res[1], axis=0).max()) >= self.discover_min_height * h
+                if not (self._plausible(cand, min_px) and tall and _upright_body(res[1], self.discover_max_torso)):
+                    res = None
+                    continue
+                if src == border_view and not (res[1][:, 0].min() < 0 or res[1][:, 0].max() > w - 1):
+                    res = None  # the border windows look for people cut by the left or right border
+                    continue
+                if kind == 3 and not _within(cand.keypoints_px, _net_box(kp), self.net_agree):
+                    res = None  # the landmarks answered on something else than the detector's person
+                    continue
+                break
             if res is None:
                 continue
-            res = (res[0], res[1] - off, res[2])
-            cand, box = self._person(-1, *res, shape=image.shape)
-            # a confident detection may be a person seen from afar (20-40 px tall)
-            min_px = self.small_people_min_px if score >= self.small_people_min_score else self.min_seen_px
-            tall = float(np.ptp(res[1], axis=0).max()) >= self.discover_min_height * h
-            if not (self._plausible(cand, min_px) and tall and _upright_body(res[1], self.discover_max_torso)):
-                continue
-            if src == border_view and not (res[1][:, 0].min() < 0 or res[1][:, 0].max() > w - 1):
-                continue  # the border windows look for people cut by the left or right border
             same = inside or [i for i, b in enumerate(known) if i not in shadowed and _overlap(box, b) >= 0.5]
             if same:
                 # a known person (a HOG box is often narrower or shifted): its landmarks' box keeps the detector's
@@ -492,6 +539,25 @@ class MediaPipeBackend:
                 boxes.append(box)
                 new.append((box, res, min_px))
         return new
+
+    def _net_candidates(self, image) -> list[tuple]:
+        """CenterNet's person boxes as discovery candidates, checked after BlazePose's own: (3, score, keypoints, 0),
+        but for boxes reaching past the left or right border,
+        the keypoints laid out as the detector's (mid-hip at the box centre, a size point half the box's longer side
+        above it: the landmark model's region is then a square of 1.25 times that side about the centre)."""
+        if self._net is None:
+            from sitepose.ergonomics.backends.centernet import CenterNetPeopleDetector
+
+            self._net = CenterNetPeopleDetector(self.net_min_score)
+        out, w = [], image.shape[1]
+        for score, (x0, y0, x1, y1) in self._net(image):  # type: ignore[operator]
+            if x0 < 0 or x1 > w:
+                continue  # reaching past a side border: the landmark model misplaces the rest (the border windows look)
+            side, cx, cy = max(x1 - x0, y1 - y0), (x0 + x1) / 2, (y0 + y1) / 2
+            # mid-hip, size point, mid-shoulder and the box's far corner (:func:`_net_box` reads the box back)
+            kp = np.array([(cx, cy), (cx, cy - side / 2), (cx, y0 + 0.25 * (y1 - y0)), (x1, y1)])
+            out.append((3, score, kp, 0))
+        return out
 
     def _discover(self, image) -> None:
         """Start tracks for the people HOG missed (:meth:`_find`); each keeps discovery's landmarks for this frame.
@@ -663,10 +729,12 @@ class MediaPipeBackend:
                 if res is not None:
                     break
             person, box = self._person(t.tid, *res, shape=image.shape) if res is not None else (None, None)
-            if (person is None or not self._plausible(person, t.min_px)) and t.seed is not None:
-                # the track's own model missed on its first crop, or answered on something else: discovery's
-                # landmarks of this frame stand in
-                person, box = self._person(t.tid, *t.seed, shape=image.shape)
+            if t.seed is not None:
+                seed, seed_box = self._person(t.tid, *t.seed, shape=image.shape)
+                if person is None or not self._plausible(person, t.min_px) or _overlap(box, seed_box) < 0.5:
+                    # the track's own model missed on its first crop, or answered on something else: discovery's
+                    # landmarks of this frame stand in
+                    person, box = seed, seed_box
             t.seed = None
             if person is None or not self._plausible(person, t.min_px):
                 t.misses += 1
@@ -704,7 +772,7 @@ class BlazePosePeopleDetector:
     wheel, nothing is downloaded."""
 
     def __init__(self, max_people: int = 6) -> None:
-        self._backend = MediaPipeBackend(max_people=max_people, detect_widths_px=(), discover=False)
+        self._backend = MediaPipeBackend(max_people=max_people, detect_widths_px=(), discover=False, discover_net=False)
 
     def __call__(self, image) -> list[tuple]:
         return self._backend.find_people(image)

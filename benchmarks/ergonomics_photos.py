@@ -1,0 +1,152 @@
+"""People found in real photographs (tests/data/ergo/photos, 23 photos, 58 people listed by eye): the default
+backend (HOG, BlazePose's detector on windows and padded views, CenterNet's person boxes, every candidate checked by
+the landmark model) against the same backend without CenterNet, in the same run. A listed person is found when a
+found person's box centre lies in its box (one found person each, the smallest listed box first); a found person on
+no listed box is "real, not listed" when it lies in a region of real people left off the list (too small, blurred,
+behind others), else "unlisted" (looked at by eye). Writes benchmarks/results/ergonomics_photos.json and an overlay
+sheet beside it (ergonomics_photos.jpg: listed people found green, missed red, others yellow). Run with
+OMP_NUM_THREADS=1.
+
+The COCO photos are not unseen by CenterNet (trained on COCO 2017's training split, which holds most of val2014);
+bus.jpg, zidane.jpg and grace_hopper.jpg are not COCO images.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from _cli import bench_args
+from sitepose.io.results import write_bytes_atomic, write_text_atomic
+
+PHOTOS = Path(__file__).resolve().parents[1] / "tests" / "data" / "ergo" / "photos"
+OUT = Path(__file__).parent / "results" / "ergonomics_photos.json"
+# Everyone whose head or torso is visible, at least about 10 % of the image height, not in the stands or a blurred
+# crowd, slivers at a border left out (docs/lab-notes/2026-12-24-discovery.md, where the list was drawn).
+PEOPLE = {
+    "COCO_val2014_000000000192.jpg": [(270, 195, 375, 410), (365, 270, 475, 480), (440, 210, 520, 465),
+                                      (0, 270, 50, 480)],
+    "COCO_val2014_000000000241.jpg": [(15, 280, 215, 600), (150, 5, 310, 640), (280, 280, 420, 540)],
+    "COCO_val2014_000000000257.jpg": [(135, 340, 230, 480), (232, 322, 270, 408), (284, 332, 320, 415),
+                                      (310, 328, 340, 412), (258, 330, 285, 402), (185, 325, 215, 400)],
+    "COCO_val2014_000000000294.jpg": [(20, 100, 360, 427)],
+    "COCO_val2014_000000000328.jpg": [(45, 65, 265, 420), (200, 90, 400, 470), (340, 60, 590, 490)],
+    "COCO_val2014_000000000338.jpg": [(330, 140, 420, 327), (440, 170, 500, 325)],
+    "COCO_val2014_000000000357.jpg": [(65, 70, 100, 132), (525, 112, 562, 192), (560, 152, 598, 200),
+                                      (586, 146, 625, 204), (204, 14, 236, 58), (265, 10, 300, 58),
+                                      (262, 0, 290, 32), (365, 18, 396, 56)],
+    "COCO_val2014_000000000360.jpg": [(230, 100, 330, 290)],
+    "COCO_val2014_000000000395.jpg": [(120, 140, 550, 580), (0, 205, 85, 490), (78, 262, 162, 485),
+                                      (555, 195, 640, 580)],
+    "COCO_val2014_000000000415.jpg": [(0, 260, 130, 570)],
+    "COCO_val2014_000000000428.jpg": [(250, 30, 600, 360)],
+    "COCO_val2014_000000000459.jpg": [(20, 80, 516, 640)],
+    "COCO_val2014_000000000474.jpg": [(40, 110, 280, 460)],
+    "COCO_val2014_000000000488.jpg": [(35, 215, 125, 360), (125, 250, 225, 365), (195, 220, 290, 340),
+                                      (205, 185, 240, 235), (540, 200, 595, 275)],
+    "COCO_val2014_000000000536.jpg": [(85, 65, 185, 336), (170, 80, 280, 336), (300, 130, 430, 336)],
+    "COCO_val2014_000000000544.jpg": [(25, 270, 125, 415), (110, 300, 225, 410), (245, 240, 370, 405)],
+    "COCO_val2014_000000000564.jpg": [(230, 330, 380, 620), (440, 195, 520, 300)],
+    "COCO_val2014_000000000569.jpg": [(80, 260, 175, 430)],
+    "COCO_val2014_000000000589.jpg": [(340, 190, 500, 375)],
+    "COCO_val2014_000000000623.jpg": [(160, 40, 400, 500)],
+    "bus.jpg": [(45, 315, 195, 710), (178, 320, 272, 680), (525, 300, 640, 700)],
+    "grace_hopper.jpg": [(40, 20, 480, 600)],
+    "zidane.jpg": [(50, 150, 320, 360), (360, 20, 575, 360)],
+}
+# Regions of real people left off the list (tests/test_ergo_photos.py's ALSO_REAL): a person found there is real.
+ALSO_REAL = {
+    "COCO_val2014_000000000257.jpg": [(0, 300, 60, 480), (60, 315, 284, 412), (500, 310, 620, 380)],
+    "COCO_val2014_000000000357.jpg": [(200, 0, 400, 60), (555, 140, 630, 205)],
+    "COCO_val2014_000000000395.jpg": [(78, 200, 162, 485), (440, 180, 640, 580)],
+    "bus.jpg": [(0, 400, 45, 720), (525, 300, 640, 720)],
+}
+
+
+def _inside(box, ref) -> bool:
+    cx, cy = (box[0] + box[2]) / 2, (box[1] + box[3]) / 2
+    return ref[0] <= cx <= ref[2] and ref[1] <= cy <= ref[3]
+
+
+def count(found: list, refs: list, also: list) -> tuple[list, list, list]:
+    """(listed boxes found, listed boxes missed, found boxes on no listed person, each "real" or "unlisted")."""
+    free, hit, missed = list(range(len(found))), [], []
+    for r in sorted(refs, key=lambda r: (r[2] - r[0]) * (r[3] - r[1])):
+        k = next((k for k in free if _inside(found[k], r)), None)
+        if k is None:
+            missed.append(r)
+        else:
+            free.remove(k)
+            hit.append(r)
+    others = [(found[k], "real" if any(_inside(found[k], a) for a in also) else "unlisted") for k in free]
+    return hit, missed, others
+
+
+def run(variant: dict, images: dict) -> dict:
+    from sitepose.ergonomics.backends.mediapipe import MediaPipeBackend
+
+    rows, times = {}, []
+    for name, img in images.items():
+        backend = MediaPipeBackend(**variant)
+        t = time.perf_counter()
+        people = backend(img)
+        times.append(time.perf_counter() - t)
+        backend.close()
+        hit, missed, others = count([p.box_px for p in people], PEOPLE[name], ALSO_REAL.get(name, []))
+        rows[name] = {"found": [list(map(int, r)) for r in hit], "missed": [list(map(int, r)) for r in missed],
+                      "others": [{"box_px": [round(v) for v in b], "kind": k} for b, k in others]}
+    n = sum(len(v) for v in PEOPLE.values())
+    found = sum(len(r["found"]) for r in rows.values())
+    others = [o["kind"] for r in rows.values() for o in r["others"]]
+    return {"found": found, "people": n, "recall": found / n, "real_not_listed": others.count("real"),
+            "unlisted": others.count("unlisted"), "frame_s_median": float(np.median(times)),
+            "frame_s_max": float(max(times)), "photos": rows}
+
+
+def sheet(images: dict, rows: dict) -> bytes:
+    """The photos side by side (each 256 px wide), listed people found green, missed red, other finds yellow."""
+    import cv2
+
+    tiles = []
+    for name, img in images.items():
+        im = img.copy()
+        r = rows[name]
+        for boxes, colour in ((r["found"], (0, 200, 0)), (r["missed"], (0, 0, 255)),
+                              ([o["box_px"] for o in r["others"]], (0, 220, 255))):
+            for b in boxes:
+                cv2.rectangle(im, (int(b[0]), int(b[1])), (int(b[2]), int(b[3])), colour, 3)
+        s = 256 / im.shape[1]
+        tiles.append(cv2.resize(im, (256, round(im.shape[0] * s))))
+    cols = 6
+    rows_px = [max(t.shape[0] for t in tiles[i:i + cols]) for i in range(0, len(tiles), cols)]
+    canvas = np.full((sum(rows_px), 256 * cols, 3), 255, np.uint8)
+    for i, t in enumerate(tiles):
+        y, x = sum(rows_px[:i // cols]), (i % cols) * 256
+        canvas[y:y + t.shape[0], x:x + 256] = t
+    ok, buf = cv2.imencode(".jpg", canvas, [cv2.IMWRITE_JPEG_QUALITY, 75])
+    if not ok:
+        raise RuntimeError("the overlay sheet could not be encoded")
+    return buf.tobytes()
+
+
+def main(out: Path) -> None:
+    import cv2
+
+    t0 = time.perf_counter()
+    images = {name: cv2.imread(str(PHOTOS / name)) for name in sorted(PEOPLE)}
+    res = {"default": run({}, images), "without_centernet": run({"discover_net": False}, images)}
+    for k, v in res.items():
+        print(k, {kk: vv for kk, vv in v.items() if kk != "photos"})
+    res["seconds"] = time.perf_counter() - t0
+    res["machine"] = f"{os.cpu_count()} CPUs, shared with other jobs while measured"
+    write_text_atomic(out, json.dumps(res, indent=1) + "\n")
+    write_bytes_atomic(out.with_suffix(".jpg"), sheet(images, res["default"]["photos"]))
+    print(f"{res['seconds']:.0f} s -> {out}")
+
+
+if __name__ == "__main__":
+    main(bench_args(__doc__, OUT).out)
