@@ -3,9 +3,9 @@ backend (HOG, BlazePose's detector on windows and padded views, CenterNet's pers
 the landmark model) against the same backend without CenterNet, in the same run. A listed person is found when a
 found person's box centre lies in its box (one found person each, the smallest listed box first); a found person on
 no listed box is "real, not listed" when it lies in a region of real people left off the list (too small, blurred,
-behind others), else "unlisted" (looked at by eye). Writes benchmarks/results/ergonomics_photos.json and an overlay
-sheet beside it (ergonomics_photos.jpg: listed people found green, missed red, others yellow). Run with
-OMP_NUM_THREADS=1.
+behind others), else "unlisted" (looked at by eye); both lists are in tests/data/ergo/photos/people.json. Writes
+benchmarks/results/ergonomics_photos.json and an overlay sheet beside it (ergonomics_photos.jpg: listed people
+found green, missed red, others yellow). Run with OMP_NUM_THREADS=1.
 
 The COCO photos are not unseen by CenterNet (trained on COCO 2017's training split, which holds most of val2014);
 bus.jpg, zidane.jpg and grace_hopper.jpg are not COCO images.
@@ -25,47 +25,10 @@ from sitepose.io.results import write_bytes_atomic, write_text_atomic
 
 PHOTOS = Path(__file__).resolve().parents[1] / "tests" / "data" / "ergo" / "photos"
 OUT = Path(__file__).parent / "results" / "ergonomics_photos.json"
-# Everyone whose head or torso is visible, at least about 10 % of the image height, not in the stands or a blurred
-# crowd, slivers at a border left out (docs/lab-notes/2026-12-24-discovery.md, where the list was drawn).
-PEOPLE = {
-    "COCO_val2014_000000000192.jpg": [(270, 195, 375, 410), (365, 270, 475, 480), (440, 210, 520, 465),
-                                      (0, 270, 50, 480)],
-    "COCO_val2014_000000000241.jpg": [(15, 280, 215, 600), (150, 5, 310, 640), (280, 280, 420, 540)],
-    "COCO_val2014_000000000257.jpg": [(135, 340, 230, 480), (232, 322, 270, 408), (284, 332, 320, 415),
-                                      (310, 328, 340, 412), (258, 330, 285, 402), (185, 325, 215, 400)],
-    "COCO_val2014_000000000294.jpg": [(20, 100, 360, 427)],
-    "COCO_val2014_000000000328.jpg": [(45, 65, 265, 420), (200, 90, 400, 470), (340, 60, 590, 490)],
-    "COCO_val2014_000000000338.jpg": [(330, 140, 420, 327), (440, 170, 500, 325)],
-    "COCO_val2014_000000000357.jpg": [(65, 70, 100, 132), (525, 112, 562, 192), (560, 152, 598, 200),
-                                      (586, 146, 625, 204), (204, 14, 236, 58), (265, 10, 300, 58),
-                                      (262, 0, 290, 32), (365, 18, 396, 56)],
-    "COCO_val2014_000000000360.jpg": [(230, 100, 330, 290)],
-    "COCO_val2014_000000000395.jpg": [(120, 140, 550, 580), (0, 205, 85, 490), (78, 262, 162, 485),
-                                      (555, 195, 640, 580)],
-    "COCO_val2014_000000000415.jpg": [(0, 260, 130, 570)],
-    "COCO_val2014_000000000428.jpg": [(250, 30, 600, 360)],
-    "COCO_val2014_000000000459.jpg": [(20, 80, 516, 640)],
-    "COCO_val2014_000000000474.jpg": [(40, 110, 280, 460)],
-    "COCO_val2014_000000000488.jpg": [(35, 215, 125, 360), (125, 250, 225, 365), (195, 220, 290, 340),
-                                      (205, 185, 240, 235), (540, 200, 595, 275)],
-    "COCO_val2014_000000000536.jpg": [(85, 65, 185, 336), (170, 80, 280, 336), (300, 130, 430, 336)],
-    "COCO_val2014_000000000544.jpg": [(25, 270, 125, 415), (110, 300, 225, 410), (245, 240, 370, 405)],
-    "COCO_val2014_000000000564.jpg": [(230, 330, 380, 620), (440, 195, 520, 300)],
-    "COCO_val2014_000000000569.jpg": [(80, 260, 175, 430)],
-    "COCO_val2014_000000000589.jpg": [(340, 190, 500, 375)],
-    "COCO_val2014_000000000623.jpg": [(160, 40, 400, 500)],
-    "bus.jpg": [(45, 315, 195, 710), (178, 320, 272, 680), (525, 300, 640, 700)],
-    "grace_hopper.jpg": [(40, 20, 480, 600)],
-    "zidane.jpg": [(50, 150, 320, 360), (360, 20, 575, 360)],
-}
-# Regions of real people left off the list (tests/test_ergo_photos.py's ALSO_REAL): a person found there is real.
-ALSO_REAL = {
-    "COCO_val2014_000000000257.jpg": [(0, 300, 60, 480), (60, 315, 284, 412), (500, 310, 620, 380)],
-    "COCO_val2014_000000000357.jpg": [(200, 0, 400, 60), (555, 140, 630, 205)],
-    "COCO_val2014_000000000395.jpg": [(78, 200, 162, 485), (440, 180, 640, 580)],
-    "COCO_val2014_000000000544.jpg": [(0, 230, 70, 310)],
-    "bus.jpg": [(0, 400, 45, 720), (525, 300, 640, 720)],
-}
+# The listed people and the regions of real people left off the list (tests/data/ergo/photos/people.json).
+_LIST = json.loads((PHOTOS / "people.json").read_text())
+PEOPLE = {k: [tuple(b) for b in v] for k, v in _LIST["people"].items()}
+ALSO_REAL = {k: [tuple(b) for b in v] for k, v in _LIST["also_real"].items()}
 
 
 def _inside(box, ref) -> bool:

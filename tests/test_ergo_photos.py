@@ -3,6 +3,7 @@ including people cut by each image border, and no score uses a joint that was no
 
 from __future__ import annotations
 
+import json
 from functools import cache
 from pathlib import Path
 
@@ -58,16 +59,10 @@ PEOPLE = {
     "grace_hopper.jpg": [(40, 20, 480, 600)],                 # head-and-shoulders portrait, cut at the bottom
     "zidane.jpg": [(50, 150, 320, 360), (360, 20, 575, 360)],  # two men cut at the bottom (downscaled to 640 px)
 }
-# People in the photos that are real but not required (too small, blurred, behind others, mostly outside the image):
-# a person found there is no false person.
-ALSO_REAL = {
-    "COCO_val2014_000000000192.jpg": [(0, 270, 50, 480)],
-    "COCO_val2014_000000000257.jpg": [(0, 300, 60, 480), (60, 315, 284, 412), (500, 310, 620, 380)],
-    "COCO_val2014_000000000357.jpg": [(200, 0, 400, 60), (555, 140, 630, 205)],
-    "COCO_val2014_000000000395.jpg": [(78, 200, 162, 485), (440, 180, 640, 580)],
-    "COCO_val2014_000000000544.jpg": [(0, 230, 70, 310)],
-    "bus.jpg": [(0, 400, 45, 720), (525, 300, 640, 720)],
-}
+# Regions of real people that are not required (too small, blurred, behind others, mostly outside the image), shared
+# with benchmarks/ergonomics_photos.py: a person found there is no false person.
+ALSO_REAL = {k: [tuple(b) for b in v]
+             for k, v in json.loads((PHOTOS / "people.json").read_text())["also_real"].items()}
 
 
 def _match(found, refs) -> list:
