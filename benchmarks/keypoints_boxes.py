@@ -2,14 +2,15 @@
 geometry and layout (1.5-40 t, bucket or gripper; tests/lidar_boxes_scene.py's box machines), ray-cast per pixel
 with other shapes, colours, lighting and camera placement than the renderer the networks were trained on.
 
-Per set and shipped model: machines found, 2D error (% of the image diagonal), PCK@0.1 of the box's longer side
-over all four keypoints and over the seen ones, machines with every keypoint within PCK 0.1, and 3D by the
-kinematic fit given the true camera and the machine's true link lengths (camera-frame error per keypoint, mean and
-median per machine, share of keypoints off by more than 500 mm). Sets: ``side`` (60-120 deg off the arm's
-heading, as the study's camera), ``any`` (0-180 deg: front and rear views too), both from a camera 1.5-3 m up,
-and ``pole`` (side views from 6-10 m up); 256 x 256 px, 8-16 m away. Writes
-benchmarks/results/keypoints_boxes.json and an overlay sheet beside it (keypoints_boxes.jpg: truth green,
-prediction red, the side set's first 12 images). Run with OMP_NUM_THREADS=1.
+Per set and shipped model: machines found, 2D error (% of the image diagonal), PCK@0.1 of the box's longer side over
+all four keypoints and over the seen ones, machines with every keypoint within PCK 0.1, and 3D by the kinematic fit
+given the true camera and the machine's true link lengths (camera-frame error per keypoint, mean and median per
+machine, share of keypoints off by more than 500 mm); and the fit's 3D error from the exact keypoints plus Gaussian
+noise of 0.5-5 px (what 2D error a 3D figure needs at this resolution). Sets: ``side`` (60-120 deg off the arm's
+heading, as the study's camera), ``any`` (0-180 deg: front and rear views too), both from a camera 1.5-3 m up, and
+``pole`` (side views from 6-10 m up); 256 x 256 px, 8-16 m away. Writes benchmarks/results/keypoints_boxes.json and
+an overlay sheet beside it (keypoints_boxes.jpg: truth green, prediction red, the side set's first 12 images). Run
+with OMP_NUM_THREADS=1.
 """
 
 from __future__ import annotations
@@ -88,6 +89,27 @@ def run_set(predictor: Predictor, n: int, opts: dict, first_seed: int = 0) -> tu
     return res, shown
 
 
+def noise_sensitivity(n: int, sigmas_px=(0.5, 1.0, 2.0, 3.0, 5.0), seed: int = 0) -> dict:
+    """The fit's 3D error per machine (mean of its keypoints, mm) from the exact keypoints plus Gaussian noise of
+    each sigma (px, per coordinate), true camera and lengths, the side set's images: what 2D error a 3D figure
+    needs at this resolution and distance."""
+    from sitepose.keypoints.kinematic_fit import fit_excavator
+
+    rng = np.random.default_rng(seed)
+    truths = [build_image(s, SIZE_PX, **SETS["side"])[1] for s in range(n)]
+    out = {}
+    for sigma in sigmas_px:
+        per = []
+        for t in truths:
+            cam, wfc, geom = truth_inputs(t)
+            f = fit_excavator(t["keypoints_px"] + rng.normal(0.0, sigma, (4, 2)), cam, wfc, geom, np.ones(4))
+            per.append(np.linalg.norm(f.keypoints_cam_m - t["keypoints_cam_m"], axis=1).mean() * 1000
+                       if f.success else np.inf)
+        out[f"{sigma}"] = {"median_mm": float(np.median(per)), "mean_mm": float(np.mean(per)),
+                           "p90_mm": float(np.percentile(per, 90)), "failed": int(np.isinf(per).sum())}
+    return out
+
+
 def sheet(shown: list) -> bytes:
     import cv2
 
@@ -119,6 +141,8 @@ def main(out: Path, n: int) -> None:
             res[f"{model}_{name}"] = r
             first_sheet = first_sheet or shown
             print(model, name, {k: v for k, v in r.items() if not isinstance(v, list)}, flush=True)
+    res["exact_2d_plus_noise_px"] = noise_sensitivity(n)
+    print("noise", res["exact_2d_plus_noise_px"])
     res["seconds"] = time.perf_counter() - t0
     write_json_atomic(out, res)
     write_bytes_atomic(out.with_suffix(".jpg"), sheet(first_sheet))
