@@ -6,7 +6,9 @@ Per mode: machines found (an estimate whose base lies within 2 m of the true bas
 within 2 m of no true base), tool-point error of the found ones, targets found (an estimated target within 1 m of
 the true centre) and their centroid error, targets seen (30 points or more on the target: the others hide behind
 a machine or below the scanner's lowest beam) and found of those, and the update time on one core. Bars of issue
-#17: >= 95 % found, tool within 0.3 m, target centroid within 0.2 m. Writes benchmarks/results/lidar_any_machine.json.
+#17: >= 95 % found, tool within 0.3 m, target centroid within 0.2 m. The reported uncertainty: the share of tool
+points whose error is within 1 and 2 times the norm of their std (``tip_std_m``; a calibrated Gaussian gives about
+61-68 % and 95-99 %). Writes benchmarks/results/lidar_any_machine.json.
 Streams (``build_stream``: the same builder's machines at work, joints moving up to 4-10 deg per update): with
 the geometry estimated and refined over the stream (:class:`sitepose.lidar.workspace.WorkspaceTracker`), the tool
 point on the first update and on the later ones.
@@ -81,7 +83,7 @@ def run(n_scenes: int, first_seed: int = 0) -> dict:
     out["points_per_scene"] = [len(p) for p, _ in scenes]
     out["masses_t"] = [round(m["mass_t"], 1) for _, t in scenes for m in t["machines"]]
     for name, cfg in modes.items():
-        found, tip, tgt, ms, boom_err = 0, [], [], [], []
+        found, tip, tgt, ms, boom_err, tip_sd = 0, [], [], [], [], []
         total = phantoms = 0
         seen = []
         for pts, truth in scenes:
@@ -95,7 +97,8 @@ def run(n_scenes: int, first_seed: int = 0) -> dict:
                 if err is not None:
                     found += 1
                     tip.append(err)
-                    if (e := _found(r, m)).geometry:
+                    tip_sd.append(float(np.linalg.norm((e := _found(r, m)).end_effector_std_m)))
+                    if e.geometry:
                         boom_err.append(abs(e.geometry["boom_m"] - m["boom_m"]))
             for tg in truth["targets"]:
                 d = [float(np.linalg.norm(x.centroid_m - tg["centroid_m"])) for _, x in r.targets]
@@ -107,6 +110,8 @@ def run(n_scenes: int, first_seed: int = 0) -> dict:
                      "phantom_machines": phantoms,
                      "tip_error_m_median": float(np.median(tip_a)) if len(tip_a) else None,
                      "tip_within_0.3m_of_found": float(np.mean(tip_a < 0.3)) if len(tip_a) else None,
+                     "tip_within_1_std": float(np.mean(tip_a <= np.array(tip_sd))) if len(tip_a) else None,
+                     "tip_within_2_std": float(np.mean(tip_a <= 2 * np.array(tip_sd))) if len(tip_a) else None,
                      "targets_found": len(tg_a), "targets": len(tgt), "targets_seen": int(sum(seen)),
                      "targets_found_of_seen": sum(1 for d, s in zip(tgt, seen) if s and d is not None and d < 1.0),
                      "target_centroid_error_m_median": float(np.median(tg_a)) if len(tg_a) else None,

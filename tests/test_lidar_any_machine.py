@@ -149,6 +149,27 @@ def test_the_issues_machine_without_a_machine_file():
     assert np.all(res.std > 0)
 
 
+def test_a_tool_no_point_shows_is_reported_as_unknown():
+    """The issue's machine with its bucket's points taken away: the fit cannot measure the bucket, so its length
+    keeps the proportions' prior width and its angle the joint limits', and the tool point's reported std grows
+    to the size of its error (before, both were the null space's zero: 0.04 m reported, 1.58 m off)."""
+    from sitepose.lidar.geometry_kernels import TOOL_OF_BOOM
+
+    m, pts = _issue_machine_points()
+    c, r, h = machine_boxes(m)[5]                                  # the bucket's box
+    hidden = pts[~(np.abs((pts - c) @ r) <= h + 0.15).all(1)]
+    seen, unseen = (estimate_any_excavator(p, small_excavator(), rng=0) for p in (pts, hidden))
+    boom = unseen.geometry.boom_m
+    assert unseen.std[3] >= 0.8 * TOOL_OF_BOOM[1] * boom            # measured 0.235 m (prior 0.22 m)
+    assert seen.std[3] < unseen.std[3]
+    err = np.linalg.norm(unseen.estimate.end_effector_m - m.pins()[3])   # measured 1.58 m
+    sd = np.linalg.norm(unseen.estimate.end_effector_std_m)              # measured 1.13 m
+    assert err > 0.5 and sd >= 0.5 * err
+    # the bucket seen: a tight std, and the error within it
+    e = seen.estimate
+    assert np.linalg.norm(e.end_effector_m - m.pins()[3]) <= 2 * np.linalg.norm(e.end_effector_std_m) < 0.5
+
+
 def test_the_model_free_line_fit_is_the_fallback_and_says_so():
     from sitepose.lidar.baselines import line_fit_end_effector
     from sitepose.lidar.workspace import _line_fit_fallback

@@ -36,6 +36,7 @@ from sitepose.lidar.excavator import (
     _X_SCALE,
     ExcavatorEstimate,
     _choose_tool,
+    _end_effectors,
     _estimate,
     _fitter,
     _residuals_batch,
@@ -43,7 +44,13 @@ from sitepose.lidar.excavator import (
     fit_pose,
     ground_frame,
 )
-from sitepose.lidar.geometry_kernels import forward_difference, refine_distances, refine_rows
+from sitepose.lidar.geometry_kernels import (
+    STICK_OF_BOOM,
+    TOOL_OF_BOOM,
+    forward_difference,
+    refine_distances,
+    refine_rows,
+)
 from sitepose.lidar.machine_model import BODY_PARTS, machine_boxes, signed_distance_boxes
 from sitepose.lidar.shape import machine_shape_reason
 from sitepose.lidar.trust_region import least_squares_trf
@@ -165,9 +172,41 @@ def _refine(x0, g0, pts, base, tool, prior: GeometryPrior | None, max_nfev: int 
     jac = ((d[1:] - r) / eps[:, None]).T
     dof = max(len(r) - len(xg), 1)
     s2 = float(np.sum(np.minimum(r, 0.3) ** 2) / dof)
-    cov = np.linalg.pinv(jac.T @ jac) * s2
+    # The priors' information beside the points': a length no point measures keeps its prior's width (the points
+    # alone leave it in the null space, where the pseudo-inverse gives it a std of 0).
+    jp = _prior_jacobian(g, npose, sd)
+    cov = np.linalg.pinv(jac.T @ jac + s2 * (jp.T @ jp)) * s2
     std = np.sqrt(np.clip(np.diag(cov)[npose:], 0, None))
     return x, g, r, jac[:, :npose], std
+
+
+def _prior_jacobian(g, npose: int, sd_stream) -> np.ndarray:
+    """The refinement's prior rows differentiated by (pose, geometry) and divided by each prior's sigma
+    (rows, npose + 6): the stick and the tool against the boom, and the stream's prior on each geometry entry."""
+    rows = []
+    for k, (_, sigma) in ((2, STICK_OF_BOOM), (3, TOOL_OF_BOOM)):
+        row = np.zeros(npose + 6)
+        row[npose + k] = 1.0 / (g[1] * sigma)
+        row[npose + 1] = -g[k] / (g[1] ** 2 * sigma)
+        rows.append(row)
+    for j, sigma in enumerate(sd_stream):
+        row = np.zeros(npose + 6)
+        row[npose + j] = 1.0 / sigma
+        rows.append(row)
+    return np.array(rows)
+
+
+def tool_point_std(pose_std, x, g, g_std, base: MachineGeometry, tool: str) -> np.ndarray:
+    """The tool point's std (3,) with the estimated geometry's uncertainty (``g_std``: body scale, boom, stick and
+    tool lengths, boom foot) added to the pose's (``pose_std``); their correlation is left out."""
+    tip = _end_effectors(_geometry_of(base, g), x[None], tool)[0]
+    jg = np.empty((3, len(g)))
+    for k in range(len(g)):
+        h = 1e-4 * max(abs(float(g[k])), 0.1)
+        gk = np.array(g, float)
+        gk[k] += h
+        jg[:, k] = (_end_effectors(_geometry_of(base, gk), x[None], tool)[0] - tip) / h
+    return np.sqrt(np.asarray(pose_std, float) ** 2 + jg**2 @ np.asarray(g_std, float) ** 2)
 
 
 @dataclass(frozen=True)
@@ -279,7 +318,8 @@ def estimate_any_excavator(points_m, base: MachineGeometry, ground_normal=(0, 0,
         geom = _geometry_of(base, gv)
         r, jac = _pose_residuals_and_jacobian(x, sub, geom, tool)
     est = _estimate(SimpleNamespace(x=x, fun=r, jac=jac), tool, geom, r_g, o_g, len(p))
-    est = replace(est, method="kinematic fit, geometry estimated")
+    est = replace(est, method="kinematic fit, geometry estimated",
+                  end_effector_std_m=tool_point_std(est.end_effector_std_m, x, gv, std, base, tool))
     return AnyMachineResult(est, geom, gv, std)
 
 

@@ -282,12 +282,17 @@ def _estimate(res, tl, geometry, r_g, o_g, n_points) -> ExcavatorEstimate:
     base_g, psi, q = _q(x)
     opening = float(x[7]) if tl == "gripper" else 0.0
     ee_g = end_effector_point(geometry, base_g, psi, q, tl, opening)
-    # Uncertainty: covariance of the parameters from the Jacobian, propagated to the end effector.
+    # Uncertainty: covariance of the parameters from the Jacobian, propagated to the end effector. A joint no point
+    # measures (a tool in shadow) lies anywhere within its limits: a uniform prior's information, 12 / range^2, is
+    # added to the points' (alone they leave it in the null space, where the pseudo-inverse gives it a std of 0).
     jac = res.jac
     dof = max(len(res.fun) - len(x), 1)
     s2 = float(np.sum(res.fun**2) / dof)
+    lo = np.r_[geometry.limits.lower_rad[1:], 0.0][:len(x) - 4]
+    hi = np.r_[geometry.limits.upper_rad[1:], np.radians(120)][:len(x) - 4]
+    info = np.r_[np.zeros(4), 12.0 / np.maximum(hi - lo, 1e-6) ** 2]
     try:
-        cov = np.linalg.pinv(jac.T @ jac) * s2
+        cov = np.linalg.pinv(jac.T @ jac + s2 * np.diag(info)) * s2
         eps = 1e-5
         je = (_end_effectors(geometry, x + eps * np.eye(len(x)), tl) - ee_g).T / eps
         ee_std = np.sqrt(np.clip(np.diag(je @ cov @ je.T), 0, None))

@@ -18,7 +18,13 @@ import numpy as np
 
 from sitepose.lidar.kernels import _box_distance, machine_residuals, soft_l1_residuals
 
-__all__ = ["arm_parts", "arm_rows", "chain_distances", "forward_difference", "refine_distances", "refine_rows"]
+__all__ = ["STICK_OF_BOOM", "TOOL_OF_BOOM", "arm_parts", "arm_rows", "chain_distances", "forward_difference",
+           "refine_distances", "refine_rows"]
+
+# The proportions' priors (mean, sigma) of the stick and of the tool (pin to tip) against the boom, as on the
+# 1.5-40 t machines' data sheets: stick 0.40-0.55 and bucket 0.16-0.22 of the boom.
+STICK_OF_BOOM = (0.48, 0.08)
+TOOL_OF_BOOM = (0.19, 0.04)
 
 
 @numba.njit(cache=True)
@@ -120,8 +126,8 @@ def arm_rows(vs, pts, base_xy, foot_x, lw, bw, grip, n_links, scale_m, k_cov, la
         out[a, n + m] = ((v[0] - lat0) / 0.15) * scale_m
         out[a, n + m + 1] = ((v[1] - theta0) / 0.1) * scale_m
         if ratio_prior:
-            out[a, n + m + 2] = ((v[6] / v[4] - 0.48) / 0.08) * scale_m
-            out[a, n + m + 3] = ((v[8] / v[4] - 0.19) / 0.04) * scale_m
+            out[a, n + m + 2] = ((v[6] / v[4] - STICK_OF_BOOM[0]) / STICK_OF_BOOM[1]) * scale_m
+            out[a, n + m + 3] = ((v[8] / v[4] - TOOL_OF_BOOM[0]) / TOOL_OF_BOOM[1]) * scale_m
     return out
 
 
@@ -174,8 +180,8 @@ def refine_rows(us, pts, body, npose, grip, lo_g, hi_g, scale_m, prior_mean, pri
         out[a, :n] = rt[a]
         for j in range(6):
             g[j] = min(max(us[a, npose + j], lo_g[j]), hi_g[j])
-        out[a, n] = ((g[2] / g[1] - 0.48) / 0.08) * scale_m
-        out[a, n + 1] = ((g[3] / g[1] - 0.19) / 0.04) * scale_m
+        out[a, n] = ((g[2] / g[1] - STICK_OF_BOOM[0]) / STICK_OF_BOOM[1]) * scale_m
+        out[a, n + 1] = ((g[3] / g[1] - TOOL_OF_BOOM[0]) / TOOL_OF_BOOM[1]) * scale_m
         for j in range(ng):
             out[a, n + 2 + j] = ((g[j] - prior_mean[j]) / prior_sd[j]) * scale_m
     return out
