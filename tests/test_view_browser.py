@@ -29,7 +29,7 @@ def _records(tmp: Path):
     scan = {"update": 0, "t_s": 0.0, "t_start_s": 0.0, "t_end_s": 0.5, "clock": "stream", "reason": None,
             "excavators": [{"id": 0, "base_m": [0.0, 0.0, 0.0], "track_yaw_deg": 0.0, "swing_deg": 30.0,
                             "boom_abs_deg": 35.0, "stick_rel_deg": -90.0, "bucket_rel_deg": -40.0,
-                            "reason": None}],
+                            "tip_std_m": [0.12, 0.04, 0.3], "reason": None}],
             "targets": [{"id": 0, "centroid_m": [6.0, 3.0, 0.3], "size_m": [1.2, 0.6, 0.6], "yaw_deg": 20.0}],
             "distances": [{"excavator": 0, "target": 0, "d1_m": 1.234, "d2_m": 0.5, "d3_m": 2.75}]}
     (tmp / "scan.jsonl").write_text(json.dumps(scan) + "\n")
@@ -132,6 +132,8 @@ def test_page_in_headless_chromium(tmp_path):
             page.wait_for_selector('tr[data-arm="scan:0"]', timeout=20000)
             assert page.text_content('tr[data-arm="scan:0"] [data-k="boom_abs_deg"]') == "35.00"
             assert page.text_content('tr[data-arm="scan:0"] [data-k="stick_abs_deg"]') == "-55.00"
+            assert page.text_content('tr[data-arm="scan:0"] [data-k="tip_std_m"]') == "0.33"   # |(0.12, 0.04, 0.3)|
+            assert page.text_content(f'{row} [data-k="tip_std_m"]') == "—"                   # markers give none
             assert "d1 1.23 m, d2 0.50 m, d3 2.75 m" in page.text_content("#dists")
             page.wait_for_selector('tr[data-worker="ergo:0"]', timeout=20000)
             assert page.text_content('tr[data-worker="ergo:0"] [data-k="reba"]') == "9"

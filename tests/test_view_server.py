@@ -219,6 +219,16 @@ def test_v1_and_v2_lidar_records_give_the_same_arm():
     assert a2["swing_deg"] == pytest.approx(40.0)
 
 
+def test_a_lidar_tips_std_reaches_the_arm_message():
+    e = {"base_m": [1.0, 2.0, 0.0], "track_yaw_deg": 10.0, "swing_deg": 40.0, "boom_abs_deg": 30.0,
+         "stick_rel_deg": -80.0, "bucket_rel_deg": -40.0, "reason": None}
+    rec = {"update": 0, "t_s": 5.0, "clock": "epoch",
+           "excavators": [{**e, "id": 7, "tip_std_m": [0.3, 0.4, 0.0]}, {**e, "base_m": [9.0, 2.0, 0.0]}]}
+    arms = [m for m in messages_for(rec, "scan", V1Warner("scan.jsonl", []), GEOM) if m["type"] == "arm"]
+    assert [a["machine"] for a in arms] == ["7", "1"]
+    assert arms[0]["tip_std_m"] == pytest.approx(0.5) and "tip_std_m" not in arms[1]
+
+
 def test_markers_record_v1_and_v2():
     warn = []
     v1 = {"frame": 3, "t_s": 0.1, "boom_deg": 20.0, "stick_deg": -40.0, "bucket_deg": -100.0, "quality": "good",

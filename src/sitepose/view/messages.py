@@ -1,6 +1,7 @@
 """Stage records -> the page's messages (pure functions on dicts and arrays).
 
-Message types: ``arm`` (one machine's contract-v2 angles and tip), ``scene`` (3D: machines' links, targets,
+Message types: ``arm`` (one machine's contract-v2 angles and tip, with the tip's 1-sigma where the stage gives
+one), ``scene`` (3D: machines' links, targets,
 d1/d2/d3 segments, workers' skeletons), ``points`` (a decimated cloud; its float32 xyz and uint8 rgb
 follow as a binary frame),
 ``worker`` (REBA/RULA band and worst body part), ``alert`` (a ``sitepose safety`` record) and ``camera``
@@ -40,7 +41,7 @@ def _r(v, nd=4):
     return np.round(a, nd).tolist() if a.ndim else round(float(a), nd)
 
 
-def _arm(s: MachineState, source: str, rec: dict) -> dict:
+def _arm(s: MachineState, source: str, rec: dict, tip_std_m=None) -> dict:
     msg = {"type": "arm", "source": source, "machine": s.machine_id, "t_s": s.t_s, "clock": s.clock,
            "reason": s.reason}
     if s.q is not None:
@@ -48,6 +49,8 @@ def _arm(s: MachineState, source: str, rec: dict) -> dict:
         msg.update({k: round(v, 3) for k, v in s.angles_deg().items()})
         msg["tip_m"] = _r(kp[3])
         msg["tip_height_m"] = _r(kp[3, 2] - s.base_m[2])
+        if tip_std_m is not None:  # the tip's 1-sigma, the norm of the stage's per-axis std (LiDAR's tip_std_m)
+            msg["tip_std_m"] = _r(np.linalg.norm(np.asarray(tip_std_m, float)), 3)
     for k in ("tip_height_m", "tip_depth_m"):  # a stage's own ground reference wins (markers' calibration)
         if rec.get(k) is not None:
             msg[k] = rec[k]
@@ -64,7 +67,10 @@ def messages_for(rec: dict, source: str, warner: V1Warner, geometry_for, placeme
         return [{"type": "gap", "source": source, "t_s": t_s, "reason": (rec["gap"] or {}).get("reason")}]
     if kind in ("markers", "lidar", "keypoints"):
         states = machine_states(rec, warner, geometry_for, placements, None, kind)
-        out = [_arm(s, source, rec) for s in states]
+        # a LiDAR machine's state is named by its excavator's id, else its place in the record
+        std = {str(e.get("id", i)): e.get("tip_std_m") for i, e in enumerate(rec.get("excavators") or [])
+               if isinstance(e, dict)} if kind == "lidar" else {}
+        out = [_arm(s, source, rec, std.get(s.machine_id)) for s in states]
         if kind == "lidar" and not states and rec.get("reason"):
             out.append({"type": "arm", "source": source, "machine": None, "t_s": t_s, "reason": rec["reason"]})
         machines = [{"id": f"{source}:{s.machine_id}", "links_m": _r(s.keypoints_m(), 3)}

@@ -78,7 +78,7 @@ function onHello(m) {
 
 // ---------- arm ----------
 const ARM_KEYS = [["swing_deg", 1], ["boom_abs_deg", 2], ["stick_abs_deg", 2], ["bucket_abs_deg", 2],
-  ["stick_rel_deg", 2], ["bucket_rel_deg", 2], ["tip_height_m", 3], ["tip_depth_m", 3]];
+  ["stick_rel_deg", 2], ["bucket_rel_deg", 2], ["tip_height_m", 3], ["tip_std_m", 2], ["tip_depth_m", 3]];
 // arm rows are written once per animation frame with the newest message of each machine (a burst of records
 // costs one DOM update); every message still goes into the plot history
 const armPending = new Map(), latPending = [];
