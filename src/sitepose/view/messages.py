@@ -1,11 +1,10 @@
 """Stage records -> the page's messages (pure functions on dicts and arrays).
 
-Message types: ``arm`` (one machine's contract-v2 angles and tip, with the tip's 1-sigma where the stage gives
-one), ``scene`` (3D: machines' links, targets,
-d1/d2/d3 segments, workers' skeletons), ``points`` (a decimated cloud; its float32 xyz and uint8 rgb
-follow as a binary frame),
-``worker`` (REBA/RULA band and worst body part), ``alert`` (a ``sitepose safety`` record) and ``camera``
-(the newest overlay image of a source). Records follow output contract v2; v1 names are read with one warning.
+Message types: ``arm`` (one machine's contract-v2 angles and tip, with the tip's 1-sigma where the stage gives one),
+``scene`` (3D: machines' links, targets, d1/d2/d3 segments, workers' skeletons), ``points`` (a decimated cloud; its
+float32 xyz and uint8 rgb follow as a binary frame), ``worker`` (REBA/RULA band and worst body part), ``alert`` (a
+``sitepose safety`` record) and ``camera`` (the newest overlay image of a source). Records follow output contract
+v2; v1 names are read with one warning.
 """
 
 from __future__ import annotations
