@@ -134,7 +134,7 @@ def main(out: Path, n: int) -> None:
     res: dict = {"generator": "tests/boxes_camera.py (box machines of tests/lidar_boxes_scene.py, ray-cast)",
                  "size_px": SIZE_PX, "distance_m": [8.0, 16.0]}
     first_sheet = None
-    for model in ("wide", "compact"):
+    for model in ("wide", "compact", "randomised"):
         predictor = Predictor(load_model(model))
         for name, opts in SETS.items():
             r, shown = run_set(predictor, n, {**opts})

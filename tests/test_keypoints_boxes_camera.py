@@ -50,17 +50,14 @@ def test_the_fit_recovers_a_machine_it_was_not_tuned_on_from_its_exact_projectio
     np.testing.assert_allclose(f.keypoints_cam_m, t["keypoints_cam_m"], atol=1e-3)
 
 
-@pytest.fixture(scope="module")
-def predictor():
+@pytest.mark.parametrize("name", ["wide", "randomised"])
+def test_the_shipped_models_find_the_keypoints_of_machines_they_have_not_seen(name):
+    """Side views at 8-16 m (benchmarks/keypoints_boxes.py: 60 of 60 found, PCK@0.1 98.3 % and 100 %): every machine
+    found, PCK@0.1 of the box side >= 90 % over all four keypoints, mean error <= 2 % of the image diagonal."""
     from sitepose.keypoints.modelfile import load_model
     from sitepose.keypoints.predict import Predictor
 
-    return Predictor(load_model())
-
-
-def test_the_shipped_model_finds_the_keypoints_of_machines_it_has_not_seen(predictor):
-    """Side views at 8-16 m (benchmarks/keypoints_boxes.py: 60 of 60 found, PCK@0.1 98 %): every machine found,
-    PCK@0.1 of the box side >= 90 % over all four keypoints, mean error <= 2 % of the image diagonal."""
+    predictor = Predictor(load_model(name))
     hits, errs = [], []
     for seed in range(12):
         img, t = build_image(seed)

@@ -242,7 +242,7 @@ def test_default_model_is_shipped_small():
 def test_shipped_models_load_by_name():
     from sitepose.keypoints.modelfile import shipped_models
 
-    assert {"compact", "wide"} <= set(shipped_models())
+    assert {"compact", "randomised", "wide"} <= set(shipped_models())
     compact, default = load_model("compact"), load_model()
     assert compact.keypoints.config.name == "compact" and default.keypoints.config.name == "wide"
     assert compact.detector is not None and compact.lifting is not None

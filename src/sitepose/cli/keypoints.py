@@ -9,7 +9,8 @@ import typer
 from sitepose.cli._common import err_console, fail, new_app, progress
 
 app = new_app("sitepose keypoints")
-MODEL_HELP = "Model file, or a shipped model's name (wide, compact); default: the shipped wide model."
+MODEL_HELP = ("Model file, or a shipped model's name (wide, compact, randomised: also trained on randomised looks, "
+              "for real cameras); default: the shipped wide model.")
 BACKEND_HELP = "Network runtime: onnxruntime, or torch (the same outputs; onnxruntime about 3 x faster on a CPU)."
 ROT_HELP = ("Test-time rotations of each crop in degrees, comma-separated, e.g. '-12,12'; 'none' for none "
             "(default: the model file's).")
