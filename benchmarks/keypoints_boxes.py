@@ -22,16 +22,13 @@ from pathlib import Path
 import numpy as np
 
 from _cli import bench_args
-from sitepose.core.camera import PinholeCamera
-from sitepose.core.kinematics import MachineGeometry
-from sitepose.core.transforms import RigidTransform
 from sitepose.io.results import write_bytes_atomic, write_json_atomic
 from sitepose.keypoints.evaluate import match_machines
 from sitepose.keypoints.modelfile import load_model
 from sitepose.keypoints.predict import Predictor
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from boxes_camera import build_image
+from boxes_camera import build_image, truth_inputs
 
 OUT = Path(__file__).parent / "results" / "keypoints_boxes.json"
 SETS = {"side": {"azimuth_deg": (60.0, 120.0)}, "any": {"azimuth_deg": (0.0, 180.0)},
@@ -40,19 +37,11 @@ SIZE_PX = 256
 GROSS_MM = 500.0
 
 
-def truth_inputs(t: dict) -> tuple[PinholeCamera, RigidTransform, MachineGeometry]:
-    """The camera, its pose on the ground and the machine's geometry of one generated image."""
-    c = (SIZE_PX - 1) / 2
-    cam = PinholeCamera(t["f_px"], t["f_px"], c, c, SIZE_PX, SIZE_PX)
-    return (cam, RigidTransform(t["rot"], t["eye_m"], "world", "camera"),
-            MachineGeometry("box", *t["lengths_m"], *t["boom_foot_m"]))
-
-
 def run_set(predictor: Predictor, n: int, opts: dict, first_seed: int = 0) -> tuple[dict, list]:
     rows, shown = [], []
     for seed in range(first_seed, first_seed + n):
         img, t = build_image(seed, SIZE_PX, **opts)
-        cam, wfc, geom = truth_inputs(t)
+        cam, wfc, geom = truth_inputs(t, SIZE_PX)
         out = predictor.predict(img, cam, wfc, geom)
         side = float(max(t["box_px"][2:]))
         pairs = match_machines(np.array([p.keypoints_px for p in out]).reshape(-1, 4, 2), t["keypoints_px"][None],
@@ -101,7 +90,7 @@ def noise_sensitivity(n: int, sigmas_px=(0.5, 1.0, 2.0, 3.0, 5.0), seed: int = 0
     for sigma in sigmas_px:
         per = []
         for t in truths:
-            cam, wfc, geom = truth_inputs(t)
+            cam, wfc, geom = truth_inputs(t, SIZE_PX)
             f = fit_excavator(t["keypoints_px"] + rng.normal(0.0, sigma, (4, 2)), cam, wfc, geom, np.ones(4))
             per.append(np.linalg.norm(f.keypoints_cam_m - t["keypoints_cam_m"], axis=1).mean() * 1000
                        if f.success else np.inf)

@@ -1,5 +1,6 @@
 """A second, independent image generator for the keypoint stage: the box excavators of :mod:`lidar_boxes_scene`
-(random 1.5-40 t geometry and layout, bucket or gripper) seen by a pinhole camera, ray-cast per pixel (slab test),
+(random 1.5-40 t geometry and layout, bucket or gripper) seen by a pinhole camera, ray-cast per pixel (the
+builder's slab test, :func:`lidar_boxes_scene.cast`),
 Lambert-shaded under a sun, on a textured ground plane under a sky gradient.
 
 Written apart from ``sitepose.synthetic.images`` (pyrender meshes of the shipped presets, the renderer the keypoint
@@ -14,7 +15,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from lidar_boxes_scene import BoxMachine, machine_boxes, random_machine
+from lidar_boxes_scene import BoxMachine, cast, machine_boxes, random_machine
 
 # BGR colours: undercarriage and tool dark steel, house, cab and links machine yellow, the cab a little darker
 _STEEL, _YELLOW, _CAB = np.array([70, 70, 75.0]), np.array([20, 170, 235.0]), np.array([30, 140, 200.0])
@@ -32,31 +33,6 @@ def look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
     x = np.cross(z, [0.0, 0.0, 1.0])
     x /= np.linalg.norm(x)
     return np.column_stack([x, np.cross(z, x), z])
-
-
-def cast(origin: np.ndarray, dirs: np.ndarray, boxes: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Nearest hit of each ray (N, 3) from ``origin``: range (inf: sky), the box index (-1: ground or sky) and the
-    surface normal (N, 3) at the hit, by the slab test per box and the plane z = 0."""
-    n = len(dirs)
-    t_best, idx, normal = np.full(n, np.inf), np.full(n, -1), np.zeros((n, 3))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        tg = -origin[2] / dirs[:, 2]
-    ground = tg > 0
-    t_best[ground] = tg[ground]
-    normal[ground] = (0.0, 0.0, 1.0)
-    for k, (c, r, h) in enumerate(boxes):
-        o, d = (origin - c) @ r, dirs @ r
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t1, t2 = (-h - o) / d, (h - o) / d
-        near = np.where(np.isnan(t1), -np.inf, np.minimum(t1, t2))
-        lo = near.max(axis=1)
-        hi = np.nanmin(np.maximum(t1, t2), axis=1)
-        hit = (hi >= lo) & (lo > 0) & (lo < t_best)
-        axis = near.argmax(axis=1)[hit]
-        sign = -np.sign(d[hit, axis])
-        t_best[hit], idx[hit] = lo[hit], k
-        normal[hit] = r[:, axis].T * sign[:, None]
-    return t_best, idx, normal
 
 
 def render(machines: list[BoxMachine], eye: np.ndarray, rot: np.ndarray, f_px: float, size_px: int,
@@ -144,3 +120,16 @@ def build_image(seed: int, size_px: int = 256, distance_m: tuple[float, float] =
     return img, {"keypoints_px": kp, "visible": visible, "box_px": np.r_[lo, hi - lo], "mass_t": m.mass_t,
                  "tool": m.tool, "keypoints_cam_m": (pins - eye) @ rot, "eye_m": eye, "rot": rot, "f_px": f_px,
                  "lengths_m": (m.boom_m, m.stick_m, reach), "boom_foot_m": (m.foot_x_m, m.foot_z_m)}
+
+
+def truth_inputs(t: dict, size_px: int = 256) -> tuple:
+    """The project's camera, camera pose on the ground and machine geometry of one image's truth (``build_image``),
+    as :meth:`sitepose.keypoints.predict.Predictor.predict` and ``fit_excavator`` take them."""
+    from sitepose.core.camera import PinholeCamera
+    from sitepose.core.kinematics import MachineGeometry
+    from sitepose.core.transforms import RigidTransform
+
+    c = (size_px - 1) / 2
+    return (PinholeCamera(t["f_px"], t["f_px"], c, c, size_px, size_px),
+            RigidTransform(t["rot"], t["eye_m"], "world", "camera"),
+            MachineGeometry("box", *t["lengths_m"], *t["boom_foot_m"]))

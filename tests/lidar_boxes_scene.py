@@ -122,24 +122,38 @@ def random_machine(rng, base_xy, tool=None) -> BoxMachine:
     raise RuntimeError("no pose above the ground")
 
 
-def ray_boxes(origin, dirs, boxes, max_range_m: float = 100.0) -> np.ndarray:
-    """Range (N,) of each ray to the nearest box or the ground z = 0 (inf: no hit), slab test per box."""
-    t_best = np.full(len(dirs), np.inf)
+def cast(origin: np.ndarray, dirs: np.ndarray, boxes: list, max_range_m: float = np.inf
+         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Nearest hit of each ray (N, 3) from ``origin``: range (inf: none), the box index (-1: the ground or none) and
+    the surface normal (N, 3) at the hit, by the slab test per box and the plane z = 0 (met within
+    ``max_range_m``)."""
+    n = len(dirs)
+    t_best, idx, normal = np.full(n, np.inf), np.full(n, -1), np.zeros((n, 3))
     with np.errstate(divide="ignore", invalid="ignore"):
         tg = -origin[2] / dirs[:, 2]
-    t_best = np.where((tg > 0) & (tg < max_range_m), tg, t_best)
-    for c, r, h in boxes:
-        o = (origin - c) @ r                               # into the box frame
-        d = dirs @ r
+    ground = (tg > 0) & (tg < max_range_m)
+    t_best[ground] = tg[ground]
+    normal[ground] = (0.0, 0.0, 1.0)
+    for k, (c, r, h) in enumerate(boxes):
+        o, d = (origin - c) @ r, dirs @ r
         with np.errstate(divide="ignore", invalid="ignore"):
             inv = 1.0 / d
-            t1 = (-h - o) * inv
-            t2 = (h - o) * inv
-        lo = np.nanmax(np.minimum(t1, t2), axis=1)
+            t1, t2 = (-h - o) * inv, (h - o) * inv
+        near = np.where(np.isnan(t1), -np.inf, np.minimum(t1, t2))
+        lo = near.max(axis=1)
         hi = np.nanmin(np.maximum(t1, t2), axis=1)
-        hit = (hi >= np.maximum(lo, 0)) & (lo > 0)
-        t_best = np.where(hit & (lo < t_best), lo, t_best)
-    return t_best
+        hit = (hi >= lo) & (lo > 0) & (lo < t_best)
+        axis = near.argmax(axis=1)[hit]
+        sign = -np.sign(d[hit, axis])
+        t_best[hit], idx[hit] = lo[hit], k
+        normal[hit] = r[:, axis].T * sign[:, None]
+    return t_best, idx, normal
+
+
+def ray_boxes(origin, dirs, boxes, max_range_m: float = 100.0) -> np.ndarray:
+    """Range (N,) of each ray to the nearest box or the ground z = 0 (inf: no hit within ``max_range_m`` of the
+    ground, none beyond the boxes)."""
+    return cast(origin, dirs, boxes, max_range_m)[0]
 
 
 def _draw_scene(rng, n_machines: int):
