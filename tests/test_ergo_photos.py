@@ -21,9 +21,10 @@ from sitepose.ergonomics.backends.mediapipe import MediaPipeBackend, clip_box, p
 PHOTOS = Path(__file__).parent / "data" / "ergo" / "photos"
 # Hand-drawn boxes (x0, y0, x1, y1 px) of the people in the photos, read off the images by eye.
 PEOPLE = {
-    # baseball: the batter, the umpire, and the catcher crouched behind him (CenterNet's box, BlazePose sees only the
-    # umpire there); not listed: the on-deck batter cut at the left border (two joints inside the image)
-    "COCO_val2014_000000000192.jpg": [(270, 195, 375, 410), (365, 270, 475, 480), (440, 210, 520, 465)],
+    # baseball: the batter, the umpire, the catcher crouched behind him (CenterNet's box, BlazePose sees only the
+    # umpire there), and the on-deck batter cut at the left border (CenterNet's box reaching past it)
+    "COCO_val2014_000000000192.jpg": [(270, 195, 375, 410), (365, 270, 475, 480), (440, 210, 520, 465),
+                                      (0, 270, 50, 480)],
     "COCO_val2014_000000000241.jpg": [(15, 280, 215, 600),    # man sitting on the left
                                       (150, 5, 310, 640),     # man standing in the middle (legs cut at the bottom)
                                       (280, 280, 420, 540)],  # woman sitting on the right
@@ -53,9 +54,10 @@ PEOPLE = {
                                       (300, 130, 430, 336)],
     "COCO_val2014_000000000564.jpg": [(230, 330, 380, 620),   # tennis player
                                       (440, 195, 520, 300)],  # spectator seated in the stands, cut at the right
-    # two men in front of a bus (downscaled to 640 px); not listed: a person cut at the right border, face out of
-    # the image (BlazePose's detector needs a face: not found), and a sliver of one at the left border
-    "bus.jpg": [(45, 315, 195, 710), (178, 320, 272, 680)],
+    # two men in front of a bus (downscaled to 640 px), and a person cut at the right border, face out of the image
+    # (BlazePose's detector needs a face; CenterNet's box reaches past the border); not listed: a sliver of one at
+    # the left border
+    "bus.jpg": [(45, 315, 195, 710), (178, 320, 272, 680), (525, 300, 640, 700)],
     "grace_hopper.jpg": [(40, 20, 480, 600)],                 # head-and-shoulders portrait, cut at the bottom
     "zidane.jpg": [(50, 150, 320, 360), (360, 20, 575, 360)],  # two men cut at the bottom (downscaled to 640 px)
 }

@@ -93,9 +93,9 @@ def padded_crop(image: np.ndarray, x0: int, y0: int, size: int) -> np.ndarray:
 BENT_PASSES = ("mirror", "cw", "ccw")
 """The extra passes of a deeply bent person's crop: mirrored left-right, turned 90 deg clockwise, counter-clockwise."""
 # Raised whenever the backend's answers on the same frames change (2: the bent passes on by default; 3: a bent
-# person's wider crop, ``bent_margin``); the lifter's render cache (`sitepose.studies.lifter_training.render_clip`)
-# keys on it, so its 2D is never an older backend's.
-ANSWERS_REVISION = 3
+# person's wider crop, ``bent_margin``; 4: CenterNet's boxes cut by a side border); the lifter's render cache
+# (`sitepose.studies.lifter_training.render_clip`) keys on it, so its 2D is never an older backend's.
+ANSWERS_REVISION = 4
 _SWAP33 = np.array([0, 4, 5, 6, 1, 2, 3, 8, 7, 10, 9] + [i + (1 if i % 2 else -1) for i in range(11, 33)])
 
 
@@ -256,12 +256,6 @@ class _BlazePoseGraphs:
     def close(self) -> None:
         self._detector.close()
         self._landmarks.close()
-
-
-def _net_box(kp: np.ndarray) -> tuple:
-    """The box of a CenterNet candidate's keypoints (:meth:`MediaPipeBackend._net_candidates`)."""
-    (cx, cy), (x1, y1) = kp[0], kp[3]
-    return (2 * cx - x1, 2 * cy - y1, x1, y1)
 
 
 def _within(keypoints_px: np.ndarray, box, share: float, margin: float = 0.1) -> bool:
@@ -463,29 +457,30 @@ class MediaPipeBackend:
             small, border = small[part[0]::part[1]], border[part[0]::part[1]]
         # views of the frame: (image, offset of the frame's origin in it)
         views = [(rgb, np.zeros(2))]
-        found = [(0, s, kp, 0) for win in full for s, kp in self._finder.detect(rgb, win)]
-        found += [(1, s, kp, 0) for win in small for s, kp in self._finder.detect(rgb, win)
+        # candidates: (kind, score, keypoints px, view, CenterNet's box or None)
+        found = [(0, s, kp, 0, None) for win in full for s, kp in self._finder.detect(rgb, win)]
+        found += [(1, s, kp, 0, None) for win in small for s, kp in self._finder.detect(rgb, win)
                   if s >= self.small_windows_min_score]
         border_view = -1
         if border:
             m = round(min(h, w) / 2)
             border_view = len(views)
             views.append((np.ascontiguousarray(np.pad(rgb, ((0, 0), (m, m), (0, 0)))), np.array([m, 0.0])))
-            found += [(2, s, kp - views[-1][1], len(views) - 1) for win in border
+            found += [(2, s, kp - views[-1][1], len(views) - 1, None) for win in border
                       for s, kp in self._finder.detect(views[-1][0], (win[0] + m, win[1], win[2] + m, win[3]))
                       if s >= self.small_windows_min_score]
         if any(self.discover_pad):
             left, top, right, bottom = (round(f * h) for f in self.discover_pad)
             canvas = np.pad(rgb, ((top, bottom), (left, right), (0, 0)), mode="edge")
             views.append((np.ascontiguousarray(canvas), np.array([left, top], float)))
-            found += [(2, s, kp - views[-1][1], len(views) - 1)
+            found += [(2, s, kp - views[-1][1], len(views) - 1, None)
                       for s, kp in self._finder.detect(canvas, (0, 0, canvas.shape[1], canvas.shape[0]))]
         if self.discover_net:
-            found += self._net_candidates(image)
+            found += self._net_candidates(image, border_view)
         found.sort(key=lambda d: (d[0], -d[1]))
         boxes, new, tried, shadowed = list(known), [], [], set()
         limit = self.max_people if limit is None else limit
-        for kind, score, kp, src in found:
+        for kind, score, kp, src, net_box in found:
             if len(new) >= limit:
                 break
             size = math.hypot(*(kp[1] - kp[0]))
@@ -504,7 +499,7 @@ class MediaPipeBackend:
             view, off = views[src]
             # CenterNet's box gives no body scale: its region is tried at several sizes until one answers
             sizes = self.net_roi_sizes if kind == 3 else (None,)
-            if kind == 3 and any(_overlap(_net_box(kp), b) >= 0.5 for b in boxes):
+            if net_box is not None and any(_overlap(net_box, b) >= 0.5 for b in boxes):
                 continue
             # a confident detection may be a person seen from afar (20-40 px tall)
             confident = score >= (self.net_small_score if kind == 3 else self.small_people_min_score)
@@ -523,7 +518,7 @@ class MediaPipeBackend:
                 if src == border_view and not (res[1][:, 0].min() < 0 or res[1][:, 0].max() > w - 1):
                     res = None  # the border windows look for people cut by the left or right border
                     continue
-                if kind == 3 and not _within(cand.keypoints_px, _net_box(kp), self.net_agree):
+                if net_box is not None and not _within(cand.keypoints_px, net_box, self.net_agree):
                     res = None  # the landmarks answered on something else than the detector's person
                     continue
                 break
@@ -540,23 +535,26 @@ class MediaPipeBackend:
                 new.append((box, res, min_px))
         return new
 
-    def _net_candidates(self, image) -> list[tuple]:
-        """CenterNet's person boxes as discovery candidates, checked after BlazePose's own: (3, score, keypoints, 0),
-        but for boxes reaching past the left or right border,
-        the keypoints laid out as the detector's (mid-hip at the box centre, a size point half the box's longer side
-        above it: the landmark model's region is then a square of 1.25 times that side about the centre)."""
+    def _net_candidates(self, image, border_view: int = -1) -> list[tuple]:
+        """CenterNet's person boxes as discovery candidates, checked after BlazePose's own: (3, score, keypoints, view,
+        box), the keypoints laid out as the detector's (mid-hip at the box centre, a size point half the box's longer
+        side above it, mid-shoulder: the landmark model's region is then a square of 1.25 times that side about the
+        centre). A box reaching past the left or right border is seen in the ``border_view`` (the frame on a black
+        margin; none: left out), about its centre and then about the border, where a cut person's hips often lie."""
         if self._net is None:
             from sitepose.ergonomics.backends.centernet import CenterNetPeopleDetector
 
             self._net = CenterNetPeopleDetector(self.net_min_score)
         out, w = [], image.shape[1]
-        for score, (x0, y0, x1, y1) in self._net(image):  # type: ignore[operator]
-            if x0 < 0 or x1 > w:
-                continue  # reaching past a side border: the landmark model misplaces the rest (the border windows look)
-            side, cx, cy = max(x1 - x0, y1 - y0), (x0 + x1) / 2, (y0 + y1) / 2
-            # mid-hip, size point, mid-shoulder and the box's far corner (:func:`_net_box` reads the box back)
-            kp = np.array([(cx, cy), (cx, cy - side / 2), (cx, y0 + 0.25 * (y1 - y0)), (x1, y1)])
-            out.append((3, score, kp, 0))
+        for score, box in self._net(image):  # type: ignore[operator]
+            x0, y0, x1, y1 = box
+            cut = x0 < 0 or x1 > w
+            if cut and border_view < 0:
+                continue
+            side, cy = max(x1 - x0, y1 - y0), (y0 + y1) / 2
+            for cx in ((x0 + x1) / 2, *((0.0 if x0 < 0 else float(w),) if cut else ())):
+                kp = np.array([(cx, cy), (cx, cy - side / 2), (cx, y0 + 0.25 * (y1 - y0))])
+                out.append((3, score, kp, border_view if cut else 0, box))
         return out
 
     def _discover(self, image) -> None:
@@ -731,9 +729,13 @@ class MediaPipeBackend:
             person, box = self._person(t.tid, *res, shape=image.shape) if res is not None else (None, None)
             if t.seed is not None:
                 seed, seed_box = self._person(t.tid, *t.seed, shape=image.shape)
-                if person is None or not self._plausible(person, t.min_px) or _overlap(box, seed_box) < 0.5:
-                    # the track's own model missed on its first crop, or answered on something else: discovery's
-                    # landmarks of this frame stand in
+                cut = t.seed[1][:, 0].min() < 0 or t.seed[1][:, 0].max() > image.shape[1] - 1
+                if (person is None or not self._plausible(person, t.min_px) or _overlap(box, seed_box) < 0.5
+                        or cut):
+                    # the track's own model missed on its first crop, or answered on something else, or the person
+                    # is cut by a side border (the crop about the part inside the image is off the body's centre,
+                    # and BlazePose's detector there squeezes the body; discovery's region is about the border):
+                    # discovery's landmarks of this frame stand in
                     person, box = seed, seed_box
             t.seed = None
             if person is None or not self._plausible(person, t.min_px):
