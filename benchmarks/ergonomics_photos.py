@@ -3,7 +3,9 @@ backend (HOG, BlazePose's detector on windows and padded views, CenterNet's pers
 the landmark model) against the same backend without CenterNet, in the same run. A listed person is found when a
 found person's box centre lies in its box (one found person each, the smallest listed box first); a found person on
 no listed box is "real, not listed" when it lies in a region of real people left off the list (too small, blurred,
-behind others), else "unlisted" (looked at by eye); both lists are in tests/data/ergo/photos/people.json. Writes
+behind others), else "unlisted" (looked at by eye); both lists are in tests/data/ergo/photos/people.json. Each photo
+is also seen as a video of a still scene (10 repeated frames): do the tracks hold the people found (with and without
+``follow``)? Writes
 benchmarks/results/ergonomics_photos.json and an overlay sheet beside it (ergonomics_photos.jpg: listed people
 found green, missed red, others yellow). Run with OMP_NUM_THREADS=1.
 
@@ -71,6 +73,26 @@ def run(variant: dict, images: dict) -> dict:
             "frame_s_max": float(max(times)), "photos": rows}
 
 
+def still(variant: dict, images: dict, frames: int = 10) -> dict:
+    """Each photo seen as a video of a still scene (``frames`` repeated frames, one backend): listed people found and
+    unlisted finds on each frame, summed over the photos."""
+    from sitepose.ergonomics.backends.mediapipe import MediaPipeBackend
+
+    found, unlisted, rows = np.zeros(frames, int), np.zeros(frames, int), {}
+    for name, img in images.items():
+        backend = MediaPipeBackend(**variant)
+        row = []
+        for k in range(frames):
+            hit, _, others = count([p.box_px for p in backend(img)], PEOPLE[name], ALSO_REAL.get(name, []))
+            found[k] += len(hit)
+            unlisted[k] += sum(kind == "unlisted" for _, kind in others)
+            row.append(len(hit))
+        backend.close()
+        rows[name] = row
+    return {"frames": frames, "found_per_frame": found.tolist(), "unlisted_per_frame": unlisted.tolist(),
+            "found_per_photo": rows}
+
+
 def sheet(images: dict, rows: dict) -> bytes:
     """The photos side by side (each 256 px wide), listed people found green, missed red, other finds yellow."""
     import cv2
@@ -105,6 +127,10 @@ def main(out: Path) -> None:
     res = {"default": run({}, images), "without_centernet": run({"discover_net": False}, images)}
     for k, v in res.items():
         print(k, {kk: vv for kk, vv in v.items() if kk != "photos"})
+    res["still_video"] = {"default": still({}, images), "without_follow": still({"follow": False}, images)}
+    for k, v in res["still_video"].items():
+        print("still video,", k, "listed people found per frame:", v["found_per_frame"], "unlisted:",
+              v["unlisted_per_frame"])
     res["seconds"] = time.perf_counter() - t0
     res["machine"] = f"{os.cpu_count()} CPUs, shared with other jobs while measured"
     write_text_atomic(out, json.dumps(res, indent=1) + "\n")

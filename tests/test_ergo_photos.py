@@ -131,6 +131,23 @@ def test_no_false_person_in_a_real_photo(name):
     assert not extra, f"{name}: false people at {[[round(v) for v in b] for b in extra]}"
 
 
+@pytest.mark.parametrize("name", ["COCO_val2014_000000000357.jpg", "bus.jpg"])
+def test_a_still_photo_keeps_its_people(name):
+    """Seen as a video (10 repeated frames), the people found on the first frame are found on the last: small people
+    (COCO 357, 25-50 px), whose crops the track's own model misses, and the man cut at the bus's right border, whose
+    crop squeezes his body, are followed in their last landmarks' region."""
+    image = cv2.imread(str(PHOTOS / name))
+    backend = MediaPipeBackend()
+    try:
+        frames = [backend(image) for _ in range(10)]
+    finally:
+        backend.close()
+    first, last = (_match(frames[k], PEOPLE[name]) for k in (0, -1))
+    assert all(p is not None for p in first)
+    missed = [ref for ref, p in zip(PEOPLE[name], last, strict=True) if p is None]
+    assert not missed, f"{name}: lost by the 10th frame: {missed}"
+
+
 def test_portrait_legs_are_not_scored():
     (p,) = _photo("grace_hopper.jpg")
     rec = _no_unseen_joint_scored(p)

@@ -283,6 +283,11 @@ def _upright_body(landmarks_px: np.ndarray, max_torso: float) -> bool:
     return torso <= max_torso * float(np.ptp(landmarks_px[:, 1]))
 
 
+def _cut(landmarks_px: np.ndarray, width: int) -> bool:
+    """Landmarks (seen or not) reach past the left or right border of an image ``width`` px wide."""
+    return bool(landmarks_px[:, 0].min() < 0 or landmarks_px[:, 0].max() > width - 1)
+
+
 def _no_collapse(new, old, keep: float = 0.9):
     """The new box, grown about its centre to at least ``keep`` of the old box's size (a crop never collapses)."""
     cx, cy = (new[0] + new[2]) / 2, (new[1] + new[3]) / 2
@@ -302,6 +307,7 @@ class _Track:
     lead: str = "plain"  # the pass that won the last comparison of the bent passes
     since: int | None = None  # bent frames since that comparison (None: the person is upright)
     min_px: float | None = None  # the seen joints' least span of a plausible answer (None: ``min_seen_px``)
+    last: np.ndarray | None = None  # BlazePose's 33 landmarks (px) of the last answer, seen or not
 
     def close(self) -> None:
         self.model.close()
@@ -343,6 +349,9 @@ class MediaPipeBackend:
         seen from afar), and so does its track.
     crop_margins : half-sides of the square crop about a track's box, as fractions of the box's longer side, tried
         in turn until BlazePose finds the person.
+    follow : where a track's own model finds nobody on its crop, answers off the track's box, or the person is cut by
+        a side border, the landmark model alone looks in the region of the track's last landmarks
+        (:meth:`_follow`).
     bent_passes : where a track's 2D trunk leans at least ``bent_trunk_deg`` from the image's up, BlazePose also
         sees the crop mirrored and turned 90 deg both ways (:data:`BENT_PASSES`, each pass its own tracking model),
         and the answer whose skeleton best explains the plain pass's segmentation mask is kept
@@ -384,6 +393,7 @@ class MediaPipeBackend:
     net_roi_sizes: tuple = (1.25, 2.0, 1.0)
     net_agree: float = 0.8
     min_seen_px: float = 40.0
+    follow: bool = True
     bent_passes: bool = True
     bent_trunk_deg: float = 45.0
     bent_every: int = 1
@@ -662,6 +672,32 @@ class MediaPipeBackend:
         nrm, world, vis, _ = res
         return world, nrm * size + np.array([bx0, by0], float), vis
 
+    def _follow(self, view: np.ndarray, track: _Track):
+        """(person, box) from the landmark model alone in the region of the track's last landmarks (their box's
+        centre, 1.25, 2 and 1 times its longer side: ``net_roi_sizes``), as BlazePose's own tracking takes its next
+        region from the last landmarks; None unless a plausible person overlaps the track's box by half. It stands in
+        where the track's model finds nobody on its crop (a small or close-up person) and for a person cut by a
+        side border, whose crop about the part inside the image squeezes the body."""
+        if self._finder is None:
+            self._finder = _BlazePoseGraphs(self.discover_min_score)
+        lm, w = track.last, view.shape[1]
+        (x0, y0), (x1, y1) = lm.min(axis=0), lm.max(axis=0)
+        rgb = np.ascontiguousarray(view[:, :, ::-1])
+        xs = [(x0 + x1) / 2]
+        if x0 < 0 or x1 > w - 1:
+            xs.append(0.0 if x0 < 0 else float(w))  # cut: also about the border (:meth:`_net_candidates`)
+        for cx in xs:
+            c = np.array([cx, (y0 + y1) / 2])
+            kp = np.array([c, c - (0.0, max(x1 - x0, y1 - y0) / 2)])
+            for f in self.net_roi_sizes:
+                res = self._finder.landmarks(rgb, _resized_region(kp, f))
+                if res is None:
+                    continue
+                person, box = self._person(track.tid, *res, shape=view.shape)
+                if self._plausible(person, track.min_px) and _overlap(box, track.box) >= 0.5:
+                    return person, box
+        return None
+
     def _person(self, tid, world, img, vis, shape=None) -> tuple[BlazePosePerson, tuple]:
         """The 18 joints of one BlazePose result; a joint whose visibility is below ``min_visibility``, or whose
         landmark lies outside the image, is not seen: NaN in ``joints_m`` and ``keypoints_px`` (its confidence
@@ -713,7 +749,7 @@ class MediaPipeBackend:
             self._discover(image)
         if not self._tracks:
             return []
-        out = []
+        out, w = [], image.shape[1]
         boxes = {t.tid: t.box for t in self._tracks}
         fill = image[::8, ::8].reshape(-1, image.shape[-1]).mean(axis=0).astype(image.dtype)
         for t in list(self._tracks):
@@ -729,15 +765,19 @@ class MediaPipeBackend:
             person, box = self._person(t.tid, *res, shape=image.shape) if res is not None else (None, None)
             if t.seed is not None:
                 seed, seed_box = self._person(t.tid, *t.seed, shape=image.shape)
-                cut = t.seed[1][:, 0].min() < 0 or t.seed[1][:, 0].max() > image.shape[1] - 1
                 if (person is None or not self._plausible(person, t.min_px) or _overlap(box, seed_box) < 0.5
-                        or cut):
+                        or _cut(t.seed[1], w)):
                     # the track's own model missed on its first crop, or answered on something else, or the person
                     # is cut by a side border (the crop about the part inside the image is off the body's centre,
                     # and BlazePose's detector there squeezes the body; discovery's region is about the border):
                     # discovery's landmarks of this frame stand in
                     person, box = seed, seed_box
             t.seed = None
+            lost = person is None or not self._plausible(person, t.min_px) or _overlap(box, t.box) < 0.5
+            if self.follow and t.last is not None and (lost or _cut(t.last, w)):
+                followed = self._follow(view, t)
+                if followed is not None:
+                    person, box = followed
             if person is None or not self._plausible(person, t.min_px):
                 t.misses += 1
                 if t.misses > self.max_misses:
@@ -746,6 +786,7 @@ class MediaPipeBackend:
                 continue
             t.misses = 0
             t.box = _no_collapse(box, t.box)
+            t.last = person.landmarks_px
             out.append(person)
         # two tracks on one person: keep the older
         for a in list(self._tracks):
