@@ -14,15 +14,16 @@ from sitepose.ergonomics.joint_angles import AngleThresholds, ErgoContext
 from sitepose.ergonomics.quality import QualityGate
 from sitepose.ergonomics.report import REBA_COLORS, describe_context, write_report
 from sitepose.ergonomics.scoring import score_joints
-from sitepose.io.limits import image_size_problem
+from sitepose.io.limits import MIN_IMAGE_SIDE_PX, image_size_problem
 from sitepose.io.results import JsonlWriter
 from sitepose.io.video import LossTally, gap_record
 
 __all__ = ["analyse_frames", "draw_overlay"]
 
-#: Frames with a side under this are skipped with a recorded reason: MediaPipe aborts (exit 134) or segfaults on
-#: frames of about 96 px a side or less (measured by the fuzz sweep of issue 16).
-MIN_POSE_SIDE_PX = 100
+#: Frames with a side under this are skipped with a recorded reason. The pose backend itself takes any size: the
+#: aborts (exit 134) and segfaults the fuzz sweep of issue 16 saw on frames of about 96 px a side or less were OpenCV
+#: 4.11's HOG corrupting its heap on images smaller than its 64 x 128 window, which the detector now skips.
+MIN_POSE_SIDE_PX = MIN_IMAGE_SIDE_PX
 
 
 def _bgr(hex_color: str) -> tuple[int, int, int]:
@@ -99,8 +100,7 @@ def analyse_frames(frames, fps: float, out_dir: Path, backend, context: ErgoCont
                 w.write(rec)
                 records_all.append(rec)
                 continue
-            # MediaPipe aborts or segfaults on frames of about 96 px a side or less (seen in the fuzz sweep), OpenCV
-            # on 1 x 8000 px ones: frames under MIN_POSE_SIDE_PX are skipped with the reason
+            # frames under MIN_POSE_SIDE_PX are skipped with the reason
             problem = image_size_problem(fr.image, MIN_POSE_SIDE_PX, "the pose backend")
             if problem:
                 rec = {**base, "status": "skipped", "reason": f"skipped: {problem}", "reba": None, "rula": None}

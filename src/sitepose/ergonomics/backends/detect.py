@@ -49,7 +49,10 @@ class HogPeopleDetector:
         boxes, scores = [], []
         for width in self.widths_px:
             scale = min(1.0, width / w)
-            small = cv2.resize(image, (round(w * scale), round(h * scale))) if scale < 1 else image
+            size = (round(w * scale), round(h * scale))
+            if size[0] < self._hog.winSize[0] or size[1] < self._hog.winSize[1]:
+                continue  # smaller than HOG's window: no person fits (and OpenCV 4.11 corrupts its heap there)
+            small = cv2.resize(image, size) if scale < 1 else image
             found, weights = self._hog.detectMultiScale(small, winStride=(8, 8), padding=(8, 8), scale=1.08)
             for (x, y, bw, bh), wt in zip(found, np.ravel(weights), strict=False):
                 boxes.append([x / scale, y / scale, bw / scale, bh / scale])

@@ -93,9 +93,10 @@ def padded_crop(image: np.ndarray, x0: int, y0: int, size: int) -> np.ndarray:
 BENT_PASSES = ("mirror", "cw", "ccw")
 """The extra passes of a deeply bent person's crop: mirrored left-right, turned 90 deg clockwise, counter-clockwise."""
 # Raised whenever the backend's answers on the same frames change (2: the bent passes on by default; 3: a bent
-# person's wider crop, ``bent_margin``; 4: CenterNet's boxes cut by a side border); the lifter's render cache
+# person's wider crop, ``bent_margin``; 4: CenterNet's boxes cut by a side border, ``follow``; 5: HOG and discovery
+# on their schedule while nobody is tracked); the lifter's render cache
 # (`sitepose.studies.lifter_training.render_clip`) keys on it, so its 2D is never an older backend's.
-ANSWERS_REVISION = 4
+ANSWERS_REVISION = 5
 _SWAP33 = np.array([0, 4, 5, 6, 1, 2, 3, 8, 7, 10, 9] + [i + (1 if i % 2 else -1) for i in range(11, 33)])
 
 
@@ -230,6 +231,8 @@ class _BlazePoseGraphs:
         x0, y0, x1, y1 = (round(v) for v in window)
         crop = np.ascontiguousarray(rgb[y0:y1, x0:x1])
         h, w = crop.shape[:2]
+        if min(h, w) < 2:
+            return []  # MediaPipe refuses an empty region (a window of a 1 px frame)
         res = self._detector.process({"image": crop})
         return [(float(d.score[0]),
                  np.array([(k.x * w + x0, k.y * h + y0) for k in d.location_data.relative_keypoints]))
@@ -242,6 +245,8 @@ class _BlazePoseGraphs:
         h, w = rgb.shape[:2]
         (hx, hy), (sx, sy) = keypoints_px[0], keypoints_px[1]
         side = 2.5 * math.hypot(sx - hx, sy - hy)
+        if side < 1.0:
+            return None
         rot = math.pi / 2 - math.atan2(hy - sy, sx - hx)
         rot -= 2 * math.pi * math.floor((rot + math.pi) / (2 * math.pi))
         roi = self._rect(x_center=hx / w, y_center=hy / h, width=side / w, height=side / h, rotation=rot)
@@ -325,7 +330,7 @@ class MediaPipeBackend:
     max_people : most tracks at once.
     detect_every : run the HOG detector every this many frames (it costs more than the pose model).
     discover, discover_every : look for people HOG missed (BlazePose's detector on windows, every detection checked
-        by the landmark model) every this many frames, and on every detection frame while nobody is tracked.
+        by the landmark model) every this many frames, and every ``detect_every`` frames while nobody is tracked.
     discover_min_score : the detector's score (0..1) from which a detection is checked (MediaPipe's own is 0.5).
     min_visibility : landmarks below this visibility (BlazePose's own score, 0..1), or outside the image, are not
         seen: their joints are NaN and no angle is measured from them (``not_observed`` names them).
@@ -732,7 +737,9 @@ class MediaPipeBackend:
     def __call__(self, image: np.ndarray) -> list[PersonPose3D]:
         """Poses of the people in one BGR frame (tracks carry over between calls)."""
         k = self._frame
-        detect = k % self.detect_every == 0 or not self._tracks
+        # HOG, and discovery while nobody is tracked, every ``detect_every`` frames (on every frame of an empty
+        # scene they cost 200 ms a frame)
+        detect = k % self.detect_every == 0
         self._frame += 1
         if detect:
             for box in self._detect(image):
