@@ -293,6 +293,17 @@ def _cut(landmarks_px: np.ndarray, width: int) -> bool:
     return bool(landmarks_px[:, 0].min() < 0 or landmarks_px[:, 0].max() > width - 1)
 
 
+def _box_regions(box, width: int, cut: bool) -> list[np.ndarray]:
+    """Detector-style keypoints (mid-hip, size point, mid-shoulder; px) laying the landmark model's region over a
+    person's box (x0, y0, x1, y1): a square of 1.25 times its longer side about its centre and, where the person is
+    ``cut`` by the left or right border of an image ``width`` px wide, the same about the border, where a cut
+    person's hips often lie (the landmark model answered there, not about the visible part's centre)."""
+    x0, y0, x1, y1 = box
+    side, cy = max(x1 - x0, y1 - y0), (y0 + y1) / 2
+    xs = [(x0 + x1) / 2, *((0.0 if x0 < 0 else float(width),) if cut else ())]
+    return [np.array([(cx, cy), (cx, cy - side / 2), (cx, y0 + 0.25 * (y1 - y0))]) for cx in xs]
+
+
 def _no_collapse(new, old, keep: float = 0.9):
     """The new box, grown about its centre to at least ``keep`` of the old box's size (a crop never collapses)."""
     cx, cy = (new[0] + new[2]) / 2, (new[1] + new[3]) / 2
@@ -555,21 +566,17 @@ class MediaPipeBackend:
         box), the keypoints laid out as the detector's (mid-hip at the box centre, a size point half the box's longer
         side above it, mid-shoulder: the landmark model's region is then a square of 1.25 times that side about the
         centre). A box reaching past the left or right border is seen in the ``border_view`` (the frame on a black
-        margin; none: left out), about its centre and then about the border, where a cut person's hips often lie."""
+        margin; none: left out), about its centre and then about the border (:func:`_box_regions`)."""
         if self._net is None:
             from sitepose.ergonomics.backends.centernet import CenterNetPeopleDetector
 
             self._net = CenterNetPeopleDetector(self.net_min_score)
         out, w = [], image.shape[1]
         for score, box in self._net(image):  # type: ignore[operator]
-            x0, y0, x1, y1 = box
-            cut = x0 < 0 or x1 > w
+            cut = box[0] < 0 or box[2] > w
             if cut and border_view < 0:
                 continue
-            side, cy = max(x1 - x0, y1 - y0), (y0 + y1) / 2
-            for cx in ((x0 + x1) / 2, *((0.0 if x0 < 0 else float(w),) if cut else ())):
-                kp = np.array([(cx, cy), (cx, cy - side / 2), (cx, y0 + 0.25 * (y1 - y0))])
-                out.append((3, score, kp, border_view if cut else 0, box))
+            out += [(3, score, kp, border_view if cut else 0, box) for kp in _box_regions(box, w, cut)]
         return out
 
     def _discover(self, image) -> None:
@@ -678,22 +685,16 @@ class MediaPipeBackend:
         return world, nrm * size + np.array([bx0, by0], float), vis
 
     def _follow(self, view: np.ndarray, track: _Track):
-        """(person, box) from the landmark model alone in the region of the track's last landmarks (their box's
-        centre, 1.25, 2 and 1 times its longer side: ``net_roi_sizes``), as BlazePose's own tracking takes its next
-        region from the last landmarks; None unless a plausible person overlaps the track's box by half. It stands in
-        where the track's model finds nobody on its crop (a small or close-up person) and for a person cut by a
-        side border, whose crop about the part inside the image squeezes the body."""
+        """(person, box) from the landmark model alone in the region of the track's last landmarks (about their box,
+        :func:`_box_regions`, at 1.25, 2 and 1 times its longer side: ``net_roi_sizes``), as BlazePose's own tracking
+        takes its next region from the last landmarks; None unless a plausible person overlaps the track's box by
+        half. It stands in where the track's model finds nobody on its crop (a small or close-up person) and for a
+        person cut by a side border, whose crop about the part inside the image squeezes the body."""
         if self._finder is None:
             self._finder = _BlazePoseGraphs(self.discover_min_score)
         lm, w = track.last, view.shape[1]
-        (x0, y0), (x1, y1) = lm.min(axis=0), lm.max(axis=0)
         rgb = np.ascontiguousarray(view[:, :, ::-1])
-        xs = [(x0 + x1) / 2]
-        if x0 < 0 or x1 > w - 1:
-            xs.append(0.0 if x0 < 0 else float(w))  # cut: also about the border (:meth:`_net_candidates`)
-        for cx in xs:
-            c = np.array([cx, (y0 + y1) / 2])
-            kp = np.array([c, c - (0.0, max(x1 - x0, y1 - y0) / 2)])
+        for kp in _box_regions((*lm.min(axis=0), *lm.max(axis=0)), w, _cut(lm, w)):
             for f in self.net_roi_sizes:
                 res = self._finder.landmarks(rgb, _resized_region(kp, f))
                 if res is None:
