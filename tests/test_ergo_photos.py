@@ -181,6 +181,17 @@ def test_a_person_cut_at_each_border_is_found(border):
     _no_unseen_joint_scored(found[0])
 
 
+def test_box_regions_lie_about_the_box_and_about_the_border():
+    from sitepose.ergonomics.backends.mediapipe import _box_regions
+
+    (inside,) = _box_regions((100, 50, 140, 150), 640, cut=False)
+    # mid-hip at the centre, the size point half the longer side above it (region: 2.5 x 50 = 1.25 x 100 px)
+    assert np.allclose(inside, [(120, 100), (120, 50), (120, 75)])
+    centre, border = _box_regions((580, 50, 660, 150), 640, cut=True)
+    assert np.allclose(centre[:, 0], 620) and np.allclose(border[:, 0], 640)
+    assert np.allclose(_box_regions((-30, 50, 20, 150), 640, cut=True)[1][:, 0], 0)
+
+
 def test_padded_crop_and_clip_box_geometry():
     img = np.arange(5 * 4 * 3, dtype=np.uint8).reshape(5, 4, 3)
     c = padded_crop(img, -2, 3, 4)
