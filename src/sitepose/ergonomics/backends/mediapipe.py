@@ -541,7 +541,7 @@ class MediaPipeBackend:
                 if not (self._plausible(cand, min_px) and tall and _upright_body(res[1], self.discover_max_torso)):
                     res = None
                     continue
-                if src == border_view and not (res[1][:, 0].min() < 0 or res[1][:, 0].max() > w - 1):
+                if src == border_view and not _cut(res[1], w):
                     res = None  # the border windows look for people cut by the left or right border
                     continue
                 if net_box is not None and not _within(cand.keypoints_px, net_box, self.net_agree):
